@@ -1,0 +1,1 @@
+"""Contracts only: pydantic models, enums and Arrow schemas."""

@@ -1,0 +1,330 @@
+"""Scenario contract: which object goes on which support, with which physics.
+
+A scenario file (YAML) loads into :class:`ScenarioSpec`::
+
+    name: apple-on-table
+    object:  {mesh: meshes/apple.obj, scale: 1.0, mass: 0.1, friction: [1.0, 0.01, 0.001]}
+    support: {builtin: table}
+
+All quantities are SI (metres, kilograms, seconds, radians). Quaternions are
+``x, y, z, w``.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Self
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+_SHA256_HEX_LEN = 64
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class MeshRef(_Frozen):
+    """Where a mesh comes from: exactly one of ``mesh`` (a file), ``builtin`` or ``mesh_id``."""
+
+    mesh: str | None = Field(
+        default=None,
+        description="Path of a mesh file any format trimesh reads; relative paths are "
+        "relative to the scenario YAML file.",
+    )
+    builtin: str | None = Field(
+        default=None, description="Name of a built-in mesh (`placeit scenarios meshes`)."
+    )
+    mesh_id: str | None = Field(
+        default=None, description="sha256 of an uploaded mesh's bytes (REST API)."
+    )
+    hulls: tuple[str, ...] | None = Field(
+        default=None,
+        description="Optional convex decomposition files for a dynamic object (paths); "
+        "computed with CoACD and cached when absent.",
+    )
+
+    @model_validator(mode="after")
+    def _exactly_one_source(self) -> Self:
+        given = [k for k in ("mesh", "builtin", "mesh_id") if getattr(self, k) is not None]
+        if len(given) != 1:
+            raise ValueError(
+                "give exactly one of 'mesh' (a file path), 'builtin' (a built-in mesh name) "
+                f"or 'mesh_id' (an uploaded mesh's sha256); got {given or 'none'}"
+            )
+        if self.mesh_id is not None and (
+            len(self.mesh_id) != _SHA256_HEX_LEN
+            or any(c not in "0123456789abcdef" for c in self.mesh_id)
+        ):
+            raise ValueError("'mesh_id' must be a lowercase 64-character sha256 hex digest")
+        return self
+
+    def describe(self) -> str:
+        """A short human-readable name of the source."""
+        if self.builtin is not None:
+            return f"builtin:{self.builtin}"
+        if self.mesh_id is not None:
+            return f"mesh_id:{self.mesh_id[:12]}"
+        return f"file:{self.mesh}"
+
+
+class Friction(_Frozen):
+    """Coulomb friction coefficients as PyBullet uses them (dimensionless)."""
+
+    lateral: float = Field(default=1.0, ge=0.0, le=10.0, description="Sliding friction.")
+    spinning: float = Field(default=0.01, ge=0.0, le=10.0, description="Torsional friction.")
+    rolling: float = Field(default=0.001, ge=0.0, le=10.0, description="Rolling friction.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_sequence(cls, value: Any) -> Any:
+        if isinstance(value, list | tuple):
+            if len(value) != 3:
+                raise ValueError(
+                    "friction as a list must be [lateral, spinning, rolling], "
+                    f"got {len(value)} values"
+                )
+            return {"lateral": value[0], "spinning": value[1], "rolling": value[2]}
+        return value
+
+
+class Pose(_Frozen):
+    """A rigid transform: position (m) and quaternion ``x, y, z, w``."""
+
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    quaternion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+
+    @field_validator("position")
+    @classmethod
+    def _finite_position(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(math.isfinite(x) and abs(x) < 100.0 for x in v):
+            raise ValueError("position must be finite and within ±100 m")
+        return v
+
+    @field_validator("quaternion")
+    @classmethod
+    def _unit_quaternion(
+        cls, v: tuple[float, float, float, float]
+    ) -> tuple[float, float, float, float]:
+        norm = math.sqrt(sum(x * x for x in v))
+        if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+            raise ValueError(
+                "quaternion must be a unit quaternion in x, y, z, w order "
+                f"(its norm is {norm:.6g})"
+            )
+        q = tuple(x / norm for x in v)
+        if q[3] < 0:
+            q = tuple(-x for x in q)
+        return q  # type: ignore[return-value]
+
+
+class ObjectSpec(_Frozen):
+    """The dynamic object ``o`` that is placed."""
+
+    mesh: MeshRef
+    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    mass: float | None = Field(
+        default=None,
+        gt=0.0,
+        le=1000.0,
+        description="Mass in kg; defaults to the built-in mesh's mass, required for files.",
+    )
+    friction: Friction | None = Field(
+        default=None, description="Friction; defaults to the built-in's or Friction()."
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flatten(cls, value: Any) -> Any:
+        return _lift_mesh_ref(value)
+
+
+class SupportSpec(_Frozen):
+    """The static support ``s``. Its frame is the mesh file's own frame after scale."""
+
+    mesh: MeshRef
+    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    friction: Friction | None = None
+    pose: Pose = Field(
+        default_factory=Pose,
+        description="Pose of the support frame in the world (gravity is -z in the world).",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flatten(cls, value: Any) -> Any:
+        return _lift_mesh_ref(value)
+
+
+def _lift_mesh_ref(value: Any) -> Any:
+    """Accept ``{mesh: path, scale: 1}`` as well as ``{mesh: {mesh: path}, scale: 1}``."""
+    if not isinstance(value, dict):
+        return value
+    if isinstance(value.get("mesh"), dict | MeshRef):
+        return value
+    ref_keys = ("mesh", "builtin", "mesh_id", "hulls")
+    ref = {k: value[k] for k in ref_keys if k in value}
+    rest = {k: v for k, v in value.items() if k not in ref_keys}
+    return {**rest, "mesh": ref}
+
+
+class SimParams(_Frozen):
+    """Drop simulation parameters (DESIGN.md §4). Defaults are calibrated in RESULTS.md."""
+
+    dt: float = Field(default=1.0 / 240.0, gt=1e-5, le=0.05, description="Time step (s).")
+    max_steps: int = Field(default=480, ge=10, le=100_000, description="T, steps at most.")
+    window: int = Field(
+        default=60, ge=2, le=10_000, description="δt: steps over which the pose variance is taken."
+    )
+    sigma_stable: float = Field(
+        default=1e-6,
+        gt=0.0,
+        description="σ_st (m² + rad²): a drop is a success when the pose variance over the "
+        "window is below it (and the object touches the support).",
+    )
+    early_exit: bool = Field(
+        default=True, description="Stop as soon as the object is at rest over the window, or fell."
+    )
+    early_rest_factor: float = Field(
+        default=0.01,
+        gt=0.0,
+        le=1.0,
+        description="Early exit at rest needs σ < early_rest_factor · σ_st (a margin so that "
+        "early decisions agree with the full-length simulation).",
+    )
+    verify_steps: int = Field(
+        default=30,
+        ge=0,
+        le=10_000,
+        description="A success is re-placed at its final pose with zero velocity and no "
+        "contact memory, and simulated this many steps; it must stay within verify_distance "
+        "and verify_angle, else it is 'unstable' (0 disables). This rejects poses held only "
+        "by the solver's warm start, so stored poses are re-placeable.",
+    )
+    verify_distance: float = Field(default=5e-4, gt=0.0, le=0.1, description="m.")
+    verify_angle: float = Field(default=math.radians(0.5), gt=0.0, le=1.0, description="rad.")
+    check_every: int = Field(
+        default=10, ge=1, le=1000, description="How often (steps) the early-exit test runs."
+    )
+    solver_iterations: int = Field(default=50, ge=1, le=1000)
+    gravity: float = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
+    overlap_tolerance: float = Field(
+        default=1e-4,
+        ge=0.0,
+        le=0.01,
+        description="Initial penetration deeper than this (m) is an overlap.",
+    )
+
+    @model_validator(mode="after")
+    def _window_fits(self) -> Self:
+        if self.window >= self.max_steps:
+            raise ValueError(
+                f"window ({self.window} steps) must be shorter than max_steps ({self.max_steps})"
+            )
+        return self
+
+
+class DRParams(_Frozen):
+    """Domain-randomisation stability test (paper §III-B, eq. 4). Our defaults."""
+
+    trials: int = Field(default=10, ge=1, le=1000, description="M, perturbations per pose.")
+    steps: int = Field(default=240, ge=10, le=100_000, description="δt_DR, steps per trial.")
+    linear_speed: float = Field(
+        default=0.1,
+        gt=0.0,
+        le=10.0,
+        description="Translational kick (m/s). The impulse is mass × this, so every object "
+        "receives a comparable perturbation whatever its mass.",
+    )
+    angular_speed: float = Field(
+        default=1.0,
+        gt=0.0,
+        le=100.0,
+        description="Rotational kick (rad/s) about a principal axis; the angular impulse is "
+        "the inertia about that axis × this.",
+    )
+    sigma_robust: float = Field(
+        default=1e-3,
+        gt=0.0,
+        description="σ^DR (m² + rad²): robust when the mean σ_DR over the trials is below it.",
+    )
+    return_position: float = Field(
+        default=0.01, gt=0.0, description="A trial 'came back' within this distance (m)."
+    )
+    return_angle: float = Field(
+        default=math.radians(10.0), gt=0.0, description="… and within this angle (rad)."
+    )
+
+
+class ScenarioSpec(_Frozen):
+    """A placement scenario: object, support, physics and measurement resolution."""
+
+    name: str = Field(min_length=1, max_length=200, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$")
+    description: str = ""
+    object: ObjectSpec
+    support: SupportSpec
+    sim: SimParams = Field(default_factory=SimParams)
+    dr: DRParams = Field(default_factory=DRParams)
+    release_height: float = Field(
+        default=1.0,
+        ge=0.0,
+        le=20.0,
+        description="How far above the support's box grown by the object's radius the naive "
+        "space may release the object, in object radii (0 = the grown box only).",
+    )
+    measure_resolution: tuple[int, int, int, int, int, int] = Field(
+        default=(6, 6, 6, 6, 6, 6),
+        description="Cells per measure dimension of the fixed measurement archive "
+        "(x, y, z normalised to the support box; rotation vector / π).",
+    )
+
+    @field_validator("measure_resolution")
+    @classmethod
+    def _resolution_bounds(cls, v: tuple[int, ...]) -> tuple[int, ...]:
+        total = math.prod(v)
+        if min(v) < 1 or total > 5_000_000:
+            raise ValueError(
+                f"measure_resolution must be ≥ 1 per dimension and ≤ 5e6 cells in all (got {total})"
+            )
+        return v
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> ScenarioSpec:
+        """Load a scenario file; relative mesh paths become relative to the file.
+
+        Raises:
+            ValueError: if the file is not a YAML mapping or does not validate.
+            FileNotFoundError: if the file does not exist.
+        """
+        path = Path(path)
+        text = path.read_text(encoding="utf-8")
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ValueError(f"{path}: not valid YAML: {exc}") from exc
+        if not isinstance(data, dict):
+            raise ValueError(f"{path}: a scenario file must be a YAML mapping")
+        data.setdefault("name", path.stem)
+        spec = cls.model_validate(data)
+        return spec.resolve_paths(path.parent)
+
+    def resolve_paths(self, base: Path) -> ScenarioSpec:
+        """Return a copy whose relative mesh and hull paths are made absolute against ``base``."""
+
+        def fix(ref: MeshRef) -> MeshRef:
+            def absolute(p: str) -> str:
+                pp = Path(p).expanduser()
+                return str(pp if pp.is_absolute() else (base / pp).resolve())
+
+            return ref.model_copy(
+                update={
+                    "mesh": absolute(ref.mesh) if ref.mesh else None,
+                    "hulls": tuple(absolute(h) for h in ref.hulls) if ref.hulls else None,
+                }
+            )
+
+        obj = self.object.model_copy(update={"mesh": fix(self.object.mesh)})
+        sup = self.support.model_copy(update={"mesh": fix(self.support.mesh)})
+        return self.model_copy(update={"object": obj, "support": sup})

@@ -1,0 +1,238 @@
+"""Drop evaluation (paper §III-B, eq. 3): initial pose → simulated outcome.
+
+For each initial pose: overlap check → gravity for at most T steps → status, pose
+variance σ over the last δt steps, fitness f = −σ, final pose (object frame in the
+support frame) and the 6-D measures. The loop stops early once the object has been
+at rest for a whole window (with a margin, see ``SimParams.early_rest_factor``) or
+has fallen below the support; both decisions are final in the full-length loop too.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet
+from scipy.spatial.transform import Rotation
+
+from placeit.engine.simulation import Simulation, canonical_quat
+from placeit.schemas.enums import STATUS_CODES, Status, status_code
+from placeit.schemas.scenario import SimParams
+
+logger = logging.getLogger(__name__)
+
+MEASURE_DIM = 6
+_SUCCESS = status_code(Status.SUCCESS)
+_UNSTABLE = status_code(Status.UNSTABLE)
+_NO_CONTACT = status_code(Status.NO_CONTACT)
+_FELL = status_code(Status.FELL)
+_OVERLAP = status_code(Status.OVERLAP)
+_ERROR = status_code(Status.ERROR)
+# At-rest pre-check before the (costlier) variance: body speeds below these.
+_REST_LINEAR_SPEED = 0.005  # m/s
+_REST_ANGULAR_SPEED = 0.05  # rad/s
+
+
+def pose_variance(positions: np.ndarray, quats: np.ndarray) -> float:
+    """σ of a pose trajectory: position variance plus rotation variance.
+
+    Args:
+        positions: (k, 3) positions, m.
+        quats: (k, 4) orientations ``x, y, z, w``.
+
+    Returns:
+        trace of the position covariance (m²) + mean squared angle from the mean
+        rotation (rad²).
+    """
+    pos_var = float(np.var(positions, axis=0).sum())
+    rotations = Rotation.from_quat(quats)
+    angles = (rotations * rotations.mean().inv()).magnitude()
+    return pos_var + float(np.mean(angles**2))
+
+
+@dataclass(frozen=True)
+class DropResults:
+    """Outcomes of a batch of n drops (poses: object frame in the support frame).
+
+    Attributes:
+        init_pos: (n, 3) initial position, m.
+        init_quat: (n, 4) initial orientation ``x, y, z, w``.
+        final_pos: (n, 3) final position, m (initial pose for overlaps).
+        final_quat: (n, 4) final orientation.
+        status: (n,) int8 status codes (``schemas.enums.STATUS_CODES``).
+        variance: (n,) σ over the last window, m² + rad² (NaN when not simulated).
+        fitness: (n,) −σ (NaN when not simulated).
+        measures: (n, 6) final COM position normalised to the measure box and
+            rotation vector / π, each in [-1, 1].
+        steps: (n,) simulated steps.
+    """
+
+    init_pos: np.ndarray
+    init_quat: np.ndarray
+    final_pos: np.ndarray
+    final_quat: np.ndarray
+    status: np.ndarray
+    variance: np.ndarray
+    fitness: np.ndarray
+    measures: np.ndarray
+    steps: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.status)
+
+    @property
+    def success(self) -> np.ndarray:
+        """(n,) bool: status is success."""
+        return self.status == _SUCCESS
+
+    def status_names(self) -> list[str]:
+        """Status values as strings."""
+        return [STATUS_CODES[int(s)].value for s in self.status]
+
+    @staticmethod
+    def concatenate(parts: list[DropResults]) -> DropResults:
+        """Join batches in order."""
+        fields = DropResults.__dataclass_fields__
+        return DropResults(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in fields})
+
+
+class DropSimulator:
+    """Evaluates drops in one :class:`Simulation` (one PyBullet client).
+
+    Args:
+        simulation: the scene, built once.
+        measure_box: (2, 3) lower/upper corners (support frame, m) of the box the COM
+            position measures are normalised to.
+    """
+
+    def __init__(self, simulation: Simulation, measure_box: np.ndarray) -> None:
+        self.simulation = simulation
+        self.params: SimParams = simulation.sim
+        self.measure_box = np.asarray(measure_box, dtype=np.float64)
+
+    def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
+        """(n, 6) measures of object-frame poses (n, 3), (n, 4) in the support frame."""
+        com = self.simulation.com_in_support(final_pos, final_quat)
+        lo, hi = self.measure_box
+        pos = 2.0 * (com - lo) / (hi - lo) - 1.0
+        rot = Rotation.from_quat(canonical_quat(final_quat)).as_rotvec() / np.pi
+        return np.clip(np.concatenate([pos, rot], axis=1), -1.0, 1.0)
+
+    def evaluate(
+        self, init_pos: np.ndarray, init_quat: np.ndarray, *, early_exit: bool | None = None
+    ) -> DropResults:
+        """Drop the object from each initial pose.
+
+        Args:
+            init_pos: (n, 3) object-frame positions in the support frame, m.
+            init_quat: (n, 4) object-frame orientations, ``x, y, z, w``.
+            early_exit: override ``SimParams.early_exit`` (the benchmark's naive loop).
+
+        Returns:
+            The batch's outcomes, in input order.
+        """
+        init_pos = np.atleast_2d(np.asarray(init_pos, dtype=np.float64))
+        init_quat = canonical_quat(np.atleast_2d(np.asarray(init_quat, dtype=np.float64)))
+        if init_pos.shape[1] != 3 or init_quat.shape[1] != 4 or len(init_pos) != len(init_quat):
+            raise ValueError(
+                f"expected positions (n, 3) and quaternions (n, 4); got {init_pos.shape} "
+                f"and {init_quat.shape}"
+            )
+        n = len(init_pos)
+        status = np.empty(n, dtype=np.int8)
+        variance = np.full(n, np.nan)
+        steps = np.zeros(n, dtype=np.int32)
+        body_pos = np.empty((n, 3))
+        body_quat = np.empty((n, 4))
+        start = self.simulation.body_world_from_object(init_pos, init_quat)
+        start_quat = start.quat()
+        use_early = self.params.early_exit if early_exit is None else early_exit
+        for i in range(n):
+            code, sigma, k, pos, quat = self._drop(start.position[i], start_quat[i], use_early)
+            status[i], variance[i], steps[i] = code, sigma, k
+            body_pos[i], body_quat[i] = pos, quat
+        final = self.simulation.object_from_body_world(body_pos, body_quat)
+        final_pos, final_quat = final.position, final.quat()
+        not_simulated = (status == _OVERLAP) | (status == _ERROR)
+        final_pos[not_simulated] = init_pos[not_simulated]
+        final_quat[not_simulated] = init_quat[not_simulated]
+        return DropResults(
+            init_pos=init_pos,
+            init_quat=init_quat,
+            final_pos=final_pos,
+            final_quat=final_quat,
+            status=status,
+            variance=variance,
+            fitness=-variance,
+            measures=self.measures(final_pos, final_quat),
+            steps=steps,
+        )
+
+    def _drop(
+        self, position: np.ndarray, quat: np.ndarray, early_exit: bool
+    ) -> tuple[int, float, int, np.ndarray, np.ndarray]:
+        """One drop from a body-frame world pose: (status, σ, steps, body pos, body quat)."""
+        sim, prm = self.simulation, self.params
+        c, body = sim.client, sim.object_id
+        sim.place_body(position, quat)
+        if sim.penetrates_support():
+            return _OVERLAP, float("nan"), 0, position, quat
+        total, window = prm.max_steps, prm.window
+        trajectory = np.empty((total, 7))
+        rest_threshold = prm.early_rest_factor * prm.sigma_stable
+        step, get_pose, get_vel = pybullet.stepSimulation, pybullet.getBasePositionAndOrientation, (
+            pybullet.getBaseVelocity
+        )
+        fall_z = sim.fall_height
+        done = total
+        for t in range(total):
+            step(physicsClientId=c)
+            pos, orn = get_pose(body, physicsClientId=c)
+            trajectory[t, :3] = pos
+            trajectory[t, 3:] = orn
+            if t % prm.check_every:
+                continue
+            if early_exit and pos[2] < fall_z:
+                return _FELL, float("nan"), t + 1, trajectory[t, :3], trajectory[t, 3:]
+            if early_exit and t + 1 >= window:
+                lin, ang = get_vel(body, physicsClientId=c)
+                if (
+                    lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < _REST_LINEAR_SPEED**2
+                    and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < _REST_ANGULAR_SPEED**2
+                ):
+                    tail = trajectory[t + 1 - window : t + 1]
+                    if pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold:
+                        done = t + 1
+                        break
+        tail = trajectory[done - window : done]
+        last = trajectory[done - 1]
+        if not np.all(np.isfinite(tail)):
+            return _ERROR, float("nan"), done, position, quat
+        sigma = pose_variance(tail[:, :3], tail[:, 3:])
+        if last[2] < fall_z:
+            code = _FELL
+        elif not sim.touching_support():
+            code = _NO_CONTACT
+        elif sigma < prm.sigma_stable and self._stays_when_replaced(last[:3], last[3:]):
+            code = _SUCCESS
+        else:
+            code = _UNSTABLE
+        return code, sigma, done + prm.verify_steps * (code != _UNSTABLE), last[:3].copy(), (
+            last[3:].copy()
+        )
+
+    def _stays_when_replaced(self, position: np.ndarray, quat: np.ndarray) -> bool:
+        """Re-place the body at rest at a pose; does it stay there for ``verify_steps``?"""
+        prm, sim = self.params, self.simulation
+        if prm.verify_steps == 0:
+            return True
+        sim.place_body(position, quat)
+        c, body = sim.client, sim.object_id
+        for _ in range(prm.verify_steps):
+            pybullet.stepSimulation(physicsClientId=c)
+        pos, orn = pybullet.getBasePositionAndOrientation(body, physicsClientId=c)
+        moved = float(np.linalg.norm(np.asarray(pos) - position))
+        turned = float((Rotation.from_quat(orn) * Rotation.from_quat(quat).inv()).magnitude())
+        # Distance of the COM; the mesh origin moves at most radius × angle more.
+        return moved <= prm.verify_distance and turned <= prm.verify_angle

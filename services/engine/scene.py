@@ -1,0 +1,88 @@
+"""Resolve a scenario spec into simulation-ready geometry and physical parameters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from placeit.engine.library import body_geometry, default_cache_dir, load_unscaled
+from placeit.engine.meshes import BodyGeometry, MeshError
+from placeit.schemas.scenario import Friction, ScenarioSpec
+
+
+@dataclass(frozen=True)
+class ResolvedScenario:
+    """A scenario with its meshes loaded, validated and scaled.
+
+    Attributes:
+        spec: the scenario.
+        object: the dynamic object's geometry (with convex hulls).
+        support: the static support's geometry.
+        mass: object mass, kg.
+        object_friction: object friction coefficients.
+        support_friction: support friction coefficients.
+    """
+
+    spec: ScenarioSpec
+    object: BodyGeometry
+    support: BodyGeometry
+    mass: float
+    object_friction: Friction
+    support_friction: Friction
+
+    def metadata(self) -> dict[str, object]:
+        """What a dataset records about its scenario (mesh identities, scale, physics)."""
+        return {
+            "name": self.spec.name,
+            "object": {
+                "source": self.object.source,
+                "sha256": self.object.sha256,
+                "scale": self.spec.object.scale,
+                "mass_kg": self.mass,
+                "friction": self.object_friction.model_dump(),
+                "licence": self.object.licence,
+            },
+            "support": {
+                "source": self.support.source,
+                "sha256": self.support.sha256,
+                "scale": self.spec.support.scale,
+                "friction": self.support_friction.model_dump(),
+                "pose": self.spec.support.pose.model_dump(),
+                "licence": self.support.licence,
+            },
+            "measure_resolution": list(self.spec.measure_resolution),
+        }
+
+
+def resolve_scenario(
+    spec: ScenarioSpec, *, mesh_dir: Path | None = None, cache_dir: Path | None = None
+) -> ResolvedScenario:
+    """Load the meshes of ``spec``.
+
+    Args:
+        spec: the scenario.
+        mesh_dir: store of uploaded meshes (for ``mesh_id`` references).
+        cache_dir: cache of convex decompositions (default: ``default_cache_dir()``).
+
+    Raises:
+        MeshError: a mesh is missing, malformed or unusable, or a mass is missing.
+    """
+    cache = cache_dir if cache_dir is not None else default_cache_dir()
+    obj_raw = load_unscaled(spec.object.mesh, mesh_dir=mesh_dir)
+    sup_raw = load_unscaled(spec.support.mesh, mesh_dir=mesh_dir)
+    mass = spec.object.mass if spec.object.mass is not None else obj_raw.mass
+    if mass is None:
+        raise MeshError(
+            f"scenario {spec.name!r}: give the object's mass in kg (object.mass); only "
+            "built-in YCB meshes have a default mass"
+        )
+    obj = body_geometry(obj_raw, spec.object.scale, need_hulls=True, cache_dir=cache)
+    sup = body_geometry(sup_raw, spec.support.scale, need_hulls=False, cache_dir=cache)
+    return ResolvedScenario(
+        spec=spec,
+        object=obj,
+        support=sup,
+        mass=float(mass),
+        object_friction=spec.object.friction or obj_raw.friction or Friction(),
+        support_friction=spec.support.friction or sup_raw.friction or Friction(),
+    )

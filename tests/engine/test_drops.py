@@ -1,0 +1,155 @@
+"""Drop evaluation on analytic scenes: real physics, real outcomes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from placeit.engine.drops import pose_variance
+from placeit.engine.evaluator import Evaluator
+from placeit.engine.scenarios import builtin_scenario
+from placeit.schemas.enums import Status, status_code
+from tests.conftest import CUBE_SIDE, analytic_spec
+
+FACE_NORMALS = np.array(
+    [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], dtype=float
+)
+
+
+@pytest.fixture(scope="module")
+def cube_on_plane(primitive_dir: Path) -> Evaluator:
+    with Evaluator.from_spec(analytic_spec(primitive_dir, "cube.stl")) as ev:
+        yield ev
+
+
+def _face_down(normal: np.ndarray) -> Rotation:
+    """A rotation taking the body-frame face normal to world -z."""
+    rot, _ = Rotation.align_vectors([[0.0, 0.0, -1.0]], [normal])
+    return rot
+
+
+@pytest.mark.parametrize("face", range(6))
+def test_cube_dropped_flat_lands_on_that_face(cube_on_plane: Evaluator, face: int) -> None:
+    normal = FACE_NORMALS[face]
+    spin = Rotation.from_rotvec([0.0, 0.0, 0.3 * face])
+    rot = spin * _face_down(normal)
+    position = np.array([[0.05, -0.02, CUBE_SIDE / 2 + 0.01]])  # 1 cm above the plane
+    res = cube_on_plane.evaluate_poses(position, rot.as_quat()[None, :])
+    assert res.status[0] == status_code(Status.SUCCESS)
+    assert res.variance[0] < 1e-8
+    final = Rotation.from_quat(res.final_quat[0])
+    # The chosen face points down; the cube rests on the plane (top z = 0).
+    assert np.dot(final.apply(normal), [0.0, 0.0, -1.0]) > math.cos(math.radians(1.0))
+    assert res.final_pos[0, 2] == pytest.approx(CUBE_SIDE / 2, abs=5e-4)
+    assert np.allclose(res.final_pos[0, :2], position[0, :2], atol=2e-3)
+
+
+def test_sphere_on_a_slope_is_not_a_success(primitive_dir: Path) -> None:
+    spec = analytic_spec(primitive_dir, "sphere.stl", slope_deg=20.0)
+    with Evaluator.from_spec(spec) as ev:
+        # Just above the slope's centre (the plane is tilted about x through the origin).
+        res = ev.evaluate_poses(np.array([[0.0, 0.0, 0.035]]), np.array([[0.0, 0, 0, 1]]))
+    assert res.status[0] != status_code(Status.SUCCESS)
+    assert res.status[0] in {status_code(Status.FELL), status_code(Status.UNSTABLE)}
+
+
+def test_cube_on_a_gentle_slope_with_friction_stays(primitive_dir: Path) -> None:
+    # tan(10°) = 0.18 < μ = 0.8: static friction holds the cube (control for the sphere).
+    spec = analytic_spec(primitive_dir, "cube.stl", slope_deg=10.0)
+    with Evaluator.from_spec(spec) as ev:
+        # Poses are in the support frame: identity is the cube square on the slope.
+        pos = np.array([[0.0, 0.0, CUBE_SIDE / 2 + 0.002]])
+        res = ev.evaluate_poses(pos, np.array([[0.0, 0, 0, 1]]))
+    assert res.status[0] == status_code(Status.SUCCESS)
+    assert res.final_pos[0, 2] == pytest.approx(CUBE_SIDE / 2, abs=5e-4)
+
+
+def test_object_dropped_beside_the_table_falls(cube_on_plane: Evaluator) -> None:
+    res = cube_on_plane.evaluate_poses(np.array([[0.8, 0.0, 0.1]]), np.array([[0.0, 0, 0, 1]]))
+    assert res.status[0] == status_code(Status.FELL)
+    assert res.final_pos[0, 2] < -0.02
+
+
+def test_initial_pose_inside_the_support_is_overlap(cube_on_plane: Evaluator) -> None:
+    res = cube_on_plane.evaluate_poses(np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0, 0, 1]]))
+    assert res.status[0] == status_code(Status.OVERLAP)
+    assert res.steps[0] == 0
+    assert math.isnan(res.variance[0])
+
+
+def test_body_entirely_inside_a_concave_support_is_overlap(primitive_dir: Path) -> None:
+    # A 1 cm cube inside the solid wall of the hole block touches none of its triangles.
+    spec = analytic_spec(primitive_dir, "small_cube.stl", name="inside")
+    spec = spec.model_copy(
+        update={"support": spec.support.model_copy(update={"mesh": builtin_mesh("hole_block")})}
+    )
+    with Evaluator.from_spec(spec) as ev:
+        assert not ev.scenario.support.is_convex
+        res = ev.evaluate_poses(np.array([[0.04, 0.04, 0.025]]), np.array([[0.0, 0, 0, 1]]))
+    assert res.status[0] == status_code(Status.OVERLAP)
+
+
+def builtin_mesh(name: str):  # noqa: ANN201 - a MeshRef
+    from placeit.schemas.scenario import MeshRef
+
+    return MeshRef(builtin=name)
+
+
+def test_outcome_does_not_depend_on_batch_or_order() -> None:
+    genomes = np.random.default_rng(3).uniform(-1.0, 1.0, size=(24, 6))
+    with Evaluator.from_spec(builtin_scenario("mug-on-table")) as ev:
+        batch = ev.evaluate(genomes)
+        reverse = ev.evaluate(genomes[::-1])
+        alone = [ev.evaluate(genomes[i : i + 1]) for i in (5, 17, 0)]
+    assert batch.success.any(), "the sample should contain successes"
+    for field in ("status", "final_pos", "final_quat", "variance", "steps"):
+        a, b = getattr(batch, field), getattr(reverse, field)[::-1]
+        np.testing.assert_array_equal(a, b, err_msg=field)
+    for i, res in zip((5, 17, 0), alone, strict=True):
+        # The physics is bitwise identical; the frame conversion is vectorised over the
+        # batch, which may differ in the last bit (1e-17 m).
+        np.testing.assert_allclose(res.final_pos[0], batch.final_pos[i], rtol=0, atol=1e-12)
+        assert res.status[0] == batch.status[i]
+        assert res.steps[0] == batch.steps[i]
+
+
+def test_same_seed_same_results_in_a_fresh_evaluator() -> None:
+    outs = []
+    for _ in range(2):
+        genomes = np.random.default_rng(42).uniform(-1.0, 1.0, size=(16, 6))
+        with Evaluator.from_spec(builtin_scenario("banana-on-table")) as ev:
+            outs.append(ev.evaluate(genomes))
+    np.testing.assert_array_equal(outs[0].final_pos, outs[1].final_pos)
+    np.testing.assert_array_equal(outs[0].status, outs[1].status)
+
+
+def test_early_exit_agrees_with_the_fixed_length_loop(cube_on_plane: Evaluator) -> None:
+    genomes = np.random.default_rng(0).uniform(-1.0, 1.0, size=(40, 6))
+    fast = cube_on_plane.evaluate(genomes)
+    full = cube_on_plane.evaluate(genomes, early_exit=False)
+    assert fast.steps.sum() < full.steps.sum()
+    np.testing.assert_array_equal(fast.success, full.success)
+
+
+def test_pose_variance_is_zero_at_rest_and_adds_position_and_rotation() -> None:
+    still = np.zeros((10, 3)), np.tile([0.0, 0, 0, 1], (10, 1))
+    assert pose_variance(*still) == pytest.approx(0.0, abs=1e-15)
+    x = np.linspace(0, 0.1, 10)
+    moving = np.stack([x, np.zeros(10), np.zeros(10)], axis=1)
+    angles = np.linspace(-0.05, 0.05, 10)
+    quats = Rotation.from_euler("z", angles[:, None]).as_quat()
+    expected = np.var(x) + np.mean(angles**2)
+    assert pose_variance(moving, quats) == pytest.approx(expected, rel=1e-6)
+
+
+def test_measures_are_in_range_and_status_codes_are_known(cube_on_plane: Evaluator) -> None:
+    res = cube_on_plane.evaluate(np.random.default_rng(1).uniform(-1, 1, size=(30, 6)))
+    assert res.measures.shape == (30, 6)
+    assert np.all(np.abs(res.measures) <= 1.0)
+    assert set(res.status_names()) <= {s.value for s in Status}
+    np.testing.assert_allclose(np.linalg.norm(res.final_quat, axis=1), 1.0, atol=1e-12)
+    assert np.all(res.final_quat[:, 3] >= 0)
