@@ -23,8 +23,8 @@ import platform
 import time
 
 import numpy as np
-import pybullet
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.scenarios import load_scenario
 from placeit.schemas.enums import STATUS_CODES

@@ -111,8 +111,7 @@ class Pose(_Frozen):
         norm = math.sqrt(sum(x * x for x in v))
         if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
             raise ValueError(
-                "quaternion must be a unit quaternion in x, y, z, w order "
-                f"(its norm is {norm:.6g})"
+                f"quaternion must be a unit quaternion in x, y, z, w order (its norm is {norm:.6g})"
             )
         q = tuple(x / norm for x in v)
         if q[3] < 0:
@@ -209,6 +208,15 @@ class SimParams(_Frozen):
         default=10, ge=1, le=1000, description="How often (steps) the early-exit test runs."
     )
     solver_iterations: int = Field(default=50, ge=1, le=1000)
+    support_max_faces: int = Field(
+        default=4000,
+        ge=0,
+        le=1_000_000,
+        description="A concave support with more triangles is simulated with a quadric "
+        "decimation to this many (0: the exact mesh). Contact cost grows with the triangles "
+        "under the object; at 4000 faces the YCB bowl and mug deviate by 0.15 mm on "
+        "average (1.5 mm at most) from their 16k-face scans.",
+    )
     gravity: float = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
     overlap_tolerance: float = Field(
         default=1e-4,

@@ -13,9 +13,9 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.simulation import Simulation, canonical_quat
 from placeit.schemas.enums import STATUS_CODES, Status, status_code
 from placeit.schemas.scenario import SimParams
@@ -181,8 +181,10 @@ class DropSimulator:
         total, window = prm.max_steps, prm.window
         trajectory = np.empty((total, 7))
         rest_threshold = prm.early_rest_factor * prm.sigma_stable
-        step, get_pose, get_vel = pybullet.stepSimulation, pybullet.getBasePositionAndOrientation, (
-            pybullet.getBaseVelocity
+        step, get_pose, get_vel = (
+            pybullet.stepSimulation,
+            pybullet.getBasePositionAndOrientation,
+            (pybullet.getBaseVelocity),
         )
         fall_z = sim.fall_height
         done = total
@@ -218,8 +220,12 @@ class DropSimulator:
             code = _SUCCESS
         else:
             code = _UNSTABLE
-        return code, sigma, done + prm.verify_steps * (code != _UNSTABLE), last[:3].copy(), (
-            last[3:].copy()
+        return (
+            code,
+            sigma,
+            done + prm.verify_steps * (code != _UNSTABLE),
+            last[:3].copy(),
+            (last[3:].copy()),
         )
 
     def _stays_when_replaced(self, position: np.ndarray, quat: np.ndarray) -> bool:

@@ -64,7 +64,11 @@ class Evaluator:
         return cls(resolve_scenario(spec, mesh_dir=mesh_dir, cache_dir=cache_dir))
 
     def evaluate(
-        self, genomes: np.ndarray, space: SearchSpace | None = None, *, early_exit: bool | None = None
+        self,
+        genomes: np.ndarray,
+        space: SearchSpace | None = None,
+        *,
+        early_exit: bool | None = None,
     ) -> DropResults:
         """Evaluate genomes (n, d) in [-1, 1] through a search space (default: naive)."""
         space = space or self.naive_space

@@ -1,5 +1,8 @@
-"""Built-in meshes (YCB scans shipped as package data, and procedural shapes) and
-resolution of a :class:`~placeit.schemas.scenario.MeshRef` into geometry."""
+"""Built-in meshes and resolution of mesh references into geometry.
+
+Built-ins are YCB scans shipped as package data and procedural shapes; a
+:class:`~placeit.schemas.scenario.MeshRef` may also name a file or an uploaded mesh.
+"""
 
 from __future__ import annotations
 
@@ -15,12 +18,14 @@ import trimesh
 import yaml
 
 from placeit.engine.meshes import (
+    MAX_HULL_VERTICES,
     BodyGeometry,
     MeshError,
     convex_decomposition,
     is_convex_solid,
     load_mesh_file,
     scaled,
+    simplify_hull,
     validate_mesh,
 )
 from placeit.schemas.scenario import Friction, MeshRef
@@ -183,6 +188,8 @@ def body_geometry(
             hulls = ()  # a closed static support: inside tests use the exact surface
     if need_hulls and not hulls:
         raise MeshError(f"{unscaled.source}: the convex decomposition is empty")
+    if need_hulls:
+        hulls = tuple(simplify_hull(h, MAX_HULL_VERTICES) for h in hulls)
     return BodyGeometry(
         name=unscaled.name,
         sha256=unscaled.sha256,

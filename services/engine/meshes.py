@@ -22,8 +22,11 @@ logger = logging.getLogger(__name__)
 MAX_FACES = 500_000
 MAX_VERTICES = 1_000_000
 MIN_EXTENT_M = 1e-3
+MIN_THICKNESS_M = 1e-4
 MAX_EXTENT_M = 5.0
 MAX_HULLS = 256
+#: Vertices per simulated convex hull at most (see :func:`simplify_hull`).
+MAX_HULL_VERTICES = 64
 
 #: File types the loader accepts (trimesh names).
 MESH_FILE_TYPES = ("obj", "stl", "ply", "off", "glb", "gltf")
@@ -92,13 +95,18 @@ def load_mesh_bytes(data: bytes, file_type: str) -> trimesh.Trimesh:
             file_type=file_type,
             resolver=None,
             force="mesh",
-            process=True,
+            process=False,
             skip_materials=True,
         )
     except Exception as exc:  # trimesh raises many types for bad bytes
         raise MeshError(f"could not parse the {file_type} data: {exc}") from exc
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise MeshError(f"the {file_type} data holds no triangles")
+    if not np.all(np.isfinite(loaded.vertices)):
+        raise MeshError("mesh has non-finite (NaN or infinite) vertex coordinates")
+    loaded.process()
+    if len(loaded.faces) == 0:
+        raise MeshError(f"the {file_type} data holds only degenerate triangles")
     return loaded
 
 
@@ -136,6 +144,11 @@ def validate_mesh(mesh: trimesh.Trimesh, sha256: str, *, scale: float = 1.0) -> 
         raise MeshError(
             f"mesh is {extents.max():.3g} m across (limit {MAX_EXTENT_M} m). If it is in "
             "millimetres, set scale: 0.001"
+        )
+    if float(extents.min()) < MIN_THICKNESS_M:
+        raise MeshError(
+            f"mesh is flat: its extents are {np.round(extents, 6).tolist()} m. Give a solid "
+            "(for a ground plane, a thin box)"
         )
     if float(np.sort(extents)[1]) < MIN_EXTENT_M:
         raise MeshError(
@@ -263,6 +276,28 @@ def mass_properties(solid: trimesh.Trimesh, mass: float) -> MassProperties:
         principal_quat=quat,
         principal_inertia=np.maximum(moments, 1e-12),
     )
+
+
+def simplify_hull(hull: trimesh.Trimesh, max_vertices: int) -> trimesh.Trimesh:
+    """A convex hull of at most ``max_vertices`` of ``hull``'s vertices.
+
+    Vertices are chosen by farthest-point sampling (deterministic: it starts from
+    the vertex farthest from the centroid), which keeps the extremes, so the result
+    is inscribed in ``hull`` and deviates from it by the sagitta between samples
+    (sub-millimetre for the hulls of hand-sized objects at 64 vertices). Bullet's
+    convex collision cost grows with the vertex count; CoACD hulls often have
+    hundreds.
+    """
+    vertices = np.asarray(hull.vertices, dtype=np.float64)
+    if len(vertices) <= max_vertices:
+        return hull
+    chosen = [int(np.argmax(np.linalg.norm(vertices - vertices.mean(axis=0), axis=1)))]
+    distance = np.linalg.norm(vertices - vertices[chosen[0]], axis=1)
+    for _ in range(max_vertices - 1):
+        nxt = int(np.argmax(distance))
+        chosen.append(nxt)
+        distance = np.minimum(distance, np.linalg.norm(vertices - vertices[nxt], axis=1))
+    return trimesh.Trimesh(vertices[chosen], process=True).convex_hull
 
 
 def union_of_hulls(hulls: list[trimesh.Trimesh]) -> trimesh.Trimesh:

@@ -10,16 +10,17 @@ store — and the body frame in the world — what PyBullet reports.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pybullet
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.bullet import connect_direct, pybullet
 from placeit.engine.meshes import BodyGeometry, MassProperties, mass_properties, union_of_hulls
 from placeit.schemas.scenario import Friction, Pose, SimParams
 
@@ -97,9 +98,7 @@ class Simulation:
         sim: SimParams,
     ) -> None:
         self.sim = sim
-        self.client = pybullet.connect(pybullet.DIRECT)
-        if self.client < 0:
-            raise RuntimeError("could not start a PyBullet DIRECT client")
+        self.client = connect_direct()
         try:
             self._build(obj, support, mass, object_friction, support_friction, support_pose)
         except Exception:
@@ -175,6 +174,9 @@ class Simulation:
                 pybullet.GEOM_MESH, vertices=np.asarray(hull.vertices).tolist(), physicsClientId=c
             )
         else:
+            limit = self.sim.support_max_faces
+            if limit and len(mesh.faces) > limit:
+                mesh = mesh.simplify_quadric_decimation(face_count=limit)
             shape = pybullet.createCollisionShape(
                 pybullet.GEOM_MESH,
                 vertices=np.asarray(mesh.vertices).tolist(),
@@ -302,10 +304,8 @@ class Simulation:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         if self.client >= 0:
-            try:
+            with contextlib.suppress(pybullet.error):  # already disconnected
                 pybullet.disconnect(self.client)
-            except pybullet.error:  # already disconnected
-                pass
             self.client = -1
 
     def __enter__(self) -> Simulation:

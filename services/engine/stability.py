@@ -20,8 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.drops import pose_variance
 from placeit.engine.simulation import Simulation, canonical_quat
 from placeit.schemas.scenario import DRParams
@@ -153,7 +153,9 @@ class StabilityTester:
                 if pos[2] < fall_z:
                     done = t + 1
                     break
-                if t + 1 >= _REST_WINDOW and self._at_rest(trajectory[t + 1 - _REST_WINDOW : t + 1]):
+                if t + 1 >= _REST_WINDOW and self._at_rest(
+                    trajectory[t + 1 - _REST_WINDOW : t + 1]
+                ):
                     done = t + 1
                     break
         if done < prm.steps:

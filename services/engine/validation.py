@@ -10,8 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.simulation import Simulation, canonical_quat
 
 

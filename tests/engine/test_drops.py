@@ -13,6 +13,7 @@ from placeit.engine.drops import pose_variance
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.scenarios import builtin_scenario
 from placeit.schemas.enums import Status, status_code
+from placeit.schemas.scenario import MeshRef
 from tests.conftest import CUBE_SIDE, analytic_spec
 
 FACE_NORMALS = np.array(
@@ -93,9 +94,7 @@ def test_body_entirely_inside_a_concave_support_is_overlap(primitive_dir: Path) 
     assert res.status[0] == status_code(Status.OVERLAP)
 
 
-def builtin_mesh(name: str):  # noqa: ANN201 - a MeshRef
-    from placeit.schemas.scenario import MeshRef
-
+def builtin_mesh(name: str) -> MeshRef:
     return MeshRef(builtin=name)
 
 

@@ -925,7 +925,7 @@ class CmaMae(_BaseOptimizer):
 # ----------------------------------------------------------------------------------
 
 
-def make_optimizer(  # noqa: PLR0917 - positional order fixed by the engine's callers.
+def make_optimizer(
     name: OptimizerName | str,
     genome_dim: int,
     measure_dim: int,

@@ -1,0 +1,796 @@
+"""The job queue on the SQL catalogue (DESIGN.md §7).
+
+The catalogue is the queue and the source of truth; Ray only executes. A job moves
+``queued → running → succeeded | failed | cancelled``:
+
+* :meth:`JobQueue.submit` commits the job before returning (durable), deduplicated by
+  ``(owner, idempotency_key)``.
+* :meth:`JobQueue.claim` takes the oldest queued job in one transaction
+  (PostgreSQL: ``SELECT … FOR UPDATE SKIP LOCKED`` then ``UPDATE``; SQLite:
+  ``BEGIN IMMEDIATE`` + ``UPDATE … WHERE id = (SELECT …) RETURNING``), increments
+  ``attempts`` and grants a lease to the worker.
+* The worker renews the lease with :meth:`JobQueue.heartbeat`, which also tells it
+  whether a cancel was requested.
+* Every worker write carries ``(job_id, attempt)``, the attempt being the fencing token,
+  and is an ``UPDATE … WHERE id = ? AND attempts = ? AND status = 'running'``. When no
+  row matches the write is refused with :class:`StaleAttempt`: a worker whose lease
+  expired and whose job was requeued or re-claimed cannot touch it any more.
+* :meth:`JobQueue.reap` requeues running jobs whose lease expired while attempts
+  remain, and fails them with the last error when they are exhausted.
+
+Every method runs its own short transaction; nothing is held between calls. Times come
+from the injectable ``clock`` so tests drive lease expiry without sleeping.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from datetime import datetime, timedelta
+from typing import Any
+
+from sqlalchemy import Connection, Engine, Row, func, literal, select, true, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.sql.elements import ColumnElement
+
+from placeit.catalog.clock import Clock, as_utc, utcnow
+from placeit.catalog.database import SQLITE_BEGIN_OPTION, check_engine
+from placeit.catalog.errors import (
+    DatasetConflict,
+    IdempotencyConflict,
+    JobNotFound,
+    StaleAttempt,
+)
+from placeit.catalog.records import (
+    DatasetRecord,
+    HeartbeatResult,
+    Job,
+    JobStatus,
+    json_object,
+    new_id,
+)
+from placeit.catalog.tables import DatasetFileRow, DatasetRow, JobRow, UTCDateTime, table_of
+
+logger = logging.getLogger(__name__)
+
+_jobs = table_of(JobRow)
+_datasets = table_of(DatasetRow)
+_dataset_files = table_of(DatasetFileRow)
+
+MAX_ERROR_CHARS = 20_000
+"""``last_error`` is truncated to this many characters (tracebacks can be huge)."""
+
+MAX_LIST_LIMIT = 1000
+
+
+def row_to_job(row: Row[Any]) -> Job:
+    """Builds a :class:`Job` from a ``jobs`` row."""
+    m = row._mapping
+    return Job(
+        id=m["id"],
+        owner=m["owner"],
+        spec=dict(m["spec"] or {}),
+        status=JobStatus(m["status"]),
+        attempts=m["attempts"],
+        max_attempts=m["max_attempts"],
+        lease_owner=m["lease_owner"],
+        lease_expires_at=m["lease_expires_at"],
+        heartbeat_at=m["heartbeat_at"],
+        progress=dict(m["progress"] or {}),
+        evaluations=m["evaluations"],
+        budget=m["budget"],
+        last_error=m["last_error"],
+        cancel_requested=bool(m["cancel_requested"]),
+        checkpoint_path=m["checkpoint_path"],
+        dataset_id=m["dataset_id"],
+        idempotency_key=m["idempotency_key"],
+        created_at=m["created_at"],
+        started_at=m["started_at"],
+        finished_at=m["finished_at"],
+        updated_at=m["updated_at"],
+    )
+
+
+def _truncate_error(error: str) -> str:
+    if len(error) <= MAX_ERROR_CHARS:
+        return error
+    return error[: MAX_ERROR_CHARS - 20] + "\n… [truncated]"
+
+
+def _positive_int(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return value
+
+
+def _lease_delta(lease_seconds: float) -> timedelta:
+    if not lease_seconds > 0:
+        raise ValueError(f"lease_seconds must be > 0, got {lease_seconds!r}")
+    return timedelta(seconds=float(lease_seconds))
+
+
+def _released() -> dict[str, Any]:
+    """Column values that drop a job's lease."""
+    return {"lease_owner": None, "lease_expires_at": None}
+
+
+class JobQueue:
+    """The durable job queue of the catalogue.
+
+    Args:
+        engine: An engine from :func:`placeit.catalog.database.make_engine`, migrated
+            with :func:`placeit.catalog.database.upgrade`.
+        clock: Returns the current time (aware); inject a fake one in tests.
+
+    Raises:
+        ValueError: If the engine is not a supported catalogue engine.
+    """
+
+    def __init__(self, engine: Engine, *, clock: Clock = utcnow) -> None:
+        check_engine(engine)
+        self._engine = engine
+        self._write_engine = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
+        self._dialect = engine.dialect.name
+        self._clock = clock
+
+    # ----------------------------------------------------------------- helpers
+
+    def _now(self) -> datetime:
+        return as_utc(self._clock(), what="clock()")
+
+    @contextmanager
+    def _write(self) -> Iterator[Connection]:
+        """A write transaction: BEGIN IMMEDIATE on SQLite; committed on success."""
+        with self._write_engine.begin() as conn:
+            yield conn
+
+    @contextmanager
+    def _read(self) -> Iterator[Connection]:
+        with self._engine.connect() as conn:
+            yield conn
+
+    def _typed(self, value: datetime) -> ColumnElement[datetime]:
+        return literal(value, UTCDateTime())
+
+    @staticmethod
+    def _fence(job_id: str, attempt: int) -> tuple[ColumnElement[bool], ...]:
+        return (
+            _jobs.c.id == job_id,
+            _jobs.c.attempts == attempt,
+            _jobs.c.status == JobStatus.RUNNING,
+        )
+
+    @staticmethod
+    def _owner_clause(owner: str | None) -> ColumnElement[bool]:
+        return true() if owner is None else _jobs.c.owner == owner
+
+    def _stale(self, conn: Connection, job_id: str, attempt: int) -> Exception:
+        """Explains why a fenced write matched no row."""
+        row = conn.execute(
+            select(_jobs.c.status, _jobs.c.attempts).where(_jobs.c.id == job_id)
+        ).one_or_none()
+        if row is None:
+            return JobNotFound(job_id)
+        logger.warning(
+            "stale attempt refused",
+            extra={
+                "action": "fence",
+                "job_id": job_id,
+                "attempt": attempt,
+                "status": str(row.status),
+                "current_attempt": row.attempts,
+            },
+        )
+        return StaleAttempt(
+            job_id, attempt, status=str(JobStatus(row.status)), current_attempt=row.attempts
+        )
+
+    def _fenced_update(
+        self, conn: Connection, job_id: str, attempt: int, values: Mapping[str, Any]
+    ) -> Row[Any]:
+        """``UPDATE jobs … WHERE id AND attempts AND status='running' RETURNING *``.
+
+        Raises:
+            StaleAttempt: If the attempt no longer owns the job.
+            JobNotFound: If there is no such job.
+        """
+        stmt = (
+            update(_jobs)
+            .where(*self._fence(job_id, attempt))
+            .values(dict(values))
+            .returning(*_jobs.c)
+        )
+        row = conn.execute(stmt).one_or_none()
+        if row is None:
+            raise self._stale(conn, job_id, attempt)
+        return row
+
+    def _lock_running(self, conn: Connection, job_id: str, attempt: int) -> Row[Any]:
+        """Reads (and on PostgreSQL row-locks) the job if this attempt owns it."""
+        row = conn.execute(
+            select(_jobs).where(*self._fence(job_id, attempt)).with_for_update()
+        ).one_or_none()
+        if row is None:
+            raise self._stale(conn, job_id, attempt)
+        return row
+
+    @staticmethod
+    def _progress_values(progress: Mapping[str, Any]) -> dict[str, Any]:
+        stored = json_object(progress, what="progress")
+        values: dict[str, Any] = {"progress": stored}
+        if "evaluations" in stored:
+            evaluations = stored["evaluations"]
+            if isinstance(evaluations, bool) or not isinstance(evaluations, int) or evaluations < 0:
+                raise ValueError(
+                    f"progress['evaluations'] must be a non-negative int, got {evaluations!r}"
+                )
+            values["evaluations"] = evaluations
+        return values
+
+    # ----------------------------------------------------------------- clients
+
+    def submit(
+        self,
+        spec: Mapping[str, Any],
+        *,
+        owner: str | None = None,
+        budget: int,
+        max_attempts: int = 3,
+        idempotency_key: str | None = None,
+    ) -> Job:
+        """Adds a job to the queue; it is committed when this returns.
+
+        Args:
+            spec: The job spec (DESIGN.md §6c); must be a JSON object.
+            owner: API key id of the submitter, or ``None`` for CLI/batch use.
+            budget: Evaluation budget (>= 1).
+            max_attempts: How many claims the job gets before it fails (>= 1).
+            idempotency_key: If given, submitting again with the same ``owner`` and key
+                returns the existing job instead of creating a second one.
+
+        Returns:
+            The queued job (or the existing one for a repeated idempotency key).
+
+        Raises:
+            IdempotencyConflict: If the key was used for a different spec or budget.
+            ValueError: For an invalid budget, max_attempts or key.
+            TypeError: If ``spec`` is not a JSON object.
+        """
+        stored_spec = json_object(spec, what="job spec")
+        budget = _positive_int(budget, "budget")
+        max_attempts = _positive_int(max_attempts, "max_attempts")
+        if idempotency_key is not None and not idempotency_key:
+            raise ValueError("idempotency_key must be a non-empty string or None")
+        if idempotency_key is not None:
+            existing = self._find_idempotent(owner, idempotency_key)
+            if existing is not None:
+                return self._check_idempotent(existing, stored_spec, budget, idempotency_key)
+
+        now = self._now()
+        job_id = new_id()
+        values = {
+            "id": job_id,
+            "owner": owner,
+            "spec": stored_spec,
+            "status": JobStatus.QUEUED,
+            "attempts": 0,
+            "max_attempts": max_attempts,
+            "progress": {"evaluations": 0, "budget": budget},
+            "evaluations": 0,
+            "budget": budget,
+            "cancel_requested": False,
+            "idempotency_key": idempotency_key,
+            "created_at": now,
+            "updated_at": now,
+        }
+        try:
+            with self._write() as conn:
+                row = conn.execute(_jobs.insert().values(values).returning(*_jobs.c)).one()
+        except IntegrityError:
+            # Lost a race with a concurrent submit of the same idempotency key.
+            if idempotency_key is None:
+                raise
+            existing = self._find_idempotent(owner, idempotency_key)
+            if existing is None:
+                raise
+            return self._check_idempotent(existing, stored_spec, budget, idempotency_key)
+        job = row_to_job(row)
+        logger.info(
+            "job submitted",
+            extra={"action": "submit", "job_id": job.id, "owner": owner, "budget": budget},
+        )
+        return job
+
+    def _find_idempotent(self, owner: str | None, key: str) -> Job | None:
+        """Returns the job holding ``(owner, key)``, or ``None`` if the key is unused."""
+        owner_clause = _jobs.c.owner.is_(None) if owner is None else _jobs.c.owner == owner
+        with self._read() as conn:
+            row = conn.execute(
+                select(_jobs).where(owner_clause, _jobs.c.idempotency_key == key)
+            ).one_or_none()
+        return None if row is None else row_to_job(row)
+
+    @staticmethod
+    def _check_idempotent(existing: Job, spec: dict[str, Any], budget: int, key: str) -> Job:
+        if existing.spec != spec or existing.budget != budget:
+            raise IdempotencyConflict(key, existing.id)
+        logger.info(
+            "idempotent resubmit",
+            extra={"action": "submit", "job_id": existing.id, "idempotent": True},
+        )
+        return existing
+
+    def get(self, job_id: str, owner: str | None = None) -> Job:
+        """Returns a job.
+
+        Args:
+            job_id: The job id.
+            owner: If given, the job must belong to this owner; ``None`` skips the check
+                (CLI and workers; the REST API always passes the caller's key id).
+
+        Raises:
+            JobNotFound: If there is no such job visible to ``owner``.
+        """
+        with self._read() as conn:
+            row = conn.execute(
+                select(_jobs).where(_jobs.c.id == job_id, self._owner_clause(owner))
+            ).one_or_none()
+        if row is None:
+            raise JobNotFound(job_id)
+        return row_to_job(row)
+
+    def list_jobs(
+        self,
+        owner: str | None = None,
+        status: JobStatus | str | None = None,
+        *,
+        limit: int = 100,
+        offset: int = 0,
+    ) -> list[Job]:
+        """Lists jobs, newest first.
+
+        Args:
+            owner: Only this owner's jobs; ``None`` lists everyone's.
+            status: Only jobs with this status.
+            limit: At most this many (1..1000).
+            offset: Skip this many.
+
+        Raises:
+            ValueError: For an unknown status or out-of-range limit/offset.
+        """
+        if not 1 <= limit <= MAX_LIST_LIMIT:
+            raise ValueError(f"limit must be in 1..{MAX_LIST_LIMIT}, got {limit}")
+        if offset < 0:
+            raise ValueError(f"offset must be >= 0, got {offset}")
+        stmt = select(_jobs).where(self._owner_clause(owner))
+        if status is not None:
+            try:
+                wanted = JobStatus(status)
+            except ValueError:
+                choices = ", ".join(s.value for s in JobStatus)
+                raise ValueError(f"unknown job status {status!r}; use one of {choices}") from None
+            stmt = stmt.where(_jobs.c.status == wanted)
+        stmt = (
+            stmt.order_by(_jobs.c.created_at.desc(), _jobs.c.id.desc()).limit(limit).offset(offset)
+        )
+        with self._read() as conn:
+            return [row_to_job(r) for r in conn.execute(stmt)]
+
+    def request_cancel(self, job_id: str, owner: str | None = None) -> Job:
+        """Requests that a job stop.
+
+        A queued job is cancelled immediately. A running job gets
+        ``cancel_requested = True``; its worker learns it at the next heartbeat, stops
+        and calls :meth:`mark_cancelled` (if the worker dies instead, the reaper
+        cancels the job when its lease expires). A finished job is left unchanged.
+
+        Args:
+            job_id: The job id.
+            owner: If given, the job must belong to this owner.
+
+        Returns:
+            The job after the request.
+
+        Raises:
+            JobNotFound: If there is no such job visible to ``owner``.
+        """
+        now = self._now()
+        where = (_jobs.c.id == job_id, self._owner_clause(owner))
+        with self._write() as conn:
+            cancelled = conn.execute(
+                update(_jobs)
+                .where(*where, _jobs.c.status == JobStatus.QUEUED)
+                .values(status=JobStatus.CANCELLED, finished_at=now, updated_at=now)
+                .returning(_jobs.c.id)
+            ).one_or_none()
+            if cancelled is None:
+                conn.execute(
+                    update(_jobs)
+                    .where(*where, _jobs.c.status == JobStatus.RUNNING)
+                    .values(cancel_requested=True, updated_at=now)
+                )
+            row = conn.execute(select(_jobs).where(*where)).one_or_none()
+        if row is None:
+            raise JobNotFound(job_id)
+        job = row_to_job(row)
+        logger.info(
+            "cancel requested",
+            extra={"action": "cancel", "job_id": job_id, "status": str(job.status)},
+        )
+        return job
+
+    # ----------------------------------------------------------------- workers
+
+    def claim(self, worker_id: str, lease_seconds: float) -> Job | None:
+        """Claims the oldest queued job for ``worker_id``, in one transaction.
+
+        "Oldest" is by submission time, so a requeued job keeps its place in line.
+
+        The job becomes ``running``, ``attempts`` grows by one (the returned
+        ``job.attempts`` is the fencing token for every later write), and the worker
+        holds a lease until ``now + lease_seconds`` unless it heartbeats. Concurrent
+        claimers never get the same job.
+
+        Args:
+            worker_id: Identifies the worker (host, pid, …) in ``lease_owner``.
+            lease_seconds: Lease duration (> 0).
+
+        Returns:
+            The claimed job, or ``None`` when the queue is empty (no queued job) — the
+            only meaning of ``None``; errors raise.
+        """
+        if not worker_id:
+            raise ValueError("worker_id must be a non-empty string")
+        now = self._now()
+        values = {
+            "status": JobStatus.RUNNING,
+            "attempts": _jobs.c.attempts + 1,
+            "lease_owner": worker_id,
+            "lease_expires_at": now + _lease_delta(lease_seconds),
+            "heartbeat_at": now,
+            "started_at": func.coalesce(_jobs.c.started_at, self._typed(now)),
+            "cancel_requested": False,
+            "updated_at": now,
+        }
+        oldest = (
+            select(_jobs.c.id)
+            .where(_jobs.c.status == JobStatus.QUEUED)
+            .order_by(_jobs.c.created_at, _jobs.c.id)
+            .limit(1)
+        )
+        with self._write() as conn:
+            if self._dialect == "postgresql":
+                job_id = conn.execute(oldest.with_for_update(skip_locked=True)).scalar_one_or_none()
+                if job_id is None:
+                    return None
+                row = conn.execute(
+                    update(_jobs)
+                    .where(_jobs.c.id == job_id, _jobs.c.status == JobStatus.QUEUED)
+                    .values(values)
+                    .returning(*_jobs.c)
+                ).one()
+            else:
+                # BEGIN IMMEDIATE holds the write lock: the subquery and the update are
+                # one atomic step, no other writer can interleave.
+                claimed = conn.execute(
+                    update(_jobs)
+                    .where(_jobs.c.id == oldest.scalar_subquery())
+                    .values(values)
+                    .returning(*_jobs.c)
+                ).one_or_none()
+                if claimed is None:
+                    return None
+                row = claimed
+        job = row_to_job(row)
+        logger.info(
+            "job claimed",
+            extra={
+                "action": "claim",
+                "job_id": job.id,
+                "attempt": job.attempts,
+                "worker_id": worker_id,
+            },
+        )
+        return job
+
+    def heartbeat(
+        self,
+        job_id: str,
+        attempt: int,
+        *,
+        progress: Mapping[str, Any] | None = None,
+        lease_seconds: float,
+    ) -> HeartbeatResult:
+        """Renews the lease of a running attempt and optionally records progress.
+
+        A lease that already expired is still renewed as long as the reaper has not
+        requeued the job: expiry only makes the job eligible for reaping.
+
+        Args:
+            job_id: The job id.
+            attempt: The fencing token (``job.attempts`` from :meth:`claim`).
+            progress: If given, replaces the stored progress (see
+                :meth:`report_progress`).
+            lease_seconds: New lease duration from now (> 0).
+
+        Returns:
+            Whether a cancel was requested, and the new lease expiry.
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job; stop working on it.
+        """
+        now = self._now()
+        expires = now + _lease_delta(lease_seconds)
+        values: dict[str, Any] = {
+            "lease_expires_at": expires,
+            "heartbeat_at": now,
+            "updated_at": now,
+        }
+        if progress is not None:
+            values.update(self._progress_values(progress))
+        with self._write() as conn:
+            row = self._fenced_update(conn, job_id, attempt, values)
+        cancel = bool(row._mapping["cancel_requested"])
+        logger.debug(
+            "heartbeat",
+            extra={"action": "heartbeat", "job_id": job_id, "attempt": attempt, "cancel": cancel},
+        )
+        return HeartbeatResult(cancel_requested=cancel, lease_expires_at=expires)
+
+    def report_progress(self, job_id: str, attempt: int, progress: Mapping[str, Any]) -> Job:
+        """Records progress without renewing the lease.
+
+        ``progress`` (a JSON object: ``evaluations``, ``budget``, ``coverage``, …)
+        replaces the stored one; its ``evaluations`` entry, when present, also sets the
+        ``evaluations`` column (it may go down when an attempt resumes from a checkpoint).
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job.
+        """
+        values = self._progress_values(progress)
+        values["updated_at"] = self._now()
+        with self._write() as conn:
+            row = self._fenced_update(conn, job_id, attempt, values)
+        return row_to_job(row)
+
+    def save_checkpoint(self, job_id: str, attempt: int, path: str) -> Job:
+        """Records the attempt's latest checkpoint; a later attempt resumes from it.
+
+        Write the checkpoint file completely (temp name, fsync, rename) before calling.
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job.
+        """
+        if not path:
+            raise ValueError("checkpoint path must not be empty")
+        with self._write() as conn:
+            row = self._fenced_update(
+                conn, job_id, attempt, {"checkpoint_path": str(path), "updated_at": self._now()}
+            )
+        logger.info(
+            "checkpoint saved",
+            extra={"action": "checkpoint", "job_id": job_id, "attempt": attempt, "path": path},
+        )
+        return row_to_job(row)
+
+    def complete(
+        self,
+        job_id: str,
+        attempt: int,
+        *,
+        dataset: DatasetRecord,
+        progress: Mapping[str, Any] | None = None,
+    ) -> Job:
+        """Marks the attempt succeeded and records its dataset, in one transaction.
+
+        The ``datasets`` and ``dataset_files`` rows and the job's ``succeeded`` status
+        commit together or not at all: if the dataset cannot be recorded the job stays
+        ``running`` with no dataset rows. Call it only after the files were renamed into
+        place (DESIGN.md §6). A cancel requested meanwhile does not stop a completion:
+        the job's work is done and valid.
+
+        Args:
+            job_id: The job id.
+            attempt: The fencing token.
+            dataset: The dataset and its files.
+            progress: Final progress, optional.
+
+        Returns:
+            The succeeded job, with ``dataset_id`` set.
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job; nothing is written.
+            DatasetConflict: If the dataset id or a file is already catalogued; nothing
+                is written and the job stays running.
+        """
+        now = self._now()
+        values: dict[str, Any] = {
+            "status": JobStatus.SUCCEEDED,
+            "dataset_id": dataset.id,
+            "finished_at": now,
+            "updated_at": now,
+            **_released(),
+        }
+        if progress is not None:
+            values.update(self._progress_values(progress))
+        try:
+            with self._write() as conn:
+                row = self._fenced_update(conn, job_id, attempt, values)
+                conn.execute(
+                    _datasets.insert().values(
+                        id=dataset.id,
+                        job_id=job_id,
+                        owner=row._mapping["owner"],
+                        path=dataset.path,
+                        meta=dataset.meta,
+                        created_at=now,
+                    )
+                )
+                conn.execute(
+                    _dataset_files.insert(),
+                    [
+                        {
+                            "dataset_id": dataset.id,
+                            "name": f.name,
+                            "path": f.path,
+                            "rows": f.rows,
+                            "bytes": f.bytes,
+                            "sha256": f.sha256,
+                        }
+                        for f in dataset.files
+                    ],
+                )
+        except IntegrityError as exc:
+            raise DatasetConflict(
+                f"job {job_id!r}: dataset {dataset.id!r} could not be recorded "
+                f"({exc.orig}); nothing was written and the job is still running"
+            ) from exc
+        job = row_to_job(row)
+        logger.info(
+            "job succeeded",
+            extra={
+                "action": "complete",
+                "job_id": job_id,
+                "attempt": attempt,
+                "dataset_id": dataset.id,
+            },
+        )
+        return job
+
+    def fail(self, job_id: str, attempt: int, error: str, *, permanent: bool = False) -> Job:
+        """Reports that the attempt failed.
+
+        The job goes back to ``queued`` for another attempt while
+        ``attempts < max_attempts``, unless ``permanent`` (retrying cannot help: bad
+        spec, unreadable mesh, …) — then, or when attempts are exhausted, it becomes
+        ``failed`` with ``last_error = error``. If a cancel was requested the job
+        becomes ``cancelled`` instead of being retried.
+
+        Args:
+            job_id: The job id.
+            attempt: The fencing token.
+            error: What went wrong (shown to users).
+            permanent: Do not retry.
+
+        Returns:
+            The job after the transition.
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job.
+        """
+        now = self._now()
+        message = _truncate_error(str(error))
+        with self._write() as conn:
+            current = self._lock_running(conn, job_id, attempt)._mapping
+            if current["cancel_requested"]:
+                status = JobStatus.CANCELLED
+            elif permanent or current["attempts"] >= current["max_attempts"]:
+                status = JobStatus.FAILED
+            else:
+                status = JobStatus.QUEUED
+            values: dict[str, Any] = {
+                "status": status,
+                "last_error": message,
+                "updated_at": now,
+                **_released(),
+            }
+            if status.is_terminal:
+                values["finished_at"] = now
+            row = self._fenced_update(conn, job_id, attempt, values)
+        job = row_to_job(row)
+        logger.info(
+            "attempt failed",
+            extra={
+                "action": "fail",
+                "job_id": job_id,
+                "attempt": attempt,
+                "status": str(status),
+                "permanent": permanent,
+            },
+        )
+        return job
+
+    def mark_cancelled(self, job_id: str, attempt: int) -> Job:
+        """Marks a running attempt cancelled (after it saw ``cancel_requested``).
+
+        Raises:
+            StaleAttempt: If this attempt no longer owns the job.
+        """
+        now = self._now()
+        with self._write() as conn:
+            row = self._fenced_update(
+                conn,
+                job_id,
+                attempt,
+                {
+                    "status": JobStatus.CANCELLED,
+                    "finished_at": now,
+                    "updated_at": now,
+                    **_released(),
+                },
+            )
+        logger.info(
+            "job cancelled", extra={"action": "cancel", "job_id": job_id, "attempt": attempt}
+        )
+        return row_to_job(row)
+
+    # ----------------------------------------------------------------- reaper
+
+    def reap(self, now: datetime | None = None) -> list[str]:
+        """Handles running jobs whose lease expired before ``now``.
+
+        Each is requeued while ``attempts < max_attempts``; otherwise it fails with
+        ``last_error = "lease expired after N attempts: <previous last_error>"``. A job
+        whose cancel was requested is cancelled instead. Safe to run from every worker
+        at once (rows locked by another reaper or a heartbeat are skipped).
+
+        Args:
+            now: The time to compare leases against; the queue's clock by default.
+
+        Returns:
+            Ids of the jobs reaped.
+        """
+        now = self._now() if now is None else as_utc(now, what="now")
+        expired = (
+            select(_jobs)
+            .where(_jobs.c.status == JobStatus.RUNNING, _jobs.c.lease_expires_at < now)
+            .order_by(_jobs.c.lease_expires_at)
+            .with_for_update(skip_locked=True)
+        )
+        reaped: list[str] = []
+        with self._write() as conn:
+            for row in conn.execute(expired).all():
+                m = row._mapping
+                values: dict[str, Any] = {"updated_at": now, **_released()}
+                if m["cancel_requested"]:
+                    values.update(status=JobStatus.CANCELLED, finished_at=now)
+                elif m["attempts"] < m["max_attempts"]:
+                    values.update(status=JobStatus.QUEUED)
+                else:
+                    reason = f"lease expired after {m['attempts']} attempts"
+                    if m["last_error"]:
+                        reason = f"{reason}: {m['last_error']}"
+                    values.update(
+                        status=JobStatus.FAILED,
+                        finished_at=now,
+                        last_error=_truncate_error(reason),
+                    )
+                result = conn.execute(
+                    update(_jobs)
+                    .where(*self._fence(m["id"], m["attempts"]), _jobs.c.lease_expires_at < now)
+                    .values(values)
+                )
+                if result.rowcount == 1:
+                    reaped.append(m["id"])
+                    logger.warning(
+                        "lease expired",
+                        extra={
+                            "action": "reap",
+                            "job_id": m["id"],
+                            "attempt": m["attempts"],
+                            "worker_id": m["lease_owner"],
+                            "status": str(values["status"]),
+                        },
+                    )
+        return reaped

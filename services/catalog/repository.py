@@ -1,0 +1,480 @@
+"""Catalogue records other than the queue: meshes, scenarios, datasets and API keys.
+
+The CRUD the REST API and CLI need, each method one short transaction returning frozen
+records (:mod:`placeit.catalog.records`). ``owner`` arguments follow one rule: a string
+restricts the lookup to that owner (the REST API always passes the caller's key id;
+another owner's rows look exactly like missing ones), ``None`` skips the check (CLI).
+
+API keys: the plaintext key is ``secrets.token_urlsafe(32)`` (256 random bits), shown
+once; only its sha256 is stored. A fast unsalted hash is sufficient for keys of this
+entropy — brute force over 2^256 is infeasible and there are no dictionary keys to
+precompute — which is why a slow password hash (argon2, bcrypt) is not used; it would
+only add latency to every request. Lookup is by the hash, so comparing a presented key
+never compares secrets character by character.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import secrets
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
+from datetime import datetime
+from typing import Any
+
+from sqlalchemy import Connection, Engine, Row, select, true, update
+from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.sql.dml import Insert
+
+from placeit.catalog.clock import Clock, as_utc, utcnow
+from placeit.catalog.database import SQLITE_BEGIN_OPTION, check_engine
+from placeit.catalog.errors import (
+    AlreadyExists,
+    ApiKeyNotFound,
+    DatasetNotFound,
+    InvalidApiKey,
+    MeshNotFound,
+    ScenarioNotFound,
+)
+from placeit.catalog.records import (
+    ApiKey,
+    CreatedApiKey,
+    Dataset,
+    DatasetFileRecord,
+    Mesh,
+    Scenario,
+    is_sha256_hex,
+    json_object,
+    new_id,
+)
+from placeit.catalog.tables import (
+    NAME_LENGTH,
+    ApiKeyRow,
+    DatasetFileRow,
+    DatasetRow,
+    MeshOwnerRow,
+    MeshRow,
+    ScenarioRow,
+    table_of,
+)
+
+logger = logging.getLogger(__name__)
+
+_meshes = table_of(MeshRow)
+_mesh_owners = table_of(MeshOwnerRow)
+_scenarios = table_of(ScenarioRow)
+_datasets = table_of(DatasetRow)
+_dataset_files = table_of(DatasetFileRow)
+_api_keys = table_of(ApiKeyRow)
+
+API_KEY_BYTES = 32
+"""Random bytes in a new API key (``secrets.token_urlsafe``)."""
+
+MAX_LIST_LIMIT = 1000
+
+
+def hash_api_key(key: str) -> str:
+    """Returns the stored form of an API key: the sha256 hex of its UTF-8 bytes."""
+    return hashlib.sha256(key.encode("utf-8")).hexdigest()
+
+
+def _check_page(limit: int, offset: int) -> None:
+    if not 1 <= limit <= MAX_LIST_LIMIT:
+        raise ValueError(f"limit must be in 1..{MAX_LIST_LIMIT}, got {limit}")
+    if offset < 0:
+        raise ValueError(f"offset must be >= 0, got {offset}")
+
+
+def _check_name(name: str, what: str) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise ValueError(f"{what} must be a non-empty string")
+    if len(name) > NAME_LENGTH:
+        raise ValueError(f"{what} is longer than {NAME_LENGTH} characters")
+    return name
+
+
+def _mesh(row: Row[Any]) -> Mesh:
+    m = row._mapping
+    return Mesh(
+        id=m["id"],
+        owner=m["owner"],
+        filename=m["filename"],
+        stored_path=m["stored_path"],
+        format=m["format"],
+        bytes=m["bytes"],
+        report=dict(m["report"] or {}),
+        created_at=m["created_at"],
+    )
+
+
+def _scenario(row: Row[Any]) -> Scenario:
+    m = row._mapping
+    return Scenario(
+        id=m["id"],
+        owner=m["owner"],
+        name=m["name"],
+        spec=dict(m["spec"]),
+        created_at=m["created_at"],
+    )
+
+
+def _api_key(row: Row[Any]) -> ApiKey:
+    m = row._mapping
+    return ApiKey(
+        id=m["id"], name=m["name"], created_at=m["created_at"], revoked_at=m["revoked_at"]
+    )
+
+
+def _file(row: Row[Any]) -> DatasetFileRecord:
+    m = row._mapping
+    return DatasetFileRecord(
+        name=m["name"], path=m["path"], rows=m["rows"], bytes=m["bytes"], sha256=m["sha256"]
+    )
+
+
+class Repository:
+    """Meshes, scenarios, datasets and API keys in the catalogue.
+
+    Args:
+        engine: An engine from :func:`placeit.catalog.database.make_engine`, migrated.
+        clock: Returns the current time (aware).
+    """
+
+    def __init__(self, engine: Engine, *, clock: Clock = utcnow) -> None:
+        check_engine(engine)
+        self._engine = engine
+        self._write_engine = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
+        self._clock = clock
+
+    def _now(self) -> datetime:
+        return as_utc(self._clock(), what="clock()")
+
+    @contextmanager
+    def _write(self) -> Iterator[Connection]:
+        with self._write_engine.begin() as conn:
+            yield conn
+
+    @contextmanager
+    def _read(self) -> Iterator[Connection]:
+        with self._engine.connect() as conn:
+            yield conn
+
+    def _insert_ignore(self, table: Any) -> Insert:
+        """``INSERT … ON CONFLICT DO NOTHING`` for the engine's dialect."""
+        dialect_insert = (
+            postgresql.insert if self._engine.dialect.name == "postgresql" else sqlite.insert
+        )
+        return dialect_insert(table).on_conflict_do_nothing()
+
+    # ------------------------------------------------------------------ meshes
+
+    def add_mesh(
+        self,
+        sha256: str,
+        *,
+        filename: str,
+        stored_path: str,
+        format: str,
+        bytes: int,
+        report: Mapping[str, Any] | None = None,
+        owner: str | None = None,
+    ) -> Mesh:
+        """Records an uploaded mesh; idempotent on its sha256.
+
+        Uploading the same bytes again (by anyone) returns the existing row and makes it
+        visible to ``owner`` as well. The returned ``stored_path`` is the first upload's:
+        if it differs from ``stored_path``, the caller should discard its own copy.
+
+        Args:
+            sha256: Hex sha256 of the file's bytes (the mesh id).
+            filename: The name it was uploaded with (display only).
+            stored_path: Where the server stored it.
+            format: File format, e.g. ``"obj"``.
+            bytes: Size in bytes.
+            report: The mesh report.
+            owner: Uploader's key id, or ``None`` for CLI use.
+
+        Returns:
+            The catalogued mesh.
+
+        Raises:
+            ValueError: If ``sha256`` is not 64 lowercase hex characters.
+        """
+        if not is_sha256_hex(sha256):
+            raise ValueError(
+                f"mesh id {sha256!r} must be the lowercase hex sha256 of the file's bytes"
+            )
+        if bytes < 0:
+            raise ValueError(f"bytes must be >= 0, got {bytes}")
+        now = self._now()
+        with self._write() as conn:
+            conn.execute(
+                self._insert_ignore(_meshes).values(
+                    id=sha256,
+                    owner=owner,
+                    filename=filename,
+                    stored_path=stored_path,
+                    format=format,
+                    bytes=bytes,
+                    report=json_object(report, what="mesh report"),
+                    created_at=now,
+                )
+            )
+            if owner is not None:
+                conn.execute(
+                    self._insert_ignore(_mesh_owners).values(
+                        mesh_id=sha256, owner=owner, created_at=now
+                    )
+                )
+            row = conn.execute(select(_meshes).where(_meshes.c.id == sha256)).one()
+        logger.info("mesh added", extra={"action": "add_mesh", "mesh_id": sha256, "owner": owner})
+        return _mesh(row)
+
+    def get_mesh(self, mesh_id: str, owner: str | None = None) -> Mesh:
+        """Returns a mesh visible to ``owner`` (any mesh when ``owner`` is ``None``).
+
+        Raises:
+            MeshNotFound: If there is no such mesh, or ``owner`` never uploaded it.
+        """
+        stmt = select(_meshes).where(_meshes.c.id == mesh_id)
+        if owner is not None:
+            stmt = stmt.join(_mesh_owners, _mesh_owners.c.mesh_id == _meshes.c.id).where(
+                _mesh_owners.c.owner == owner
+            )
+        with self._read() as conn:
+            row = conn.execute(stmt).one_or_none()
+        if row is None:
+            raise MeshNotFound(mesh_id)
+        return _mesh(row)
+
+    # --------------------------------------------------------------- scenarios
+
+    def add_scenario(
+        self, name: str, spec: Mapping[str, Any], *, owner: str | None = None
+    ) -> Scenario:
+        """Stores a scenario and returns it with its new id.
+
+        Args:
+            name: Display name (need not be unique).
+            spec: The scenario as a JSON object.
+            owner: Owner key id, or ``None`` for CLI use.
+        """
+        values = {
+            "id": new_id(),
+            "owner": owner,
+            "name": _check_name(name, "scenario name"),
+            "spec": json_object(spec, what="scenario spec"),
+            "created_at": self._now(),
+        }
+        with self._write() as conn:
+            row = conn.execute(_scenarios.insert().values(values).returning(*_scenarios.c)).one()
+        logger.info("scenario added", extra={"action": "add_scenario", "scenario_id": values["id"]})
+        return _scenario(row)
+
+    def get_scenario(self, scenario_id: str, owner: str | None = None) -> Scenario:
+        """Returns a scenario.
+
+        Raises:
+            ScenarioNotFound: If there is no such scenario visible to ``owner``.
+        """
+        owner_clause = true() if owner is None else _scenarios.c.owner == owner
+        with self._read() as conn:
+            row = conn.execute(
+                select(_scenarios).where(_scenarios.c.id == scenario_id, owner_clause)
+            ).one_or_none()
+        if row is None:
+            raise ScenarioNotFound(scenario_id)
+        return _scenario(row)
+
+    def list_scenarios(
+        self, owner: str | None = None, *, limit: int = 100, offset: int = 0
+    ) -> list[Scenario]:
+        """Lists scenarios, newest first (``owner=None``: everyone's)."""
+        _check_page(limit, offset)
+        owner_clause = true() if owner is None else _scenarios.c.owner == owner
+        stmt = (
+            select(_scenarios)
+            .where(owner_clause)
+            .order_by(_scenarios.c.created_at.desc(), _scenarios.c.id)
+            .limit(limit)
+            .offset(offset)
+        )
+        with self._read() as conn:
+            return [_scenario(r) for r in conn.execute(stmt)]
+
+    # ---------------------------------------------------------------- datasets
+
+    def list_datasets(
+        self, owner: str | None = None, *, limit: int = 100, offset: int = 0
+    ) -> list[Dataset]:
+        """Lists datasets with their files, newest first (``owner=None``: everyone's)."""
+        _check_page(limit, offset)
+        owner_clause = true() if owner is None else _datasets.c.owner == owner
+        stmt = (
+            select(_datasets)
+            .where(owner_clause)
+            .order_by(_datasets.c.created_at.desc(), _datasets.c.id)
+            .limit(limit)
+            .offset(offset)
+        )
+        with self._read() as conn:
+            rows = conn.execute(stmt).all()
+            ids = [r._mapping["id"] for r in rows]
+            files: dict[str, list[DatasetFileRecord]] = {i: [] for i in ids}
+            if ids:
+                for f in conn.execute(
+                    select(_dataset_files)
+                    .where(_dataset_files.c.dataset_id.in_(ids))
+                    .order_by(_dataset_files.c.dataset_id, _dataset_files.c.name)
+                ):
+                    files[f._mapping["dataset_id"]].append(_file(f))
+        return [self._dataset(r, files[r._mapping["id"]]) for r in rows]
+
+    def get_dataset(self, dataset_id: str, owner: str | None = None) -> Dataset:
+        """Returns a dataset with its files.
+
+        Raises:
+            DatasetNotFound: If there is no such dataset visible to ``owner``.
+        """
+        return self._get_dataset(_datasets.c.id == dataset_id, dataset_id, owner)
+
+    def get_dataset_for_job(self, job_id: str, owner: str | None = None) -> Dataset:
+        """Returns the dataset a job produced.
+
+        Raises:
+            DatasetNotFound: If the job has no dataset visible to ``owner``.
+        """
+        return self._get_dataset(_datasets.c.job_id == job_id, job_id, owner)
+
+    def _get_dataset(self, where: Any, ident: str, owner: str | None) -> Dataset:
+        owner_clause = true() if owner is None else _datasets.c.owner == owner
+        with self._read() as conn:
+            row = conn.execute(select(_datasets).where(where, owner_clause)).one_or_none()
+            if row is None:
+                raise DatasetNotFound(ident)
+            files = [
+                _file(f)
+                for f in conn.execute(
+                    select(_dataset_files)
+                    .where(_dataset_files.c.dataset_id == row._mapping["id"])
+                    .order_by(_dataset_files.c.name)
+                )
+            ]
+        return self._dataset(row, files)
+
+    @staticmethod
+    def _dataset(row: Row[Any], files: list[DatasetFileRecord]) -> Dataset:
+        m = row._mapping
+        return Dataset(
+            id=m["id"],
+            job_id=m["job_id"],
+            owner=m["owner"],
+            path=m["path"],
+            meta=dict(m["meta"] or {}),
+            created_at=m["created_at"],
+            files=tuple(files),
+        )
+
+    # ---------------------------------------------------------------- API keys
+
+    def create_api_key(self, name: str) -> CreatedApiKey:
+        """Creates an API key.
+
+        Args:
+            name: A unique name for the key.
+
+        Returns:
+            ``(key_id, key)``: the plaintext ``key`` is returned only here; the
+            catalogue stores its sha256.
+
+        Raises:
+            AlreadyExists: If a key with this name exists (revoked or not).
+        """
+        _check_name(name, "API key name")
+        key = secrets.token_urlsafe(API_KEY_BYTES)
+        key_id = new_id()
+        try:
+            with self._write() as conn:
+                conn.execute(
+                    _api_keys.insert().values(
+                        id=key_id, name=name, key_hash=hash_api_key(key), created_at=self._now()
+                    )
+                )
+        except IntegrityError as exc:
+            raise AlreadyExists(
+                f"an API key named {name!r} already exists; pick another name"
+            ) from exc
+        logger.info("api key created", extra={"action": "create_api_key", "key_id": key_id})
+        return CreatedApiKey(key_id=key_id, key=key)
+
+    def verify_api_key(self, key: str) -> str:
+        """Returns the id of a valid (known, not revoked) API key.
+
+        Raises:
+            InvalidApiKey: If the key is unknown or revoked.
+        """
+        if not key:
+            raise InvalidApiKey("no API key given")
+        with self._read() as conn:
+            row = conn.execute(
+                select(_api_keys.c.id, _api_keys.c.revoked_at).where(
+                    _api_keys.c.key_hash == hash_api_key(key)
+                )
+            ).one_or_none()
+        if row is None:
+            raise InvalidApiKey("unknown API key")
+        if row.revoked_at is not None:
+            raise InvalidApiKey("this API key was revoked; create a new one")
+        return str(row.id)
+
+    def revoke_api_key(self, key_id: str) -> ApiKey:
+        """Revokes a key (idempotent: the first revocation time is kept).
+
+        Raises:
+            ApiKeyNotFound: If there is no such key.
+        """
+        with self._write() as conn:
+            conn.execute(
+                update(_api_keys)
+                .where(_api_keys.c.id == key_id, _api_keys.c.revoked_at.is_(None))
+                .values(revoked_at=self._now())
+            )
+            row = conn.execute(select(_api_keys).where(_api_keys.c.id == key_id)).one_or_none()
+        if row is None:
+            raise ApiKeyNotFound(key_id)
+        logger.info("api key revoked", extra={"action": "revoke_api_key", "key_id": key_id})
+        return _api_key(row)
+
+    def get_api_key(self, key_id: str) -> ApiKey:
+        """Returns a key's public record.
+
+        Raises:
+            ApiKeyNotFound: If there is no such key.
+        """
+        with self._read() as conn:
+            row = conn.execute(select(_api_keys).where(_api_keys.c.id == key_id)).one_or_none()
+        if row is None:
+            raise ApiKeyNotFound(key_id)
+        return _api_key(row)
+
+    def get_api_key_by_name(self, name: str) -> ApiKey:
+        """Returns the key called ``name``.
+
+        Raises:
+            ApiKeyNotFound: If there is no such key.
+        """
+        with self._read() as conn:
+            row = conn.execute(select(_api_keys).where(_api_keys.c.name == name)).one_or_none()
+        if row is None:
+            raise ApiKeyNotFound(name)
+        return _api_key(row)
+
+    def list_api_keys(self) -> list[ApiKey]:
+        """Lists all keys (public records), oldest first."""
+        with self._read() as conn:
+            rows = conn.execute(
+                select(_api_keys).order_by(_api_keys.c.created_at, _api_keys.c.id)
+            ).all()
+        return [_api_key(r) for r in rows]

@@ -1,0 +1,258 @@
+"""SQLAlchemy 2 declarative tables of the catalogue (the job queue and source of truth).
+
+Portable across SQLite and PostgreSQL: ``JSON``, ``String``, ``BigInteger`` and a
+UTC-only timestamp type; the job status is a non-native enum (``VARCHAR`` + ``CHECK``),
+so no ``CREATE TYPE`` is needed on PostgreSQL. ``migrations/versions`` must match this
+module exactly; ``tests/catalog`` checks it with Alembic's autogenerate comparison.
+
+Ownership: ``owner`` columns hold an API key id, or ``NULL`` for CLI/batch use. They
+are deliberately not foreign keys, so the queue works without the auth subsystem; the
+REST layer only ever passes ids of verified keys.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Boolean,
+    CheckConstraint,
+    DateTime,
+    Dialect,
+    Enum,
+    ForeignKey,
+    Index,
+    Integer,
+    MetaData,
+    String,
+    Table,
+    Text,
+    UniqueConstraint,
+    text,
+)
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+from sqlalchemy.types import TypeDecorator
+
+from placeit.catalog.clock import as_utc, utcnow
+from placeit.catalog.records import JobStatus
+
+NAMING_CONVENTION = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+"""Deterministic constraint names, so later migrations can address them on both databases."""
+
+ID_LENGTH = 64
+"""Length of id columns: uuid4 hex (32) and sha256 hex (64) both fit."""
+
+PATH_LENGTH = 1024
+NAME_LENGTH = 255
+
+
+class UTCDateTime(TypeDecorator[datetime]):
+    """A timezone-aware UTC timestamp on every backend.
+
+    PostgreSQL stores ``timestamptz``. SQLite has no timestamp type: SQLAlchemy stores
+    ISO text and drops the zone, so this type normalises to UTC, stores the naive UTC
+    text (fixed-width, so ``<``/``>`` in SQL compare correctly) and re-attaches UTC on
+    the way out. Naive datetimes are refused rather than guessed.
+    """
+
+    impl = DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        """Converts to UTC; naive UTC for SQLite."""
+        if value is None:
+            return None
+        utc = as_utc(value)
+        return utc.replace(tzinfo=None) if dialect.name == "sqlite" else utc
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        """Returns an aware UTC datetime."""
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return as_utc(value)
+
+
+JOB_STATUS = Enum(
+    JobStatus,
+    name="job_status",
+    native_enum=False,
+    create_constraint=True,
+    length=16,
+    values_callable=lambda enum: [member.value for member in enum],
+    validate_strings=True,
+)
+"""The status column type: ``VARCHAR(16)`` with a ``CHECK`` of the allowed values."""
+
+
+class Base(DeclarativeBase):
+    """Declarative base of the catalogue tables."""
+
+    metadata = MetaData(naming_convention=NAMING_CONVENTION)
+    type_annotation_map = {datetime: UTCDateTime(), dict[str, Any]: JSON()}  # noqa: RUF012
+
+
+class ApiKeyRow(Base):
+    """An API key: only the sha256 of the key is stored, never the key."""
+
+    __tablename__ = "api_keys"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH), unique=True)
+    key_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    revoked_at: Mapped[datetime | None]
+
+
+class MeshRow(Base):
+    """An uploaded mesh, content-addressed by the sha256 of its bytes."""
+
+    __tablename__ = "meshes"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    owner: Mapped[str | None] = mapped_column(String(ID_LENGTH), index=True)
+    filename: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    stored_path: Mapped[str] = mapped_column(String(PATH_LENGTH))
+    format: Mapped[str] = mapped_column(String(32))
+    bytes: Mapped[int] = mapped_column(BigInteger)
+    report: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    __table_args__ = (CheckConstraint("bytes >= 0", name="bytes_nonnegative"),)
+
+
+class MeshOwnerRow(Base):
+    """Which owners may see a mesh.
+
+    A mesh row is shared by everyone who uploaded the same bytes (its id is their
+    sha256); each uploader gets a row here, so a second tenant uploading the same file
+    can use it without seeing anything of the first tenant's.
+    """
+
+    __tablename__ = "mesh_owners"
+
+    mesh_id: Mapped[str] = mapped_column(
+        String(ID_LENGTH), ForeignKey("meshes.id", ondelete="CASCADE"), primary_key=True
+    )
+    owner: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class ScenarioRow(Base):
+    """A scenario created through the API or CLI."""
+
+    __tablename__ = "scenarios"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    owner: Mapped[str | None] = mapped_column(String(ID_LENGTH), index=True)
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    spec: Mapped[dict[str, Any]]
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+
+class JobRow(Base):
+    """A job: the queue entry, its lease and its progress (DESIGN.md §7).
+
+    ``attempts`` is the fencing token: every worker write is an
+    ``UPDATE … WHERE id = ? AND attempts = ? AND status = 'running'``.
+    ``dataset_id`` is a plain column, not a foreign key, to avoid a cycle with
+    ``datasets.job_id`` (which is the foreign key, and unique).
+    """
+
+    __tablename__ = "jobs"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    owner: Mapped[str | None] = mapped_column(String(ID_LENGTH), index=True)
+    spec: Mapped[dict[str, Any]]
+    status: Mapped[JobStatus] = mapped_column(JOB_STATUS)
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    max_attempts: Mapped[int] = mapped_column(Integer)
+    lease_owner: Mapped[str | None] = mapped_column(String(NAME_LENGTH))
+    lease_expires_at: Mapped[datetime | None]
+    heartbeat_at: Mapped[datetime | None]
+    progress: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    evaluations: Mapped[int] = mapped_column(BigInteger, default=0)
+    budget: Mapped[int] = mapped_column(BigInteger)
+    last_error: Mapped[str | None] = mapped_column(Text)
+    cancel_requested: Mapped[bool] = mapped_column(Boolean, default=False)
+    checkpoint_path: Mapped[str | None] = mapped_column(String(PATH_LENGTH))
+    dataset_id: Mapped[str | None] = mapped_column(String(ID_LENGTH))
+    idempotency_key: Mapped[str | None] = mapped_column(String(NAME_LENGTH))
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+    started_at: Mapped[datetime | None]
+    finished_at: Mapped[datetime | None]
+    updated_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    __table_args__ = (
+        CheckConstraint("attempts >= 0", name="attempts_nonnegative"),
+        CheckConstraint("max_attempts >= 1", name="max_attempts_positive"),
+        CheckConstraint("budget >= 1", name="budget_positive"),
+        CheckConstraint("evaluations >= 0", name="evaluations_nonnegative"),
+        # The claim query: oldest queued job first.
+        Index("ix_jobs_status_created_at", "status", "created_at"),
+        # The reaper: running jobs by lease expiry.
+        Index("ix_jobs_status_lease_expires_at", "status", "lease_expires_at"),
+        # Idempotency keys are unique per owner. NULLs are distinct in unique indexes
+        # on both backends, so CLI jobs (owner NULL) get their own partial index.
+        Index("uq_jobs_owner_idempotency_key", "owner", "idempotency_key", unique=True),
+        Index(
+            "uq_jobs_idempotency_key_no_owner",
+            "idempotency_key",
+            unique=True,
+            sqlite_where=text("owner IS NULL"),
+            postgresql_where=text("owner IS NULL"),
+        ),
+    )
+
+
+class DatasetRow(Base):
+    """A dataset, committed only after its files were renamed into place."""
+
+    __tablename__ = "datasets"
+
+    id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    job_id: Mapped[str] = mapped_column(String(ID_LENGTH), ForeignKey("jobs.id"))
+    owner: Mapped[str | None] = mapped_column(String(ID_LENGTH), index=True)
+    path: Mapped[str] = mapped_column(String(PATH_LENGTH))
+    meta: Mapped[dict[str, Any]] = mapped_column(default=dict)
+    created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    __table_args__ = (UniqueConstraint("job_id"),)
+
+
+class DatasetFileRow(Base):
+    """One file of a dataset; ``(dataset_id, name)`` is the primary key."""
+
+    __tablename__ = "dataset_files"
+
+    dataset_id: Mapped[str] = mapped_column(
+        String(ID_LENGTH), ForeignKey("datasets.id", ondelete="CASCADE"), primary_key=True
+    )
+    name: Mapped[str] = mapped_column(String(NAME_LENGTH), primary_key=True)
+    path: Mapped[str] = mapped_column(String(PATH_LENGTH))
+    rows: Mapped[int] = mapped_column(BigInteger)
+    bytes: Mapped[int] = mapped_column(BigInteger)
+    sha256: Mapped[str] = mapped_column(String(64))
+
+    __table_args__ = (
+        CheckConstraint("rows >= 0", name="rows_nonnegative"),
+        CheckConstraint("bytes >= 0", name="bytes_nonnegative"),
+    )
+
+
+def table_of(model: type[Base]) -> Table:
+    """Returns the Core ``Table`` of a mapped class (typed, for Core statements)."""
+    table = model.__table__
+    if not isinstance(table, Table):
+        raise TypeError(f"{model.__name__} is not mapped to a Table")
+    return table

@@ -1,0 +1,101 @@
+"""Arrow tables of a dataset from engine results (schemas in ``placeit.schemas.datasets``)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+
+from placeit.engine.drops import DropResults
+from placeit.engine.stability import StabilityResults
+from placeit.schemas.datasets import EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
+
+
+def _nullable(values: np.ndarray, valid: np.ndarray) -> pa.Array:
+    return pa.array(values, mask=~valid)
+
+
+def _columns(
+    scenario: str,
+    method: str,
+    seed: int,
+    eval_index: np.ndarray,
+    genomes: np.ndarray,
+    drops: DropResults,
+    cells: np.ndarray,
+    stability: StabilityResults | None,
+) -> dict[str, pa.Array]:
+    n = len(drops)
+    if not (len(eval_index) == len(genomes) == len(cells) == n):
+        raise ValueError("eval_index, genomes, cells and drops must have the same length")
+    simulated = np.isfinite(drops.variance)
+    cols: dict[str, pa.Array] = {
+        "scenario": pa.array([scenario] * n, pa.string()),
+        "method": pa.array([method] * n, pa.string()),
+        "seed": pa.array(np.full(n, seed, dtype=np.int64)),
+        "eval_index": pa.array(np.asarray(eval_index, dtype=np.int64)),
+    }
+    for prefix, pos, quat in (
+        ("", drops.final_pos, drops.final_quat),
+        ("init_", drops.init_pos, drops.init_quat),
+    ):
+        for k, axis in enumerate("xyz"):
+            cols[f"{prefix}pos_{axis}"] = pa.array(pos[:, k])
+        for k, axis in enumerate("xyzw"):
+            cols[f"{prefix}quat_{axis}"] = pa.array(quat[:, k])
+    cols["fitness"] = _nullable(drops.fitness, simulated)
+    cols["variance"] = _nullable(drops.variance, simulated)
+    cols["cell"] = _nullable(np.asarray(cells, dtype=np.int64), simulated & (cells >= 0))
+    for k in range(6):
+        cols[f"m{k}"] = _nullable(drops.measures[:, k], simulated)
+    cols["genome"] = pa.array(list(np.asarray(genomes, dtype=np.float64)), pa.list_(pa.float64()))
+    cols["steps"] = pa.array(drops.steps.astype(np.int32))
+    if stability is None:
+        cols["robust"] = pa.nulls(n, pa.bool_())
+        for name in ("dr_variance_mean", "dr_variance_max", "dr_returned"):
+            cols[name] = pa.nulls(n, pa.float64())
+    else:
+        cols["robust"] = pa.array(stability.robust)
+        cols["dr_variance_mean"] = pa.array(stability.variance_mean)
+        cols["dr_variance_max"] = pa.array(stability.variance_max)
+        cols["dr_returned"] = pa.array(stability.returned)
+    return cols
+
+
+def evaluations_table(
+    scenario: str,
+    method: str,
+    seed: int,
+    eval_index: np.ndarray,
+    genomes: np.ndarray,
+    drops: DropResults,
+    cells: np.ndarray,
+) -> pa.Table:
+    """Every evaluation with its status (``EVALUATIONS_SCHEMA``).
+
+    Args:
+        scenario: scenario name.
+        method: search method name.
+        seed: job seed.
+        eval_index: (n,) evaluation indices.
+        genomes: (n, d) genomes.
+        drops: the n outcomes.
+        cells: (n,) measurement-archive cells (-1 when none).
+    """
+    cols = _columns(scenario, method, seed, eval_index, genomes, drops, cells, None)
+    cols["status"] = pa.array(drops.status_names(), pa.string())
+    return pa.Table.from_pydict(cols, schema=EVALUATIONS_SCHEMA)
+
+
+def placements_table(
+    scenario: str,
+    method: str,
+    seed: int,
+    eval_index: np.ndarray,
+    genomes: np.ndarray,
+    drops: DropResults,
+    cells: np.ndarray,
+    stability: StabilityResults | None,
+) -> pa.Table:
+    """One row per elite with its DR statistics (``PLACEMENTS_SCHEMA``)."""
+    cols = _columns(scenario, method, seed, eval_index, genomes, drops, cells, stability)
+    return pa.Table.from_pydict(cols, schema=PLACEMENTS_SCHEMA)

@@ -1,0 +1,114 @@
+"""Assemble and write one dataset folder: placements, evaluations and their metadata."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+from pathlib import Path
+
+import numpy as np
+
+from placeit.datasets.build import evaluations_table, placements_table
+from placeit.datasets.files import WrittenFile, with_metadata, write_parquet_atomic
+from placeit.engine.search import EvaluationLog
+from placeit.engine.stability import StabilityResults
+from placeit.schemas.datasets import (
+    EVALUATIONS_FILE,
+    FRAMES_DOC,
+    PLACEMENTS_FILE,
+    SCHEMA_VERSION,
+)
+
+_PACKAGES = ("placeit", "pybullet", "numpy", "scipy", "trimesh", "ribs", "pyarrow")
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a dataset's numbers depend on."""
+    versions = {"python": platform.python_version()}
+    for name in _PACKAGES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "unknown"
+    return versions
+
+
+def dataset_metadata(
+    *,
+    scenario: dict[str, object],
+    sim: dict[str, object],
+    dr: dict[str, object],
+    search: dict[str, object],
+    method: str,
+    seed: int,
+    budget: int,
+    measure_box: np.ndarray,
+    extra: dict[str, object] | None = None,
+) -> dict[str, object]:
+    """The JSON stored under the ``placeit`` key of every file's schema metadata."""
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "conventions": FRAMES_DOC,
+        "quaternion_order": "xyzw",
+        "units": "SI",
+        "scenario": scenario,
+        "sim": sim,
+        "dr": dr,
+        "search": search,
+        "method": method,
+        "seed": seed,
+        "budget": budget,
+        "measure_box": np.asarray(measure_box).tolist(),
+        "versions": package_versions(),
+        **(extra or {}),
+    }
+
+
+def write_dataset(
+    out_dir: Path,
+    *,
+    scenario_name: str,
+    method: str,
+    seed: int,
+    log: EvaluationLog,
+    placements: np.ndarray,
+    stability: StabilityResults | None,
+    meta: dict[str, object],
+) -> list[WrittenFile]:
+    """Write ``placements.parquet`` and ``evaluations.parquet`` atomically.
+
+    Args:
+        out_dir: the dataset folder (created).
+        scenario_name: scenario name column.
+        method: method name column.
+        seed: job seed column.
+        log: every evaluation of the job.
+        placements: (k,) eval indices of the placements (elites), sorted.
+        stability: DR results of the k placements, or None when DR did not run.
+        meta: from :func:`dataset_metadata`.
+
+    Returns:
+        The files, complete on disk (evaluations first, placements last).
+    """
+    idx = np.asarray(placements, dtype=np.int64)
+    if stability is not None and len(stability.robust) != len(idx):
+        raise ValueError(f"{len(idx)} placements but DR results for {len(stability.robust)}")
+    all_idx = np.arange(len(log), dtype=np.int64)
+    evaluations = evaluations_table(
+        scenario_name, method, seed, all_idx, log.genomes, log.drops, log.cells
+    )
+    chosen = _take(log, idx)
+    placements_tab = placements_table(
+        scenario_name, method, seed, idx, chosen.genomes, chosen.drops, chosen.cells, stability
+    )
+    out_dir = Path(out_dir)
+    return [
+        write_parquet_atomic(with_metadata(evaluations, meta), out_dir / EVALUATIONS_FILE),
+        write_parquet_atomic(with_metadata(placements_tab, meta), out_dir / PLACEMENTS_FILE),
+    ]
+
+
+def _take(log: EvaluationLog, idx: np.ndarray) -> EvaluationLog:
+    fields = type(log.drops).__dataclass_fields__
+    drops = type(log.drops)(**{k: getattr(log.drops, k)[idx] for k in fields})
+    return EvaluationLog(genomes=log.genomes[idx], drops=drops, cells=log.cells[idx])

@@ -1,0 +1,212 @@
+"""Run a search job on this machine: search → DR filter on the elites → dataset.
+
+The same pipeline the Ray driver runs, with evaluation in this process. Seeds derive
+from the job seed with ``numpy.random.SeedSequence``: [0] the optimiser, [1] the DR
+perturbations.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from placeit.datasets.dataset import dataset_metadata, write_dataset
+from placeit.datasets.files import WrittenFile
+from placeit.engine.drops import MEASURE_DIM
+from placeit.engine.evaluator import Evaluator
+from placeit.engine.qd import MeasurementArchive, make_optimizer
+from placeit.engine.scene import resolve_scenario
+from placeit.engine.search import SearchOutcome, SearchProgress, run_search
+from placeit.engine.stability import StabilityResults, draw_perturbations
+from placeit.schemas.enums import STATUS_CODES
+from placeit.schemas.scenario import ScenarioSpec
+from placeit.schemas.search import MethodName, SearchParams, SearchSpaceName, method_parts
+
+logger = logging.getLogger(__name__)
+
+StageFn = Callable[[str, int, int], None]
+
+
+@dataclass(frozen=True)
+class JobRequest:
+    """A search job.
+
+    Attributes:
+        scenario: the scenario.
+        method: one of the ten methods.
+        budget: evaluations.
+        seed: the job seed.
+        search: optimiser hyper-parameters.
+        dr: run the DR filter on the placements.
+        mesh_dir: uploaded-mesh store (for ``mesh_id`` references).
+    """
+
+    scenario: ScenarioSpec
+    method: MethodName
+    budget: int
+    seed: int
+    search: SearchParams = field(default_factory=SearchParams)
+    dr: bool = True
+    mesh_dir: Path | None = None
+
+
+@dataclass(frozen=True)
+class JobSummary:
+    """What a finished job reports."""
+
+    scenario: str
+    method: str
+    budget: int
+    seed: int
+    evaluations: int
+    statuses: dict[str, int]
+    success_rate: float
+    coverage: float
+    filled_cells: int
+    placements: int
+    robust: int | None
+    search_seconds: float
+    evals_per_s: float
+    dr_seconds: float
+    files: list[WrittenFile]
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready summary."""
+        out = {k: v for k, v in self.__dict__.items() if k != "files"}
+        out["files"] = [{"name": f.name, "path": str(f.path), "rows": f.rows} for f in self.files]
+        return out
+
+
+def search_space_for(evaluator: Evaluator, space: SearchSpaceName):
+    """The search space object of a scenario's evaluator."""
+    if space is SearchSpaceName.NAIVE:
+        return evaluator.naive_space
+    raise NotImplementedError(f"search space {space.value!r} is not available yet")
+
+
+def run_job_locally(
+    request: JobRequest,
+    out_dir: Path,
+    *,
+    on_progress: Callable[[SearchProgress], None] | None = None,
+    on_stage: StageFn | None = None,
+) -> JobSummary:
+    """Run a job in this process and write its dataset to ``out_dir``.
+
+    Args:
+        request: the job.
+        out_dir: dataset folder (created; files appear only when complete).
+        on_progress: called after every search batch.
+        on_stage: called as ``(stage, done, total)`` during DR.
+    """
+    optimizer_name, space_name = method_parts(request.method)
+    seeds = np.random.SeedSequence(request.seed).spawn(2)
+    resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
+    spec = resolved.spec
+    with Evaluator(resolved) as evaluator:
+        space = search_space_for(evaluator, space_name)
+        optimizer = make_optimizer(
+            optimizer_name,
+            space.genome_dim,
+            MEASURE_DIM,
+            spec.measure_resolution,
+            request.search,
+            seeds[0],
+        )
+        archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
+        t0 = time.perf_counter()
+        outcome = run_search(
+            optimizer,
+            lambda g: evaluator.evaluate(g, space),
+            archive,
+            request.budget,
+            progress=on_progress,
+        )
+        search_s = time.perf_counter() - t0
+        placements = outcome.optimizer_elites
+        t0 = time.perf_counter()
+        stability = (
+            _stability(evaluator, outcome, placements, np.random.default_rng(seeds[1]), on_stage)
+            if request.dr
+            else None
+        )
+        dr_s = time.perf_counter() - t0
+        meta = dataset_metadata(
+            scenario=resolved.metadata(),
+            sim=spec.sim.model_dump(),
+            dr=spec.dr.model_dump(),
+            search={
+                "optimizer": optimizer_name.value,
+                "space": space_name.value,
+                **request.search.model_dump(),
+            },
+            method=request.method.value,
+            seed=request.seed,
+            budget=request.budget,
+            measure_box=evaluator.box,
+            extra={
+                "object_com": evaluator.simulation.frames.com.tolist(),
+                "coverage": outcome.archive.coverage,
+            },
+        )
+    files = write_dataset(
+        out_dir,
+        scenario_name=spec.name,
+        method=request.method.value,
+        seed=request.seed,
+        log=outcome.log,
+        placements=placements,
+        stability=stability,
+        meta=meta,
+    )
+    status = outcome.log.drops.status
+    n = len(status)
+    return JobSummary(
+        scenario=spec.name,
+        method=request.method.value,
+        budget=request.budget,
+        seed=request.seed,
+        evaluations=n,
+        statuses={s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
+        success_rate=float(outcome.log.drops.success.mean()),
+        coverage=outcome.archive.coverage,
+        filled_cells=outcome.archive.filled,
+        placements=len(placements),
+        robust=int(stability.robust.sum()) if stability is not None else None,
+        search_seconds=search_s,
+        evals_per_s=n / search_s if search_s > 0 else float("nan"),
+        dr_seconds=dr_s,
+        files=files,
+    )
+
+
+def _stability(
+    evaluator: Evaluator,
+    outcome: SearchOutcome,
+    placements: np.ndarray,
+    rng: np.random.Generator,
+    on_stage: StageFn | None,
+    chunk: int = 16,
+) -> StabilityResults:
+    drops = outcome.log.drops
+    trials = evaluator.scenario.spec.dr.trials
+    perturbations = draw_perturbations(rng, len(placements), trials)
+    parts: list[StabilityResults] = []
+    for start in range(0, len(placements), chunk):
+        idx = placements[start : start + chunk]
+        sub = type(perturbations)(
+            axis=perturbations.axis[start : start + chunk],
+            sign=perturbations.sign[start : start + chunk],
+        )
+        parts.append(evaluator.stability_test(drops.final_pos[idx], drops.final_quat[idx], sub))
+        if on_stage is not None:
+            on_stage("dr", min(start + chunk, len(placements)), len(placements))
+    if not parts:
+        empty = np.zeros(0)
+        return StabilityResults(empty, empty, empty, np.zeros(0, bool), np.zeros((0, trials)))
+    return StabilityResults.concatenate(parts)
