@@ -134,13 +134,19 @@ def _progress() -> Progress:
     )
 
 
-def _run(scenario: str, method: MethodName, budget: int, seed: int, out: Path, dr: bool) -> None:
+def _run(
+    scenario: str, method: MethodName, budget: int, seed: int, out: Path, dr: bool, workers: int
+) -> None:
     import time
 
     from placeit.workers.local import JobRequest, run_job_locally
+    from placeit.workers.pool import default_processes
 
     if budget < 1 or budget > 100_000_000:
         raise _fail(f"the budget must be between 1 and 100000000 evaluations, got {budget}")
+    if workers < 0 or workers > 1024:
+        raise _fail(f"--workers must be between 0 (all cores) and 1024, got {workers}")
+    processes = workers or default_processes()
     spec = _load(scenario)
     request = JobRequest(scenario=spec, method=method, budget=budget, seed=seed, dr=dr)
     start = time.perf_counter()
@@ -161,7 +167,9 @@ def _run(scenario: str, method: MethodName, budget: int, seed: int, out: Path, d
             bar.update(dr_task, visible=True, completed=done, total=total)
 
         try:
-            summary = run_job_locally(request, out, on_progress=on_progress, on_stage=on_stage)
+            summary = run_job_locally(
+                request, out, on_progress=on_progress, on_stage=on_stage, processes=processes
+            )
         except MeshError as exc:
             raise _fail(str(exc)) from exc
         except OSError as exc:
@@ -187,9 +195,10 @@ def sample(
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("placeit-out"),
     dr: Annotated[bool, typer.Option(help="Run the DR filter on the placements.")] = True,
+    workers: Annotated[int, typer.Option(help="Evaluation processes (0: all cores).")] = 0,
 ) -> None:
     """N random drops (rand_sample), DR on the placements, Parquet dataset in OUT."""
-    _run(scenario, MethodName.RAND_SAMPLE, n, seed, out, dr)
+    _run(scenario, MethodName.RAND_SAMPLE, n, seed, out, dr, workers)
 
 
 @app.command()
@@ -200,9 +209,10 @@ def run(
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
     out: Annotated[Path, typer.Option(help="Output folder.")] = Path("placeit-out"),
     dr: Annotated[bool, typer.Option(help="Run the DR filter on the placements.")] = True,
+    workers: Annotated[int, typer.Option(help="Evaluation processes (0: all cores).")] = 0,
 ) -> None:
     """A search, then the DR filter on its archive, then the Parquet dataset in OUT."""
-    _run(scenario, method, budget, seed, out, dr)
+    _run(scenario, method, budget, seed, out, dr, workers)
 
 
 def main() -> None:

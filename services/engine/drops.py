@@ -97,6 +97,33 @@ class DropResults:
         return DropResults(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in fields})
 
 
+def _flying_away(
+    pos: tuple[float, float, float],
+    x_lo: float,
+    x_hi: float,
+    y_lo: float,
+    y_hi: float,
+    body: int,
+    client: int,
+) -> bool:
+    """Outside the support's reach horizontally and not moving back towards it.
+
+    With gravity along world -z and no body but the support, a free object's
+    horizontal velocity is constant: once beyond the reach box (the support's world
+    AABB grown by the object's radius) and not heading back, it can never touch.
+    """
+    x, y = pos[0], pos[1]
+    if x_lo <= x <= x_hi and y_lo <= y <= y_hi:
+        return False
+    (vx, vy, _), _ = pybullet.getBaseVelocity(body, physicsClientId=client)
+    return not (
+        (x < x_lo and vx > 0)
+        or (x > x_hi and vx < 0)
+        or (y < y_lo and vy > 0)
+        or (y > y_hi and vy < 0)
+    )
+
+
 class DropSimulator:
     """Evaluates drops in one :class:`Simulation` (one PyBullet client).
 
@@ -187,17 +214,18 @@ class DropSimulator:
             (pybullet.getBaseVelocity),
         )
         fall_z = sim.fall_height
+        (x_lo, y_lo, _), (x_hi, y_hi, _) = sim.reach_box
         done = total
         for t in range(total):
             step(physicsClientId=c)
             pos, orn = get_pose(body, physicsClientId=c)
             trajectory[t, :3] = pos
             trajectory[t, 3:] = orn
-            if t % prm.check_every:
+            if t % prm.check_every or not early_exit:
                 continue
-            if early_exit and pos[2] < fall_z:
+            if pos[2] < fall_z or _flying_away(pos, x_lo, x_hi, y_lo, y_hi, body, c):
                 return _FELL, float("nan"), t + 1, trajectory[t, :3], trajectory[t, 3:]
-            if early_exit and t + 1 >= window:
+            if t + 1 >= window:
                 lin, ang = get_vel(body, physicsClientId=c)
                 if (
                     lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < _REST_LINEAR_SPEED**2

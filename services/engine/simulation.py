@@ -160,6 +160,11 @@ class Simulation:
         self.support_bounds = np.stack([sup_vertices.min(axis=0), sup_vertices.max(axis=0)])
         world_vertices = self.support_rotation.apply(sup_vertices) + self.support_position
         self.fall_height = float(world_vertices[:, 2].min()) - radius
+        #: (2, 3) world AABB of the support grown by the object's radius: outside it
+        #: (in x or y) the object's COM cannot be touching the support.
+        self.reach_box = np.stack(
+            [world_vertices.min(axis=0) - radius, world_vertices.max(axis=0) + radius]
+        )
         # Inside-the-solid test for concave supports (Bullet sees a convex one whole).
         self._support_convex = support.is_convex
         self._support_mesh = support.mesh if support.mesh.is_watertight else None

@@ -7,6 +7,8 @@ perturbations.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -17,19 +19,22 @@ import numpy as np
 
 from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.datasets.files import WrittenFile
-from placeit.engine.drops import MEASURE_DIM
+from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.search import SearchOutcome, SearchProgress, run_search
-from placeit.engine.stability import StabilityResults, draw_perturbations
+from placeit.engine.search_spaces import make_search_space, space_geometry
+from placeit.engine.stability import Perturbations, StabilityResults, draw_perturbations
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import ScenarioSpec
-from placeit.schemas.search import MethodName, SearchParams, SearchSpaceName, method_parts
+from placeit.schemas.search import MethodName, SearchParams, method_parts
+from placeit.workers.pool import PoolEvaluator
 
 logger = logging.getLogger(__name__)
 
 StageFn = Callable[[str, int, int], None]
+StabilityFn = Callable[[np.ndarray, np.ndarray, Perturbations], StabilityResults]
 
 
 @dataclass(frozen=True)
@@ -82,34 +87,39 @@ class JobSummary:
         return out
 
 
-def search_space_for(evaluator: Evaluator, space: SearchSpaceName):
-    """The search space object of a scenario's evaluator."""
-    if space is SearchSpaceName.NAIVE:
-        return evaluator.naive_space
-    raise NotImplementedError(f"search space {space.value!r} is not available yet")
-
-
 def run_job_locally(
     request: JobRequest,
     out_dir: Path,
     *,
     on_progress: Callable[[SearchProgress], None] | None = None,
     on_stage: StageFn | None = None,
+    processes: int = 1,
 ) -> JobSummary:
-    """Run a job in this process and write its dataset to ``out_dir``.
+    """Run a job on this machine and write its dataset to ``out_dir``.
 
     Args:
         request: the job.
         out_dir: dataset folder (created; files appear only when complete).
         on_progress: called after every search batch.
         on_stage: called as ``(stage, done, total)`` during DR.
+        processes: evaluation processes (1: evaluate in this process).
     """
     optimizer_name, space_name = method_parts(request.method)
     seeds = np.random.SeedSequence(request.seed).spawn(2)
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
     spec = resolved.spec
-    with Evaluator(resolved) as evaluator:
-        space = search_space_for(evaluator, space_name)
+    with contextlib.ExitStack() as stack:
+        evaluator = stack.enter_context(Evaluator(resolved))
+        space = make_search_space(space_name, space_geometry(evaluator))
+        tester: StabilityFn = evaluator.stability_test
+        if processes > 1:
+            pool = stack.enter_context(
+                PoolEvaluator(spec, space_name, processes=processes, mesh_dir=request.mesh_dir)
+            )
+            evaluate: Callable[[np.ndarray], DropResults] = pool
+            tester = pool.stability_test
+        else:
+            evaluate = functools.partial(evaluator.evaluate, space=space)
         optimizer = make_optimizer(
             optimizer_name,
             space.genome_dim,
@@ -122,7 +132,7 @@ def run_job_locally(
         t0 = time.perf_counter()
         outcome = run_search(
             optimizer,
-            lambda g: evaluator.evaluate(g, space),
+            evaluate,
             archive,
             request.budget,
             progress=on_progress,
@@ -131,7 +141,14 @@ def run_job_locally(
         placements = outcome.optimizer_elites
         t0 = time.perf_counter()
         stability = (
-            _stability(evaluator, outcome, placements, np.random.default_rng(seeds[1]), on_stage)
+            _stability(
+                tester,
+                spec.dr.trials,
+                outcome,
+                placements,
+                np.random.default_rng(seeds[1]),
+                on_stage,
+            )
             if request.dr
             else None
         )
@@ -186,15 +203,16 @@ def run_job_locally(
 
 
 def _stability(
-    evaluator: Evaluator,
+    tester: StabilityFn,
+    trials: int,
     outcome: SearchOutcome,
     placements: np.ndarray,
     rng: np.random.Generator,
     on_stage: StageFn | None,
-    chunk: int = 16,
+    chunk: int = 64,
 ) -> StabilityResults:
+    """DR on the placements; perturbations drawn up front so chunking changes nothing."""
     drops = outcome.log.drops
-    trials = evaluator.scenario.spec.dr.trials
     perturbations = draw_perturbations(rng, len(placements), trials)
     parts: list[StabilityResults] = []
     for start in range(0, len(placements), chunk):
@@ -203,7 +221,7 @@ def _stability(
             axis=perturbations.axis[start : start + chunk],
             sign=perturbations.sign[start : start + chunk],
         )
-        parts.append(evaluator.stability_test(drops.final_pos[idx], drops.final_quat[idx], sub))
+        parts.append(tester(drops.final_pos[idx], drops.final_quat[idx], sub))
         if on_stage is not None:
             on_stage("dr", min(start + chunk, len(placements)), len(placements))
     if not parts:

@@ -72,7 +72,12 @@ def test_cube_on_a_gentle_slope_with_friction_stays(primitive_dir: Path) -> None
 def test_object_dropped_beside_the_table_falls(cube_on_plane: Evaluator) -> None:
     res = cube_on_plane.evaluate_poses(np.array([[0.8, 0.0, 0.1]]), np.array([[0.0, 0, 0, 1]]))
     assert res.status[0] == status_code(Status.FELL)
-    assert res.final_pos[0, 2] < -0.02
+    # The fixed-length loop agrees: it ends far below the table.
+    full = cube_on_plane.evaluate_poses(
+        np.array([[0.8, 0.0, 0.1]]), np.array([[0.0, 0, 0, 1]]), early_exit=False
+    )
+    assert full.status[0] == status_code(Status.FELL)
+    assert full.final_pos[0, 2] < -1.0
 
 
 def test_initial_pose_inside_the_support_is_overlap(cube_on_plane: Evaluator) -> None:

@@ -1,0 +1,107 @@
+"""The command line, end to end on small runs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from placeit.cli import app
+from placeit.schemas.datasets import EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
+
+runner = CliRunner()
+
+REQUIRED = [
+    "scenario", "method", "seed", "eval_index", "pos_x", "pos_y", "pos_z",
+    "quat_x", "quat_y", "quat_z", "quat_w", "init_pos_x", "init_pos_y", "init_pos_z",
+    "init_quat_x", "init_quat_y", "init_quat_z", "init_quat_w", "fitness", "variance",
+    "cell", "robust", "dr_variance_mean",
+]  # fmt: skip
+
+
+def test_scenarios_list_json_is_machine_readable() -> None:
+    result = runner.invoke(app, ["scenarios", "list", "--json"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads(result.stdout)
+    assert {r["name"] for r in rows} >= {"mug-on-table", "peg-in-hole", "hanging-mug"}
+
+
+def test_scenarios_show_reports_meshes() -> None:
+    result = runner.invoke(app, ["scenarios", "show", "peg-in-hole"])
+    assert result.exit_code == 0, result.output
+    info = json.loads(result.stdout)
+    assert info["object_mesh"]["watertight"] is True
+    assert len(info["resolved"]["support"]["sha256"]) == 64
+
+
+def test_unknown_scenario_is_a_clear_error() -> None:
+    result = runner.invoke(app, ["sample", "mug-on-moon", "--n", "10"])
+    assert result.exit_code == 2
+    assert "built-in scenarios are" in result.output
+
+
+@pytest.fixture(scope="module")
+def sample_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("sample")
+    result = runner.invoke(
+        app, ["sample", "mug-on-table", "--n", "150", "--seed", "3", "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_sample_writes_both_files_with_the_contract_columns(sample_dir: Path) -> None:
+    placements = pq.read_table(sample_dir / "placements.parquet")
+    evaluations = pq.read_table(sample_dir / "evaluations.parquet")
+    for col in REQUIRED:
+        assert col in placements.schema.names
+        assert col in evaluations.schema.names
+    assert "status" in evaluations.schema.names
+    assert placements.schema.remove_metadata().equals(PLACEMENTS_SCHEMA.remove_metadata())
+    assert evaluations.schema.remove_metadata().equals(EVALUATIONS_SCHEMA.remove_metadata())
+    assert evaluations.num_rows == 150
+    assert 0 < placements.num_rows <= evaluations.num_rows
+
+
+def test_placements_are_successful_evaluations_one_per_cell(sample_dir: Path) -> None:
+    placements = pq.read_table(sample_dir / "placements.parquet").to_pandas()
+    evaluations = pq.read_table(sample_dir / "evaluations.parquet").to_pandas()
+    joined = placements.merge(evaluations, on="eval_index", suffixes=("", "_e"))
+    assert (joined["status"] == "success").all()
+    np.testing.assert_array_equal(joined["pos_x"], joined["pos_x_e"])
+    assert placements["cell"].is_unique
+    assert placements["robust"].notna().all()
+    quat = placements[["quat_x", "quat_y", "quat_z", "quat_w"]].to_numpy()
+    np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
+    assert (quat[:, 3] >= 0).all()
+
+
+def test_metadata_records_conventions_scenario_and_versions(sample_dir: Path) -> None:
+    meta = json.loads(pq.read_schema(sample_dir / "placements.parquet").metadata[b"placeit"])
+    assert meta["quaternion_order"] == "xyzw"
+    assert meta["seed"] == 3
+    assert meta["scenario"]["object"]["mass_kg"] == pytest.approx(0.118)
+    assert len(meta["scenario"]["object"]["sha256"]) == 64
+    assert "pybullet" in meta["versions"]
+    assert meta["sim"]["dt"] == pytest.approx(1 / 240)
+
+
+def test_same_seed_same_dataset(sample_dir: Path, tmp_path: Path) -> None:
+    result = runner.invoke(
+        app, ["sample", "mug-on-table", "--n", "150", "--seed", "3", "--out", str(tmp_path)]
+    )
+    assert result.exit_code == 0, result.output
+    a = pq.read_table(sample_dir / "placements.parquet")
+    b = pq.read_table(tmp_path / "placements.parquet")
+    assert a.equals(b)
+
+
+def test_absurd_budget_is_refused(tmp_path: Path) -> None:
+    result = runner.invoke(app, ["sample", "mug-on-table", "--n", "0", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "budget" in result.output
+    assert not any(tmp_path.iterdir())
