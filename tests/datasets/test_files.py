@@ -28,7 +28,7 @@ def test_written_file_is_complete_and_checksummed(tmp_path: Path) -> None:
 
 
 def test_failed_write_leaves_no_file(tmp_path: Path) -> None:
-    class Boom(Exception):
+    class BoomError(Exception):
         pass
 
     bad = _table()
@@ -36,14 +36,14 @@ def test_failed_write_leaves_no_file(tmp_path: Path) -> None:
 
     def explode(*args: object, **kwargs: object) -> None:
         (tmp_path / f".t.parquet.{'0' * 32}.tmp").write_bytes(b"partial")  # what a crash leaves
-        raise Boom
+        raise BoomError
 
     import placeit.datasets.files as files
 
     original = files.pq.write_table
     files.pq.write_table = explode  # type: ignore[assignment]
     try:
-        with pytest.raises(Boom):
+        with pytest.raises(BoomError):
             write_parquet_atomic(bad, target)
     finally:
         files.pq.write_table = original  # type: ignore[assignment]
