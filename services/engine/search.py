@@ -7,13 +7,19 @@ actors) is the caller's ``evaluate`` function.
 from __future__ import annotations
 
 import logging
+import pickle
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from placeit.engine.drops import MEASURE_DIM, DropResults
-from placeit.engine.qd import MeasurementArchive, MeasurementCurve, Optimizer
+from placeit.engine.qd import (
+    MeasurementArchive,
+    MeasurementCurve,
+    Optimizer,
+    optimizer_from_state,
+)
 from placeit.engine.stability import StabilityResults, draw_perturbations
 
 logger = logging.getLogger(__name__)
@@ -81,40 +87,58 @@ class SearchOutcome:
     optimizer_elites: np.ndarray
 
 
-def run_search(
-    optimizer: Optimizer,
-    evaluate: EvaluateFn,
-    archive: MeasurementArchive,
-    budget: int,
-    *,
-    progress: ProgressFn | None = None,
-) -> SearchOutcome:
-    """Ask, evaluate, tell until ``budget`` evaluations are spent.
+class Search:
+    """A search's state, stepped by ask/tell: optimiser, measurement archive, log.
 
-    The last batch is truncated to the budget; the truncated genomes are evaluated
-    and told (failures are padded so the optimiser sees its whole batch) but not
-    recorded, so exactly ``budget`` evaluations are logged.
+    The budget is exact: the last batch is truncated to what remains; the truncated
+    genomes are told to the optimiser as failures (so it sees its whole batch) but
+    neither evaluated nor logged. ``state()`` / ``from_state()`` checkpoint all of it.
 
     Args:
         optimizer: a fresh or restored optimiser.
-        evaluate: genomes (n, d) → their outcomes, in order.
-        archive: the scenario's measurement archive (mutated).
+        archive: the scenario's measurement archive.
         budget: evaluations to spend (≥ 1).
-        progress: called after every batch.
     """
-    if budget < 1:
-        raise ValueError(f"budget must be at least 1 evaluation, got {budget}")
-    genomes_parts: list[np.ndarray] = []
-    drops_parts: list[DropResults] = []
-    cells_parts: list[np.ndarray] = []
-    curve = MeasurementCurve()
-    done = 0
-    while done < budget:
-        genomes = optimizer.ask()
-        take = min(len(genomes), budget - done)
-        drops = evaluate(genomes[:take])
+
+    def __init__(self, optimizer: Optimizer, archive: MeasurementArchive, budget: int) -> None:
+        if budget < 1:
+            raise ValueError(f"budget must be at least 1 evaluation, got {budget}")
+        self.optimizer = optimizer
+        self.archive = archive
+        self.budget = budget
+        self.curve = MeasurementCurve()
+        self._genomes: list[np.ndarray] = []
+        self._drops: list[DropResults] = []
+        self._cells: list[np.ndarray] = []
+        self._pending: np.ndarray | None = None
+        self.evaluations = 0
+
+    @property
+    def done(self) -> bool:
+        """Whether the budget is spent."""
+        return self.evaluations >= self.budget
+
+    def ask(self) -> np.ndarray:
+        """The next genomes to evaluate (n, d), n ≤ what remains of the budget.
+
+        Raises:
+            RuntimeError: the budget is spent, or the previous batch was not told.
+        """
+        if self.done:
+            raise RuntimeError("the search's budget is spent; call outcome()")
+        if self._pending is not None:
+            raise RuntimeError("tell() the results of the previous ask() first")
+        self._pending = self.optimizer.ask()
+        return self._pending[: min(len(self._pending), self.budget - self.evaluations)]
+
+    def tell(self, drops: DropResults) -> SearchProgress:
+        """Record the outcomes of the last ask, in order."""
+        genomes = self._pending
+        if genomes is None:
+            raise RuntimeError("call ask() before tell()")
+        take = min(len(genomes), self.budget - self.evaluations)
         if len(drops) != take:
-            raise RuntimeError(f"evaluate returned {len(drops)} results for {take} genomes")
+            raise RuntimeError(f"tell() got {len(drops)} results for a batch of {take}")
         fitness = np.full(len(genomes), np.nan)
         measures = np.full((len(genomes), MEASURE_DIM), np.nan)
         success = np.zeros(len(genomes), dtype=bool)
@@ -123,36 +147,118 @@ def run_search(
             drops.measures,
             drops.success,
         )
-        optimizer.tell(genomes, fitness, measures, success)
-        archive.add(drops.measures, drops.fitness, drops.success)
-        cells = archive.cell_of(drops.measures)
+        self.optimizer.tell(genomes, fitness, measures, success)
+        self._pending = None
+        self.archive.add(drops.measures, drops.fitness, drops.success)
+        cells = self.archive.cell_of(drops.measures).astype(np.int64)
         cells[~np.isfinite(drops.variance)] = -1
-        genomes_parts.append(genomes[:take])
-        drops_parts.append(drops)
-        cells_parts.append(cells.astype(np.int64))
-        done += take
-        curve.record(archive)
+        self._genomes.append(genomes[:take])
+        self._drops.append(drops)
+        self._cells.append(cells)
+        self.evaluations += take
+        self.curve.record(self.archive)
+        return self.progress()
+
+    def progress(self) -> SearchProgress:
+        """Where the search stands."""
+        return SearchProgress(
+            evaluations=self.evaluations,
+            budget=self.budget,
+            coverage=self.archive.coverage,
+            filled=self.archive.filled,
+            successes=self.archive.successes,
+        )
+
+    def log(self) -> EvaluationLog:
+        """Every evaluation so far, in ask order."""
+        if not self._drops:
+            raise RuntimeError("no evaluation has been told yet")
+        self._compact()
+        return EvaluationLog(genomes=self._genomes[0], drops=self._drops[0], cells=self._cells[0])
+
+    def _compact(self) -> None:
+        if len(self._drops) > 1:
+            self._genomes = [np.concatenate(self._genomes)]
+            self._drops = [DropResults.concatenate(self._drops)]
+            self._cells = [np.concatenate(self._cells)]
+
+    def outcome(self) -> SearchOutcome:
+        """The result once the budget is spent."""
+        log = self.log()
+        return SearchOutcome(
+            log=log,
+            archive=self.archive,
+            curve=self.curve,
+            optimizer_elites=_match_elites(self.optimizer, log),
+        )
+
+    def state(self) -> bytes:
+        """A checkpoint of everything (between batches only).
+
+        Raises:
+            RuntimeError: a batch is being evaluated (asked, not told).
+        """
+        if self._pending is not None:
+            raise RuntimeError("checkpoint between batches: tell() the pending batch first")
+        self._compact()
+        return pickle.dumps(
+            {
+                "version": 1,
+                "optimizer": self.optimizer.state(),
+                "optimizer_class": type(self.optimizer).__name__,
+                "archive": self.archive.state(),
+                "budget": self.budget,
+                "evaluations": self.evaluations,
+                "curve": self.curve.to_dict(),
+                "genomes": self._genomes,
+                "drops": self._drops,
+                "cells": self._cells,
+            },
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
+
+    @classmethod
+    def from_state(cls, blob: bytes) -> Search:
+        """Restore a checkpoint written by :meth:`state` (trusted input only: pickle)."""
+        data = pickle.loads(blob)
+        search = cls(
+            optimizer_from_state(data["optimizer"]),
+            MeasurementArchive.from_state(data["archive"]),
+            data["budget"],
+        )
+        search.evaluations = data["evaluations"]
+        search.curve = MeasurementCurve.from_dict(data["curve"])
+        search._genomes, search._drops, search._cells = (
+            data["genomes"],
+            data["drops"],
+            data["cells"],
+        )
+        return search
+
+
+def run_search(
+    optimizer: Optimizer,
+    evaluate: EvaluateFn,
+    archive: MeasurementArchive,
+    budget: int,
+    *,
+    progress: ProgressFn | None = None,
+) -> SearchOutcome:
+    """Ask, evaluate, tell until ``budget`` evaluations are spent (see :class:`Search`).
+
+    Args:
+        optimizer: a fresh or restored optimiser.
+        evaluate: genomes (n, d) → their outcomes, in order.
+        archive: the scenario's measurement archive (mutated).
+        budget: evaluations to spend (≥ 1).
+        progress: called after every batch.
+    """
+    search = Search(optimizer, archive, budget)
+    while not search.done:
+        snapshot = search.tell(evaluate(search.ask()))
         if progress is not None:
-            progress(
-                SearchProgress(
-                    evaluations=done,
-                    budget=budget,
-                    coverage=archive.coverage,
-                    filled=archive.filled,
-                    successes=archive.successes,
-                )
-            )
-    log = EvaluationLog(
-        genomes=np.concatenate(genomes_parts),
-        drops=DropResults.concatenate(drops_parts),
-        cells=np.concatenate(cells_parts),
-    )
-    return SearchOutcome(
-        log=log,
-        archive=archive,
-        curve=curve,
-        optimizer_elites=_match_elites(optimizer, log),
-    )
+            progress(snapshot)
+    return search.outcome()
 
 
 def _match_elites(optimizer: Optimizer, log: EvaluationLog) -> np.ndarray:

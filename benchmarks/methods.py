@@ -1,0 +1,257 @@
+"""Compare the search methods on the scenarios: coverage curves over evaluations.
+
+Usage:
+    python benchmarks/methods.py --budget 20000 --seeds 0 1 2 --jobs 2
+    python benchmarks/methods.py --scenarios mug-on-table --methods cma_mae rand_sample \
+        --variant alpha=0.01 --budget 20000 --seeds 0 1 2
+
+Every run (scenario × method × seed × budget × parameters) is cached in
+``benchmarks/cache/<config hash>.json`` as soon as it finishes, so a long comparison
+can be completed over several invocations (``--max-seconds`` stops launching new runs).
+Each invocation rewrites ``benchmarks/results/curves.csv`` and the figure
+``benchmarks/results/coverage.png`` (one panel per scenario, coverage vs evaluations,
+mean and min–max over seeds) from everything cached. The last line printed is one
+JSON object: per scenario, each method's mean coverage at the budget and the ratio
+of the best QD method to ``rand_sample``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+CACHE = HERE / "cache"
+RESULTS = HERE / "results"
+QD = ("me_rand", "me_scs", "cma_mae", "contact_me_rand", "contact_me_scs", "contact_cma_mae")
+CURVE_STEP = 500
+
+
+def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, float]) -> dict:
+    from placeit.engine.scenarios import builtin_scenario
+    from placeit.schemas.search import SearchParams
+
+    params = SearchParams(**variant) if variant else SearchParams()
+    spec = builtin_scenario(scenario)
+    return {
+        "scenario": scenario,
+        "method": method,
+        "seed": seed,
+        "budget": budget,
+        "variant": variant,
+        "search": params.model_dump(mode="json"),
+        "sim": spec.sim.model_dump(mode="json"),
+        "resolution": list(spec.measure_resolution),
+        "release_height": spec.release_height,
+        "cache_version": 1,
+    }
+
+
+def _key(config: dict) -> str:
+    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def _label(method: str, variant: dict[str, float]) -> str:
+    return method + "".join(f"@{k}={v:g}" for k, v in sorted(variant.items()))
+
+
+def run_one(config: dict) -> dict:
+    """One search; returns the curve sampled every CURVE_STEP evaluations."""
+    from placeit.engine.drops import MEASURE_DIM
+    from placeit.engine.evaluator import Evaluator
+    from placeit.engine.qd import MeasurementArchive, make_optimizer
+    from placeit.engine.scenarios import builtin_scenario
+    from placeit.engine.search import run_search
+    from placeit.engine.search_spaces import make_search_space, space_geometry
+    from placeit.schemas.search import MethodName, SearchParams, method_parts
+
+    spec = builtin_scenario(config["scenario"])
+    optimizer_name, space_name = method_parts(MethodName(config["method"]))
+    params = SearchParams(**config["variant"]) if config["variant"] else SearchParams()
+    t0 = time.perf_counter()
+    with Evaluator.from_spec(spec) as ev:
+        space = make_search_space(space_name, space_geometry(ev))
+        optimizer = make_optimizer(
+            optimizer_name,
+            space.genome_dim,
+            MEASURE_DIM,
+            spec.measure_resolution,
+            params,
+            np.random.SeedSequence(config["seed"]).spawn(2)[0],
+        )
+        archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
+        outcome = run_search(optimizer, lambda g: ev.evaluate(g, space), archive, config["budget"])
+    at = np.arange(CURVE_STEP, config["budget"] + 1, CURVE_STEP)
+    points = outcome.curve.at(at)
+    return {
+        "config": config,
+        "seconds": time.perf_counter() - t0,
+        "evaluations": at.tolist(),
+        **{k: np.asarray(v).tolist() for k, v in points.items() if k != "evaluations"},
+    }
+
+
+def _load_cached(cache: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(cache.glob("*.json"))]
+
+
+def _write_outputs(runs: list[dict], results: Path) -> dict:
+    results.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for run in runs:
+        c = run["config"]
+        label = _label(c["method"], c["variant"])
+        for i, ev in enumerate(run["evaluations"]):
+            rows.append(
+                {
+                    "scenario": c["scenario"],
+                    "method": label,
+                    "seed": c["seed"],
+                    "budget": c["budget"],
+                    "evaluations": ev,
+                    "coverage": run["coverage"][i],
+                    "filled": run["filled"][i],
+                    "qd_score": run["qd_score"][i],
+                    "success_rate": run["success_rate"][i],
+                }
+            )
+    rows.sort(key=lambda r: (r["scenario"], r["method"], r["budget"], r["seed"], r["evaluations"]))
+    with (results / "curves.csv").open("w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(rows[0]) if rows else ["scenario"])
+        writer.writeheader()
+        writer.writerows(rows)
+    summary = _summarise(runs)
+    _figure(runs, results / "coverage.png")
+    return summary
+
+
+def _summarise(runs: list[dict]) -> dict:
+    final: dict[str, dict[str, list[float]]] = {}
+    for run in runs:
+        c = run["config"]
+        final.setdefault(c["scenario"], {}).setdefault(
+            _label(c["method"], c["variant"]), []
+        ).append(run["coverage"][-1])
+    out: dict[str, dict] = {}
+    for scenario, methods in sorted(final.items()):
+        means = {m: float(np.mean(v)) for m, v in methods.items()}
+        seeds = {m: len(v) for m, v in methods.items()}
+        qd = {m: v for m, v in means.items() if m.split("@")[0] in QD}
+        best = max(qd, key=qd.get) if qd else None
+        rand = means.get("rand_sample")
+        out[scenario] = {
+            "coverage_at_budget": {m: round(v, 5) for m, v in sorted(means.items())},
+            "seeds": seeds,
+            "best_qd": best,
+            "best_qd_over_rand": round(qd[best] / rand, 3) if best and rand else None,
+        }
+    return out
+
+
+def _figure(runs: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scenarios = sorted({r["config"]["scenario"] for r in runs})
+    if not scenarios:
+        return
+    cols = 3
+    rows = (len(scenarios) + cols - 1) // cols
+    fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for r in runs:
+        c = r["config"]
+        groups.setdefault((c["scenario"], _label(c["method"], c["variant"])), []).append(r)
+    colours = plt.get_cmap("tab20")
+    labels = sorted({m for _, m in groups})
+    for ax, scenario in zip(axes.flat, scenarios, strict=False):
+        for k, label in enumerate(labels):
+            members = groups.get((scenario, label))
+            if not members:
+                continue
+            n = min(len(m["coverage"]) for m in members)
+            x = np.asarray(members[0]["evaluations"][:n])
+            y = np.array([m["coverage"][:n] for m in members])
+            style = "-" if label.split("@")[0] in QD else "--"
+            ax.plot(x, y.mean(axis=0), style, color=colours(k), label=f"{label} ({len(members)})")
+            ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=colours(k), alpha=0.15)
+        ax.set_title(scenario)
+        ax.set_xlabel("evaluations")
+        ax.set_ylabel("coverage cvg(Φˢ)")
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(scenarios) :]:
+        ax.axis("off")
+    handles, names = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=6, fontsize=8)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main() -> None:
+    from placeit.engine.scenarios import builtin_scenario_names
+    from placeit.schemas.search import MethodName
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="*", default=builtin_scenario_names())
+    parser.add_argument("--methods", nargs="*", default=[m.value for m in MethodName])
+    parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
+    parser.add_argument("--budget", type=int, default=20_000)
+    parser.add_argument("--variant", nargs="*", default=[], help="search overrides, k=v")
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--max-seconds", type=float, default=float("inf"))
+    parser.add_argument("--cache", type=Path, default=CACHE)
+    parser.add_argument("--results", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    cache, results = args.cache, args.results
+    variant = {k: float(v) for k, v in (item.split("=", 1) for item in args.variant)}
+
+    cache.mkdir(parents=True, exist_ok=True)
+    todo = []
+    for scenario in args.scenarios:
+        for method in args.methods:
+            for seed in args.seeds:
+                config = _config(scenario, method, seed, args.budget, variant)
+                if not (cache / f"{_key(config)}.json").exists():
+                    todo.append(config)
+    print(f"{len(todo)} runs to do", flush=True)
+    start = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        pending = {}
+        queue = list(todo)
+        while queue or pending:
+            while queue and len(pending) < args.jobs:
+                if time.perf_counter() - start > args.max_seconds:
+                    queue.clear()
+                    break
+                config = queue.pop(0)
+                pending[pool.submit(run_one, config)] = config
+            if not pending:
+                break
+            done = next(as_completed(pending))
+            config = pending.pop(done)
+            result = done.result()
+            tmp = cache / f".{_key(config)}.tmp"
+            tmp.write_text(json.dumps(result))
+            tmp.replace(cache / f"{_key(config)}.json")
+            print(
+                f"{config['scenario']} {_label(config['method'], config['variant'])} "
+                f"seed {config['seed']}: coverage {result['coverage'][-1]:.5f} "
+                f"in {result['seconds']:.0f} s",
+                flush=True,
+            )
+    summary = _write_outputs(_load_cached(cache), results)
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
