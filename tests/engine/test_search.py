@@ -30,7 +30,7 @@ def _search(name: OptimizerName, budget: int, seed: int = 0) -> Search:
 @pytest.mark.parametrize(
     "name", [OptimizerName.RANDOM, OptimizerName.ME_SCS, OptimizerName.CMA_MAE]
 )
-def test_budget_is_exact_and_elites_are_logged_successes(evaluator: Evaluator, name) -> None:  # noqa: ANN001
+def test_budget_is_exact_and_elites_are_logged_successes(evaluator: Evaluator, name) -> None:
     search = _search(name, budget=130)
     while not search.done:
         search.tell(evaluator.evaluate(search.ask()))
