@@ -616,10 +616,13 @@ class PcaAlignmentSpace:
 
     Args:
         geometry: the scene.
-        max_perturbation: rad per rotation-vector component (our choice: 10°).
-        max_offset: m per horizontal axis; ``None`` is a quarter of the support's
+        max_perturbation: rad per rotation-vector component (our choice: 3°; at 10°
+            the peg of peg-in-hole almost never enters its hole, which defeats the
+            prior's purpose — AnyPlace-style alignment relies on small perturbations).
+        max_offset: m per horizontal axis; ``None`` is a tenth of the support's
             smaller horizontal half-extent (our choice: the drop stays over the
-            support's middle half, where symmetric features such as holes are).
+            support's centre, where symmetric features such as holes are; 5 mm for
+            the hole block).
         gap: extra clearance above the support's top at h = 0, m (our choice: 2 mm).
 
     Raises:
@@ -633,7 +636,7 @@ class PcaAlignmentSpace:
         self,
         geometry: SpaceGeometry,
         *,
-        max_perturbation: float = math.radians(10.0),
+        max_perturbation: float = math.radians(3.0),
         max_offset: float | None = None,
         gap: float = 0.002,
     ) -> None:
@@ -647,7 +650,7 @@ class PcaAlignmentSpace:
         support_vertices = np.asarray(geometry.support_mesh.vertices, dtype=np.float64)
         if max_offset is None:
             spans = support_vertices @ self._horizontal.T
-            max_offset = 0.25 * 0.5 * float(np.min(spans.max(axis=0) - spans.min(axis=0)))
+            max_offset = 0.1 * 0.5 * float(np.min(spans.max(axis=0) - spans.min(axis=0)))
         for label, value in (
             ("max_perturbation", max_perturbation),
             ("max_offset", max_offset),

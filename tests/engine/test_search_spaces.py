@@ -389,7 +389,7 @@ def test_pca_perturbation_offset_and_height_bounds(brick: SpaceGeometry) -> None
     h = (genomes[:, 6] + 1.0) / 2.0
     assert np.allclose(lowest, 0.001 + h * brick.object_radius, atol=1e-12)
     # Default offset: a quarter of the plate's smaller horizontal half-extent.
-    assert PcaAlignmentSpace(brick).max_offset == pytest.approx(0.25 * 0.5)
+    assert PcaAlignmentSpace(brick).max_offset == pytest.approx(0.1 * 0.5)
     with pytest.raises(ValueError, match="max_offset"):
         PcaAlignmentSpace(brick, max_offset=-1.0)
 
