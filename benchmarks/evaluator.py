@@ -25,30 +25,44 @@ import time
 import numpy as np
 
 from placeit.engine.bullet import pybullet
+from placeit.engine.drops import DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.scenarios import load_scenario
 from placeit.schemas.enums import STATUS_CODES
 
 
-def raw_steps_per_s(ev: Evaluator, genomes: np.ndarray, steps: np.ndarray) -> float:
-    """Bare stepping rate: each genome's start pose, then ``steps[i]`` stepSimulation calls."""
+def raw_steps(ev: Evaluator, genomes: np.ndarray, fast: DropResults) -> tuple[int, float]:
+    """Bare stepping (steps, seconds), replaying the evaluator's own steps and nothing else.
+
+    Each genome: placed at its start pose and stepped for its drop steps; a drop that
+    went through the re-placement check is then placed at its final pose and stepped
+    for ``verify_steps`` more — exactly the stepSimulation calls the evaluator made.
+    """
     sim = ev.simulation
+    verify = ev.scenario.spec.sim.verify_steps
     pos, quat = ev.naive_space.initial_poses(genomes)
     start = sim.body_world_from_object(pos, quat)
-    start_quat = start.quat()
+    final = sim.body_world_from_object(fast.final_pos, fast.final_quat)
+    start_quat, final_quat = start.quat(), final.quat()
+    checked = np.isfinite(fast.variance) & (fast.variance < ev.scenario.spec.sim.sigma_stable)
+    checked &= (fast.status == 0) | (fast.status == 1)  # success, or unstable after the check
     total_steps, elapsed = 0, 0.0
     step, c = pybullet.stepSimulation, sim.client
     for i in range(len(genomes)):
-        k = int(steps[i])
-        if k == 0:
-            continue
-        sim.place_body(start.position[i], start_quat[i])
-        t0 = time.perf_counter()
-        for _ in range(k):
-            step(physicsClientId=c)
-        elapsed += time.perf_counter() - t0
-        total_steps += k
-    return total_steps / elapsed
+        drop = int(fast.steps[i]) - (verify if checked[i] else 0)
+        phases = [(start.position[i], start_quat[i], drop)]
+        if checked[i]:
+            phases.append((final.position[i], final_quat[i], verify))
+        for position, orientation, k in phases:
+            if k == 0:
+                continue
+            sim.place_body(position, orientation)
+            t0 = time.perf_counter()
+            for _ in range(k):
+                step(physicsClientId=c)
+            elapsed += time.perf_counter() - t0
+            total_steps += k
+    return total_steps, elapsed
 
 
 def main() -> None:
@@ -60,15 +74,27 @@ def main() -> None:
 
     spec = load_scenario(args.scenario)
     genomes = np.random.default_rng(args.seed).uniform(-1.0, 1.0, size=(args.n, 6))
+    fast_parts, naive_parts = [], []
+    fast_s = naive_s = raw_s = 0.0
+    raw_total = 0
     with Evaluator.from_spec(spec) as ev:
         ev.evaluate(genomes[:20])  # warm-up
-        t0 = time.perf_counter()
-        fast = ev.evaluate(genomes)
-        fast_s = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        naive = ev.evaluate(genomes, early_exit=False)
-        naive_s = time.perf_counter() - t0
-        raw = raw_steps_per_s(ev, genomes, fast.steps)
+        # Interleave the three loops chunk by chunk so that they see the same machine
+        # load (the machine may be shared): their ratios stay meaningful.
+        for chunk in np.array_split(genomes, max(1, args.n // 50)):
+            t0 = time.perf_counter()
+            fast = ev.evaluate(chunk)
+            fast_s += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            naive = ev.evaluate(chunk, early_exit=False)
+            naive_s += time.perf_counter() - t0
+            steps, seconds = raw_steps(ev, chunk, fast)
+            raw_total += steps
+            raw_s += seconds
+            fast_parts.append(fast)
+            naive_parts.append(naive)
+    fast, naive = DropResults.concatenate(fast_parts), DropResults.concatenate(naive_parts)
+    raw = raw_total / raw_s
 
     evals_per_s = args.n / fast_s
     steps_per_eval = float(fast.steps.mean())

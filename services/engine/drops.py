@@ -37,18 +37,26 @@ _REST_ANGULAR_SPEED = 0.05  # rad/s
 def pose_variance(positions: np.ndarray, quats: np.ndarray) -> float:
     """σ of a pose trajectory: position variance plus rotation variance.
 
+    The rotation variance is 4 × the total variance of the unit quaternions after
+    aligning their signs with the last one. For the small spreads that decide
+    stability this equals the variance of the rotation vectors about their mean to
+    second order (q ≈ (θ/2 · axis, 1)), without any quaternion composition: it costs
+    ~10 µs instead of ~100 µs with scipy, and this runs inside the simulation loop.
+    For large motions it saturates (at most 4 rad² · …) but stays far above σ_st.
+
     Args:
         positions: (k, 3) positions, m.
-        quats: (k, 4) orientations ``x, y, z, w``.
+        quats: (k, 4) orientations ``x, y, z, w`` (any consistent order works).
 
     Returns:
-        trace of the position covariance (m²) + mean squared angle from the mean
-        rotation (rad²).
+        trace of the position covariance (m²) + rotation variance (rad²).
     """
-    pos_var = float(np.var(positions, axis=0).sum())
-    rotations = Rotation.from_quat(quats)
-    angles = (rotations * rotations.mean().inv()).magnitude()
-    return pos_var + float(np.mean(angles**2))
+    k = len(positions)
+    dp = positions - positions.sum(axis=0) / k
+    signs = np.where(quats @ quats[-1] < 0.0, -1.0, 1.0)
+    q = quats * signs[:, None]
+    dq = q - q.sum(axis=0) / k
+    return float(((dp * dp).sum() + 4.0 * (dq * dq).sum()) / k)
 
 
 @dataclass(frozen=True)
@@ -244,17 +252,12 @@ class DropSimulator:
             code = _FELL
         elif not sim.touching_support():
             code = _NO_CONTACT
-        elif sigma < prm.sigma_stable and self._stays_when_replaced(last[:3], last[3:]):
-            code = _SUCCESS
+        elif sigma < prm.sigma_stable:
+            done += prm.verify_steps
+            code = _SUCCESS if self._stays_when_replaced(last[:3], last[3:]) else _UNSTABLE
         else:
             code = _UNSTABLE
-        return (
-            code,
-            sigma,
-            done + prm.verify_steps * (code != _UNSTABLE),
-            last[:3].copy(),
-            (last[3:].copy()),
-        )
+        return code, sigma, done, last[:3].copy(), last[3:].copy()
 
     def _stays_when_replaced(self, position: np.ndarray, quat: np.ndarray) -> bool:
         """Re-place the body at rest at a pose; does it stay there for ``verify_steps``?"""

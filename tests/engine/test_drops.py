@@ -147,7 +147,7 @@ def test_pose_variance_is_zero_at_rest_and_adds_position_and_rotation() -> None:
     angles = np.linspace(-0.05, 0.05, 10)
     quats = Rotation.from_euler("z", angles[:, None]).as_quat()
     expected = np.var(x) + np.mean(angles**2)
-    assert pose_variance(moving, quats) == pytest.approx(expected, rel=1e-6)
+    assert pose_variance(moving, quats) == pytest.approx(expected, rel=1e-3)
 
 
 def test_measures_are_in_range_and_status_codes_are_known(cube_on_plane: Evaluator) -> None:

@@ -1,0 +1,259 @@
+"""Job and experiment contracts (DESIGN.md §6c).
+
+A *job spec* is what ``placeit submit SPEC.yaml`` reads and ``POST /v1/jobs`` accepts::
+
+    scenario: mug-on-table       # built-in name, scenario YAML path (CLI), or scenario_id (API)
+    method: cma_mae
+    budget: 20000                # evaluations
+    seed: 0
+    dr: {trials: 10}             # optional; defaults from the scenario / engine
+    qdgp: false                  # optional; only false is accepted for now
+    search: {batch_size: 50}     # optional SearchParams overrides
+    max_attempts: 3              # optional
+
+The catalogue stores a *resolved* spec: ``scenario`` holds the full
+:class:`~placeit.schemas.scenario.ScenarioSpec` (mesh paths absolute), so a queued job
+does not depend on a YAML file that may change or disappear. ``scenario_ref`` keeps
+what the submitter wrote (name or path) for display.
+
+An *experiment* (``placeit batch EXPERIMENT.yaml``) is a grid of jobs: every
+combination of its scenarios × methods × seeds × budgets, sharing the other fields.
+
+This module holds contracts only; resolving a scenario name or path into a
+``ScenarioSpec`` is done by ``placeit.workers.jobs`` (it needs the engine).
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import Any, Self
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from placeit.schemas.scenario import ScenarioSpec
+from placeit.schemas.search import MethodName, SearchParams
+
+__all__ = [
+    "MAX_BUDGET",
+    "MAX_SEED",
+    "DROptions",
+    "ExperimentSpec",
+    "JobSpec",
+]
+
+MAX_BUDGET = 10_000_000
+"""The largest evaluation budget one job may ask for."""
+
+MAX_SEED = 2**63 - 1
+"""Seeds are stored in int64 Parquet columns."""
+
+_QDGP_MESSAGE = (
+    "qdgp: true is not supported yet (grasp–place pairing is a later issue); "
+    "set 'qdgp: false' or leave it out"
+)
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class DROptions(_Strict):
+    """Domain-randomisation filter options of a job.
+
+    ``dr: false`` in a spec disables the filter (placements get ``robust = null``);
+    ``dr: {trials: 5}`` overrides the number of perturbations per pose; leaving ``dr``
+    out uses the scenario's :class:`~placeit.schemas.scenario.DRParams`.
+    """
+
+    enabled: bool = Field(default=True, description="Run the DR filter on the placements.")
+    trials: int | None = Field(
+        default=None,
+        ge=1,
+        le=1000,
+        description="M, perturbations per placement; default: the scenario's dr.trials.",
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_bool(cls, value: Any) -> Any:
+        if isinstance(value, bool):
+            return {"enabled": value}
+        return value
+
+
+class JobSpec(_Strict):
+    """One search job (DESIGN.md §6c).
+
+    Exactly one way of naming the scenario must be given: ``scenario`` (a built-in
+    name, a YAML path, or an embedded scenario mapping) or ``scenario_id`` (a scenario
+    stored through the REST API). A resolved spec — what the catalogue stores — has
+    ``scenario`` as a :class:`ScenarioSpec`, and may keep ``scenario_id`` alongside
+    for provenance.
+    """
+
+    scenario: ScenarioSpec | str | None = Field(
+        default=None,
+        description="Built-in scenario name, scenario YAML path (CLI), or the scenario "
+        "itself (resolved specs).",
+    )
+    scenario_id: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=64,
+        description="Id of a scenario stored with POST /v1/scenarios (API).",
+    )
+    scenario_ref: str | None = Field(
+        default=None,
+        max_length=4096,
+        description="What the submitter named the scenario by (set when resolving).",
+    )
+    method: MethodName = Field(description="One of the ten search methods.")
+    budget: int = Field(ge=1, le=MAX_BUDGET, description="Evaluations (every status costs one).")
+    seed: int = Field(default=0, ge=0, le=MAX_SEED, description="The job seed.")
+    dr: DROptions = Field(default_factory=DROptions, description="DR filter options.")
+    qdgp: bool = Field(default=False, description=_QDGP_MESSAGE)
+    search: SearchParams = Field(
+        default_factory=SearchParams,
+        description="Optimiser hyper-parameters; give only the fields to override.",
+    )
+    max_attempts: int = Field(
+        default=3,
+        ge=1,
+        le=100,
+        description="Claims the job gets (crashes, lost leases, errors) before it fails.",
+    )
+
+    @field_validator("qdgp")
+    @classmethod
+    def _no_qdgp_yet(cls, value: bool) -> bool:
+        if value:
+            raise ValueError(_QDGP_MESSAGE)
+        return value
+
+    @field_validator("scenario", mode="before")
+    @classmethod
+    def _non_empty_name(cls, value: Any) -> Any:
+        if isinstance(value, str) and not value.strip():
+            raise ValueError("scenario must be a built-in name or a YAML path, not empty")
+        return value
+
+    @model_validator(mode="after")
+    def _one_scenario(self) -> Self:
+        if self.scenario is None and self.scenario_id is None:
+            raise ValueError(
+                "give the scenario: 'scenario: <built-in name or YAML path>' (CLI) or "
+                "'scenario_id: <id>' (REST API)"
+            )
+        if isinstance(self.scenario, str) and self.scenario_id is not None:
+            raise ValueError("give either 'scenario' or 'scenario_id', not both")
+        return self
+
+    @property
+    def is_resolved(self) -> bool:
+        """Whether the scenario is embedded (what the catalogue stores)."""
+        return isinstance(self.scenario, ScenarioSpec)
+
+    @property
+    def scenario_spec(self) -> ScenarioSpec:
+        """The embedded scenario with the job's DR overrides applied.
+
+        Raises:
+            ValueError: The spec is not resolved (the scenario is only a name or id).
+        """
+        if not isinstance(self.scenario, ScenarioSpec):
+            raise ValueError(
+                "this job spec names its scenario but does not embed it; resolve it first "
+                "(placeit.workers.jobs.resolve_job_spec)"
+            )
+        if self.dr.trials is None:
+            return self.scenario
+        dr = self.scenario.dr.model_copy(update={"trials": self.dr.trials})
+        return self.scenario.model_copy(update={"dr": dr})
+
+    @property
+    def scenario_name(self) -> str:
+        """A display name: the embedded scenario's name, else the reference given."""
+        if isinstance(self.scenario, ScenarioSpec):
+            return self.scenario.name
+        return str(self.scenario or self.scenario_id)
+
+    def to_catalogue(self) -> dict[str, Any]:
+        """The JSON object stored as the job's spec (requires a resolved spec).
+
+        Raises:
+            ValueError: The spec is not resolved.
+        """
+        if not self.is_resolved:
+            raise ValueError("only resolved job specs (scenario embedded) are stored")
+        return self.model_dump(mode="json")
+
+
+class ExperimentSpec(_Strict):
+    """A batch experiment: the grid scenarios × methods × seeds × budgets.
+
+    Example::
+
+        name: tabletop-sweep
+        scenarios: [mug-on-table, banana-on-table]
+        methods: [cma_mae, me_rand]
+        seeds: [0, 1, 2]
+        budgets: [20000]
+        dr: {trials: 10}
+        search: {alpha: 0.01}
+        concurrency: 4          # optional: jobs run at once (default: from the cluster)
+    """
+
+    name: str = Field(
+        min_length=1,
+        max_length=200,
+        pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$",
+        description="Experiment name; re-running the same experiment reuses its jobs.",
+    )
+    scenarios: tuple[str, ...] = Field(min_length=1, description="Built-in names or YAML paths.")
+    methods: tuple[MethodName, ...] = Field(min_length=1)
+    seeds: tuple[int, ...] = Field(default=(0,), min_length=1)
+    budgets: tuple[int, ...] = Field(min_length=1)
+    dr: DROptions = Field(default_factory=DROptions)
+    search: SearchParams = Field(default_factory=SearchParams)
+    max_attempts: int = Field(default=3, ge=1, le=100)
+    concurrency: int | None = Field(
+        default=None, ge=1, le=1024, description="Jobs run at once; default from the cluster."
+    )
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds_in_range(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        bad = [s for s in value if not 0 <= s <= MAX_SEED]
+        if bad:
+            raise ValueError(f"seeds must be in 0..{MAX_SEED}; got {bad}")
+        return value
+
+    @field_validator("budgets")
+    @classmethod
+    def _budgets_in_range(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        bad = [b for b in value if not 1 <= b <= MAX_BUDGET]
+        if bad:
+            raise ValueError(f"budgets must be in 1..{MAX_BUDGET}; got {bad}")
+        return value
+
+    @property
+    def size(self) -> int:
+        """How many jobs the grid holds."""
+        return len(self.scenarios) * len(self.methods) * len(self.seeds) * len(self.budgets)
+
+    def job_specs(self) -> list[JobSpec]:
+        """The grid as unresolved job specs, in scenario, method, seed, budget order."""
+        return [
+            JobSpec(
+                scenario=scenario,
+                method=method,
+                budget=budget,
+                seed=seed,
+                dr=self.dr,
+                search=self.search,
+                max_attempts=self.max_attempts,
+            )
+            for scenario, method, seed, budget in itertools.product(
+                self.scenarios, self.methods, self.seeds, self.budgets
+            )
+        ]

@@ -1,0 +1,669 @@
+"""Executors: what runs one job's search → DR → dataset for the worker daemon.
+
+The daemon (:mod:`placeit.workers.daemon`) is thin: it owns the queue, the lease and
+publishing; an :class:`Executor` owns the computation. Every executor has the call
+signature of the Ray driver ``placeit.workers.ray_runtime.run_job_on_ray``::
+
+    summary = executor(request, out_dir, checkpoint_path=..., on_progress=...,
+                       should_cancel=...)
+
+and the same contract:
+
+* it writes the dataset files into ``out_dir`` (each file atomically) and returns a
+  :class:`~placeit.workers.local.JobSummary` listing them;
+* it resumes from ``checkpoint_path`` when that file holds a checkpoint of the same
+  request, and rewrites it (atomically) every few thousand evaluations;
+* it polls ``should_cancel()`` between batches and raises :class:`JobCancelled` when it
+  returns ``True`` (after writing a last checkpoint), leaving no result behind.
+
+Three executors:
+
+* :class:`LocalExecutor` (``local``) — the engine in this process (or a process pool),
+  the pipeline of :func:`placeit.workers.local.run_job_locally` stepped batch by batch so
+  that it can checkpoint and cancel. Same seed, same dataset as ``run_job_locally``.
+* :class:`RayExecutor` (``ray``) — the distributed driver of
+  ``placeit.workers.ray_runtime`` (evaluator actors + archive actor).
+* :class:`RayTaskExecutor` (``ray-task``) — the local executor inside one Ray task
+  (1 CPU) on the cluster: many small jobs share a cluster one CPU each. The data folder
+  must be shared by the cluster's nodes (the task writes the files).
+
+:func:`make_executor` picks one by name; ``auto`` is ``ray`` when the Ray runtime is
+installed, else ``local``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import hashlib
+import importlib
+import importlib.util
+import json
+import logging
+import os
+import pickle
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import Any, Protocol
+
+import numpy as np
+
+from placeit.datasets.dataset import dataset_metadata, write_dataset
+from placeit.engine.drops import MEASURE_DIM, DropResults
+from placeit.engine.evaluator import Evaluator
+from placeit.engine.qd import MeasurementArchive, make_optimizer
+from placeit.engine.scene import resolve_scenario
+from placeit.engine.search import Search, SearchProgress
+from placeit.engine.search_spaces import make_search_space, space_geometry
+from placeit.schemas.enums import STATUS_CODES
+from placeit.schemas.search import method_parts
+from placeit.workers.local import JobRequest, JobSummary, StabilityFn, _stability
+from placeit.workers.pool import PoolEvaluator, default_processes
+
+logger = logging.getLogger(__name__)
+
+ProgressFn = Callable[[Any], None]
+"""Receives a :class:`~placeit.engine.search.SearchProgress` (or a mapping) per batch."""
+CancelFn = Callable[[], bool]
+
+DEFAULT_CHECKPOINT_EVERY = 2000
+"""Evaluations between two checkpoints of the local executor."""
+
+CHECKPOINT_FORMAT = "placeit.local-search/1"
+RAY_RUNTIME_MODULE = "placeit.workers.ray_runtime"
+EXECUTOR_NAMES = ("auto", "local", "ray", "ray-task")
+
+
+class JobCancelled(Exception):  # noqa: N818 - the public name is the contract
+    """The executor stopped because ``should_cancel()`` returned True; no result."""
+
+
+class Executor(Protocol):
+    """Runs one job and writes its dataset files into ``out_dir``."""
+
+    def __call__(
+        self,
+        request: JobRequest,
+        out_dir: Path,
+        *,
+        checkpoint_path: Path,
+        on_progress: ProgressFn | None = None,
+        should_cancel: CancelFn | None = None,
+    ) -> JobSummary:
+        """Runs ``request``; see the module docstring for the contract.
+
+        Raises:
+            JobCancelled: ``should_cancel()`` returned True.
+            MeshError: A mesh of the scenario cannot be used (do not retry).
+            OSError: The files could not be written.
+        """
+        ...
+
+
+def request_fingerprint(request: JobRequest) -> str:
+    """A sha256 over everything that determines a job's result (not where it runs)."""
+    payload = {
+        "scenario": request.scenario.model_dump(mode="json"),
+        "method": str(request.method),
+        "budget": request.budget,
+        "seed": request.seed,
+        "search": request.search.model_dump(mode="json"),
+        "dr": request.dr,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
+
+
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Writes ``data`` to ``path``: temporary name, fsync, rename (no partial file).
+
+    Raises:
+        OSError: The folder is not writable or the disk is full; nothing is left behind.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with tmp.open("wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        tmp.replace(path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def save_search_checkpoint(path: Path, search: Search, fingerprint: str) -> None:
+    """Writes a local-executor checkpoint of ``search`` (between batches)."""
+    blob = pickle.dumps(
+        {
+            "format": CHECKPOINT_FORMAT,
+            "fingerprint": fingerprint,
+            "evaluations": search.evaluations,
+            "search": search.state(),
+        },
+        protocol=pickle.HIGHEST_PROTOCOL,
+    )
+    write_bytes_atomic(path, blob)
+
+
+def load_search_checkpoint(path: Path, fingerprint: str) -> Search | None:
+    """The search saved at ``path`` if it is a checkpoint of the same request.
+
+    A missing file gives ``None``; an unreadable one, another format (e.g. the Ray
+    runtime's) or another request's checkpoint is logged and ignored (``None``): the
+    job then starts over, which is slower but correct. Only load checkpoints from the
+    job's own data folder (pickle).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        data = pickle.loads(path.read_bytes())
+        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a local-executor checkpoint")
+        if data.get("fingerprint") != fingerprint:
+            raise ValueError("the checkpoint belongs to a different job request")
+        return Search.from_state(data["search"])
+    except Exception as exc:  # a bad checkpoint must never fail the job
+        logger.warning(
+            "checkpoint ignored",
+            extra={"action": "checkpoint_ignored", "path": str(path), "reason": str(exc)},
+        )
+        return None
+
+
+@dataclass(frozen=True)
+class LocalExecutor:
+    """The engine on this machine, checkpointed and cancellable.
+
+    Attributes:
+        processes: Evaluation processes (1: in this process; 0: one per core).
+        checkpoint_every: Evaluations between checkpoints.
+    """
+
+    processes: int = 1
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    name: str = field(default="local", init=False)
+
+    def __call__(
+        self,
+        request: JobRequest,
+        out_dir: Path,
+        *,
+        checkpoint_path: Path,
+        on_progress: ProgressFn | None = None,
+        should_cancel: CancelFn | None = None,
+    ) -> JobSummary:
+        """Runs the job; see :class:`Executor`."""
+        return run_job_checkpointed(
+            request,
+            out_dir,
+            checkpoint_path=checkpoint_path,
+            on_progress=on_progress,
+            should_cancel=should_cancel,
+            processes=self.processes or default_processes(),
+            checkpoint_every=self.checkpoint_every,
+        )
+
+
+def run_job_checkpointed(
+    request: JobRequest,
+    out_dir: Path,
+    *,
+    checkpoint_path: Path,
+    on_progress: ProgressFn | None = None,
+    should_cancel: CancelFn | None = None,
+    processes: int = 1,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+) -> JobSummary:
+    """:func:`~placeit.workers.local.run_job_locally` with checkpoints and cancel.
+
+    Seeds derive from the job seed exactly as in ``run_job_locally`` ([0] optimiser,
+    [1] DR perturbations) and evaluation is pure given the genome, so a job resumed
+    from a checkpoint — or run in one go — writes the same dataset.
+
+    Args:
+        request: The job.
+        out_dir: Dataset folder (created; each file appears only when complete).
+        checkpoint_path: Resume from here if it holds this request's checkpoint; saved
+            every ``checkpoint_every`` evaluations and when cancelled.
+        on_progress: Called after every batch with a ``SearchProgress``.
+        should_cancel: Polled before every batch and DR chunk.
+        processes: Evaluation processes (1: in this process).
+        checkpoint_every: Evaluations between checkpoints (>= 1).
+
+    Raises:
+        JobCancelled: ``should_cancel()`` returned True.
+        MeshError: A mesh cannot be used.
+        OSError: A file could not be written.
+    """
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    cancelled = should_cancel or (lambda: False)
+    fingerprint = request_fingerprint(request)
+    optimizer_name, space_name = method_parts(request.method)
+    seeds = np.random.SeedSequence(request.seed).spawn(2)
+    resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
+    spec = resolved.spec
+    with contextlib.ExitStack() as stack:
+        evaluator = stack.enter_context(Evaluator(resolved))
+        space = make_search_space(space_name, space_geometry(evaluator))
+        tester: StabilityFn = evaluator.stability_test
+        if processes > 1:
+            pool = stack.enter_context(
+                PoolEvaluator(spec, space_name, processes=processes, mesh_dir=request.mesh_dir)
+            )
+            evaluate: Callable[[np.ndarray], DropResults] = pool
+            tester = pool.stability_test
+        else:
+            evaluate = functools.partial(evaluator.evaluate, space=space)
+        search = load_search_checkpoint(checkpoint_path, fingerprint)
+        if search is None:
+            optimizer = make_optimizer(
+                optimizer_name,
+                space.genome_dim,
+                MEASURE_DIM,
+                spec.measure_resolution,
+                request.search,
+                seeds[0],
+            )
+            archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
+            search = Search(optimizer, archive, request.budget)
+        else:
+            logger.info(
+                "resumed from checkpoint",
+                extra={
+                    "action": "resume",
+                    "path": str(checkpoint_path),
+                    "evaluations": search.evaluations,
+                    "budget": request.budget,
+                },
+            )
+            if on_progress is not None:
+                on_progress(search.progress())
+        start_evaluations = search.evaluations
+        saved_at = search.evaluations
+        t0 = time.perf_counter()
+        while not search.done:
+            if cancelled():
+                save_search_checkpoint(checkpoint_path, search, fingerprint)
+                raise JobCancelled(f"cancelled after {search.evaluations} evaluations")
+            snapshot = search.tell(evaluate(search.ask()))
+            if on_progress is not None:
+                on_progress(snapshot)
+            if search.evaluations - saved_at >= checkpoint_every and not search.done:
+                save_search_checkpoint(checkpoint_path, search, fingerprint)
+                saved_at = search.evaluations
+                logger.info(
+                    "checkpoint written",
+                    extra={
+                        "action": "checkpoint_write",
+                        "path": str(checkpoint_path),
+                        "evaluations": search.evaluations,
+                    },
+                )
+        search_s = time.perf_counter() - t0
+        outcome = search.outcome()
+        placements = outcome.optimizer_elites
+
+        def on_stage(stage: str, done: int, total: int) -> None:
+            if cancelled():
+                raise JobCancelled(f"cancelled during {stage} ({done}/{total})")
+
+        t0 = time.perf_counter()
+        if cancelled():
+            raise JobCancelled("cancelled before the DR filter")
+        stability = (
+            _stability(
+                tester,
+                spec.dr.trials,
+                outcome,
+                placements,
+                np.random.default_rng(seeds[1]),
+                on_stage,
+            )
+            if request.dr
+            else None
+        )
+        dr_s = time.perf_counter() - t0
+        meta = dataset_metadata(
+            scenario=resolved.metadata(),
+            sim=spec.sim.model_dump(),
+            dr=spec.dr.model_dump(),
+            search={
+                "optimizer": optimizer_name.value,
+                "space": space_name.value,
+                **request.search.model_dump(),
+            },
+            method=request.method.value,
+            seed=request.seed,
+            budget=request.budget,
+            measure_box=evaluator.box,
+            extra={
+                "object_com": evaluator.simulation.frames.com.tolist(),
+                "coverage": outcome.archive.coverage,
+            },
+        )
+    if cancelled():
+        raise JobCancelled("cancelled before writing the dataset")
+    files = write_dataset(
+        out_dir,
+        scenario_name=spec.name,
+        method=request.method.value,
+        seed=request.seed,
+        log=outcome.log,
+        placements=placements,
+        stability=stability,
+        meta=meta,
+    )
+    status = outcome.log.drops.status
+    n = len(status)
+    done_here = n - start_evaluations
+    return JobSummary(
+        scenario=spec.name,
+        method=request.method.value,
+        budget=request.budget,
+        seed=request.seed,
+        evaluations=n,
+        statuses={s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
+        success_rate=float(outcome.log.drops.success.mean()),
+        coverage=outcome.archive.coverage,
+        filled_cells=outcome.archive.filled,
+        placements=len(placements),
+        robust=int(stability.robust.sum()) if stability is not None else None,
+        search_seconds=search_s,
+        evals_per_s=done_here / search_s if search_s > 0 else float("nan"),
+        dr_seconds=dr_s,
+        files=files,
+    )
+
+
+# ----------------------------------------------------------------------------- Ray
+
+
+def ray_installed() -> bool:
+    """Whether the ``ray`` package is importable."""
+    return importlib.util.find_spec("ray") is not None
+
+
+def ray_runtime() -> ModuleType | None:
+    """The distributed runtime module if it is installed and complete, else ``None``."""
+    if not ray_installed():
+        return None
+    try:
+        if importlib.util.find_spec(RAY_RUNTIME_MODULE) is None:
+            return None
+        module = importlib.import_module(RAY_RUNTIME_MODULE)
+    except Exception as exc:  # a broken runtime must not break the local path
+        logger.warning(
+            "ray runtime unavailable",
+            extra={"action": "ray_runtime_import", "error": f"{type(exc).__name__}: {exc}"},
+        )
+        return None
+    if not all(hasattr(module, n) for n in ("run_job_on_ray", "JobCancelled", "connect")):
+        return None
+    return module
+
+
+def connect_ray(address: str | None) -> None:
+    """Connects this process to Ray (once): ``address``, else ``RAY_ADDRESS``, else local.
+
+    Uses the runtime's ``connect`` when it exists, else ``ray.init``. Inside a
+    ``ray job submit`` entrypoint ``RAY_ADDRESS`` is set, so this joins that cluster.
+
+    Raises:
+        RuntimeError: Ray is not installed.
+    """
+    if not ray_installed():
+        raise RuntimeError(
+            "Ray is not installed; install the cluster extra (pip install 'placeit[cluster]') "
+            "or use --executor local"
+        )
+    import ray
+
+    if ray.is_initialized():
+        return
+    runtime = ray_runtime()
+    target = address or os.environ.get("RAY_ADDRESS") or None
+    if runtime is not None:
+        runtime.connect(target)
+    else:
+        ray.init(address=target, log_to_driver=False, configure_logging=False)
+    logger.info("connected to ray", extra={"action": "ray_connect", "address": target or "local"})
+
+
+def cluster_cpus() -> int:
+    """CPUs of the connected Ray cluster (at least 1)."""
+    import ray
+
+    return max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+
+@dataclass
+class RayExecutor:
+    """The distributed driver of ``placeit.workers.ray_runtime``.
+
+    Attributes:
+        address: Ray address (``None``: ``RAY_ADDRESS`` or a local instance).
+        num_evaluators: Evaluator actors per job (``None``: the runtime's default).
+    """
+
+    address: str | None = None
+    num_evaluators: int | None = None
+    name: str = field(default="ray", init=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+
+    def __call__(
+        self,
+        request: JobRequest,
+        out_dir: Path,
+        *,
+        checkpoint_path: Path,
+        on_progress: ProgressFn | None = None,
+        should_cancel: CancelFn | None = None,
+    ) -> JobSummary:
+        """Runs the job on Ray; the runtime's ``JobCancelled`` becomes ours."""
+        runtime = ray_runtime()
+        if runtime is None:
+            raise RuntimeError(
+                f"the Ray runtime ({RAY_RUNTIME_MODULE}) is not available; "
+                "use --executor local or --executor ray-task"
+            )
+        with self._lock:
+            connect_ray(self.address)
+        try:
+            summary: JobSummary = runtime.run_job_on_ray(
+                request,
+                out_dir,
+                checkpoint_path=checkpoint_path,
+                num_evaluators=self.num_evaluators,
+                on_progress=on_progress,
+                should_cancel=should_cancel,
+            )
+        except runtime.JobCancelled as exc:
+            raise JobCancelled(str(exc)) from exc
+        return summary
+
+
+def _run_in_task(
+    request: JobRequest,
+    out_dir: str,
+    checkpoint_path: str,
+    checkpoint_every: int,
+    control: Any,
+) -> JobSummary:
+    """Body of a ``ray-task`` job (runs in a Ray worker process)."""
+    import ray
+
+    def on_progress(progress: Any) -> None:
+        control.report.remote(progress_dict(progress))
+
+    def should_cancel() -> bool:
+        return bool(ray.get(control.cancelled.remote()))
+
+    try:
+        return run_job_checkpointed(
+            request,
+            Path(out_dir),
+            checkpoint_path=Path(checkpoint_path),
+            on_progress=on_progress,
+            should_cancel=should_cancel,
+            processes=1,
+            checkpoint_every=checkpoint_every,
+        )
+    except JobCancelled:
+        return None  # type: ignore[return-value]  # the driver raises JobCancelled
+
+
+class _JobControl:
+    """A tiny actor between a ``ray-task`` job and its driver: progress and cancel."""
+
+    def __init__(self) -> None:
+        self._progress: dict[str, Any] | None = None
+        self._cancel = False
+
+    def report(self, progress: dict[str, Any]) -> None:
+        self._progress = progress
+
+    def latest(self) -> dict[str, Any] | None:
+        return self._progress
+
+    def request_cancel(self) -> None:
+        self._cancel = True
+
+    def cancelled(self) -> bool:
+        return self._cancel
+
+
+@dataclass
+class RayTaskExecutor:
+    """The local executor in one Ray task (1 CPU) on the connected cluster.
+
+    Attributes:
+        address: Ray address (``None``: ``RAY_ADDRESS`` or a local instance).
+        checkpoint_every: Evaluations between checkpoints.
+        poll_interval: Seconds between progress/cancel polls by the driver.
+        cancel_grace: Seconds a cancelled task gets to stop before it is killed.
+    """
+
+    address: str | None = None
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    poll_interval: float = 0.5
+    cancel_grace: float = 30.0
+    name: str = field(default="ray-task", init=False)
+    _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
+    _remote: dict[str, Any] = field(default_factory=dict, init=False, repr=False)
+
+    def _remotes(self) -> tuple[Any, Any]:
+        import ray
+
+        with self._lock:
+            connect_ray(self.address)
+            if not self._remote:
+                self._remote["task"] = ray.remote(num_cpus=1, max_retries=0)(_run_in_task)
+                self._remote["control"] = ray.remote(num_cpus=0)(_JobControl)
+            return self._remote["task"], self._remote["control"]
+
+    def __call__(
+        self,
+        request: JobRequest,
+        out_dir: Path,
+        *,
+        checkpoint_path: Path,
+        on_progress: ProgressFn | None = None,
+        should_cancel: CancelFn | None = None,
+    ) -> JobSummary:
+        """Runs the job as a Ray task and relays progress and cancel."""
+        import ray
+
+        task, control_cls = self._remotes()
+        control = control_cls.remote()
+        ref = task.remote(
+            request, str(out_dir), str(checkpoint_path), self.checkpoint_every, control
+        )
+        cancel_sent: float | None = None
+        try:
+            while True:
+                ready, _ = ray.wait([ref], timeout=self.poll_interval)
+                if on_progress is not None:
+                    latest = ray.get(control.latest.remote())
+                    if latest is not None:
+                        on_progress(SearchProgress(**latest))
+                if ready:
+                    summary = ray.get(ref)
+                    if summary is None:
+                        raise JobCancelled("cancelled (ray task)")
+                    return summary
+                if cancel_sent is None and should_cancel is not None and should_cancel():
+                    control.request_cancel.remote()
+                    cancel_sent = time.monotonic()
+                elif cancel_sent is not None and time.monotonic() - cancel_sent > self.cancel_grace:
+                    ray.cancel(ref, force=True)
+                    raise JobCancelled("cancelled (ray task killed after the grace period)")
+        except ray.exceptions.RayTaskError as exc:
+            cause = exc.cause if isinstance(exc.cause, BaseException) else None
+            if cause is not None:
+                raise cause from exc
+            raise
+        finally:
+            with contextlib.suppress(Exception):
+                ray.kill(control)
+
+
+def progress_dict(progress: Any) -> dict[str, Any]:
+    """A JSON-ready dict from a ``SearchProgress``, a dataclass or a mapping."""
+    if progress is None:
+        return {}
+    if dataclasses.is_dataclass(progress) and not isinstance(progress, type):
+        return dataclasses.asdict(progress)
+    if isinstance(progress, dict):
+        return dict(progress)
+    return {k: getattr(progress, k) for k in ("evaluations", "budget") if hasattr(progress, k)}
+
+
+def make_executor(
+    name: str = "auto",
+    *,
+    ray_address: str | None = None,
+    processes: int = 1,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    num_evaluators: int | None = None,
+) -> Executor:
+    """Builds an executor by name (see the module docstring).
+
+    Args:
+        name: ``auto``, ``local``, ``ray`` or ``ray-task``.
+        ray_address: Ray address for the Ray executors.
+        processes: Local executor: evaluation processes (0: one per core).
+        checkpoint_every: Local and ray-task executors: evaluations between checkpoints.
+        num_evaluators: Ray executor: evaluator actors per job.
+
+    Raises:
+        ValueError: An unknown name, or a Ray executor without Ray / the runtime.
+    """
+    if name == "auto":
+        name = "ray" if ray_runtime() is not None else "local"
+    if name == "local":
+        return LocalExecutor(processes=processes, checkpoint_every=checkpoint_every)
+    if name == "ray":
+        if ray_runtime() is None:
+            raise ValueError(
+                f"--executor ray needs Ray and {RAY_RUNTIME_MODULE}, which is not available "
+                "here; use --executor local or --executor ray-task"
+            )
+        return RayExecutor(address=ray_address, num_evaluators=num_evaluators)
+    if name == "ray-task":
+        if not ray_installed():
+            raise ValueError(
+                "--executor ray-task needs Ray: pip install 'placeit[cluster]', or use "
+                "--executor local"
+            )
+        return RayTaskExecutor(address=ray_address, checkpoint_every=checkpoint_every)
+    raise ValueError(f"unknown executor {name!r}; use one of {', '.join(EXECUTOR_NAMES)}")
