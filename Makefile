@@ -17,8 +17,8 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/placeit sample mug-on-table --n 2000 --seed 0 --out $(DEMO_OUT)/sample
-	$(BIN)/python -c "import pyarrow.parquet as pq; t = pq.read_table('$(DEMO_OUT)/sample/placements.parquet'); print(t.num_rows, 'placements;', t.schema.names[:12], '...')"
+	$(BIN)/placeit run mug-on-table --method cma_mae --budget 10000 --seed 0 --out $(DEMO_OUT)/mug-on-table
+	$(BIN)/python benchmarks/show_dataset.py $(DEMO_OUT)/mug-on-table
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

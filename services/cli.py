@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -56,7 +58,9 @@ def _main(
 
 
 def _fail(message: str) -> typer.Exit:
-    console.print(f"[bold red]error:[/] {message}")
+    from rich.markup import escape
+
+    console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, highlight=False)
     return typer.Exit(code=2)
 
 
@@ -213,6 +217,586 @@ def run(
 ) -> None:
     """A search, then the DR filter on its archive, then the Parquet dataset in OUT."""
     _run(scenario, method, budget, seed, out, dr, workers)
+
+
+# --------------------------------------------------------------------------- jobs
+#
+# Jobs, workers, datasets and batches (DESIGN.md §6c, §7). Every command takes
+# --data-dir (PLACEIT_DATA_DIR, default ./placeit-data) and --database-url
+# (PLACEIT_DATABASE_URL, default: SQLite in the data folder).
+
+DataDirOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--data-dir",
+        envvar="PLACEIT_DATA_DIR",
+        help="Data folder (datasets, checkpoints, SQLite catalogue). Default ./placeit-data.",
+        show_default=False,
+    ),
+]
+DatabaseUrlOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--database-url",
+        envvar="PLACEIT_DATABASE_URL",
+        help="Catalogue database URL (sqlite:///… or postgresql+psycopg://…). "
+        "Default: SQLite in the data folder.",
+        show_default=False,
+    ),
+]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON.")]
+ExecutorOpt = Annotated[
+    str,
+    typer.Option(
+        "--executor",
+        help="auto (Ray runtime if installed, else local), local, ray or ray-task.",
+    ),
+]
+RayAddressOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray-address",
+        envvar="RAY_ADDRESS",
+        help="Ray cluster address (default: RAY_ADDRESS, else a local Ray instance).",
+        show_default=False,
+    ),
+]
+
+
+@contextlib.contextmanager
+def _catalogue(data_dir: Path | None, database_url: str | None) -> Iterator[Any]:
+    """Opens (and migrates) the catalogue; yields (queue, repository, layout)."""
+    from sqlalchemy.exc import SQLAlchemyError
+
+    from placeit.catalog import JobQueue, Repository, make_engine, upgrade
+    from placeit.workers.jobs import DataLayout, data_dir_from_env, database_url_from_env
+
+    root = data_dir_from_env(data_dir)
+    url = database_url_from_env(root, database_url)
+    try:
+        engine = make_engine(url)
+    except (ValueError, SQLAlchemyError) as exc:
+        raise _fail(f"cannot use the catalogue database {url!r}: {exc}") from exc
+    try:
+        try:
+            upgrade(engine)
+        except (SQLAlchemyError, OSError) as exc:
+            raise _fail(f"cannot open the catalogue at {_safe_url(url)}: {_one_line(exc)}") from exc
+        yield JobQueue(engine), Repository(engine), DataLayout(root)
+    finally:
+        engine.dispose()
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:
+        return "<unparsable URL>"
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+def _catalog_errors() -> tuple[type[BaseException], ...]:
+    from placeit.catalog import CatalogError
+
+    return (CatalogError,)
+
+
+def _print_json(data: object) -> None:
+    stdout.print_json(json.dumps(data, default=str))
+
+
+def _get_dataset(repo: Any, queue: Any, ident: str) -> Any:
+    """A dataset by its id, or by the id of the job that produced it."""
+    from placeit.catalog import DatasetNotFound
+
+    try:
+        return repo.get_dataset(ident)
+    except DatasetNotFound:
+        pass
+    try:
+        return repo.get_dataset_for_job(ident)
+    except DatasetNotFound:
+        raise _fail(
+            f"no dataset {ident!r} (give a dataset id or the id of a succeeded job; "
+            "see `placeit datasets`)"
+        ) from None
+
+
+def _get_job(queue: Any, ident: str) -> Any:
+    from placeit.catalog import JobNotFound
+
+    try:
+        return queue.get(ident)
+    except JobNotFound:
+        raise _fail(f"no job {ident!r} (see `placeit jobs`)") from None
+
+
+@app.command()
+def submit(
+    spec_file: Annotated[Path, typer.Argument(metavar="SPEC.yaml", help="Job spec (YAML).")],
+    as_json: JsonOpt = False,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Queue a job: scenario, method, budget, seed, dr, search overrides."""
+    from placeit.workers.jobs import InvalidJobSpec, load_job_spec_file, submit_job
+
+    try:
+        spec = load_job_spec_file(spec_file)
+    except InvalidJobSpec as exc:
+        raise _fail(str(exc)) from exc
+    with _catalogue(data_dir, database_url) as (queue, _repo, _layout):
+        job = submit_job(queue, spec)
+    if as_json:
+        _print_json({"id": job.id, "status": str(job.status), "budget": job.budget})
+        return
+    console.print(
+        f"queued job [bold]{job.id}[/] ({spec.scenario_name}, {spec.method.value}, "
+        f"{spec.budget} evaluations, seed {spec.seed}); run `placeit worker` to process it"
+    )
+    stdout.print(job.id)
+
+
+@app.command("jobs")
+def jobs_list(
+    status: Annotated[
+        str | None,
+        typer.Option("--status", help="Only jobs in this status (queued, running, …)."),
+    ] = None,
+    limit: Annotated[int, typer.Option(help="At most this many (newest first).")] = 100,
+    as_json: JsonOpt = False,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """List jobs, newest first."""
+    from placeit.catalog import JobStatus
+    from placeit.workers.jobs import job_status
+
+    if status is not None and status not in {s.value for s in JobStatus}:
+        raise _fail(
+            f"unknown status {status!r}; use one of {', '.join(s.value for s in JobStatus)}"
+        )
+    if not 1 <= limit <= 1000:
+        raise _fail(f"--limit must be in 1..1000, got {limit}")
+    with _catalogue(data_dir, database_url) as (queue, _repo, _layout):
+        jobs = queue.list_jobs(status=status, limit=limit)
+    rows = [job_status(j) for j in jobs]
+    if as_json:
+        _print_json(rows)
+        return
+    table = Table("id", "status", "scenario", "method", "seed", "evaluations", "dataset", "error")
+    for r in rows:
+        table.add_row(
+            r["id"],
+            r["status"],
+            str(r["scenario"]),
+            str(r["method"]),
+            str(r["seed"]),
+            f"{r['evaluations']}/{r['budget']}",
+            r["dataset_id"] or "",
+            (r["last_error"] or "").splitlines()[0][:60] if r["last_error"] else "",
+        )
+    stdout.print(table)
+
+
+@app.command()
+def status(
+    job_id: Annotated[str, typer.Argument(metavar="ID", help="Job id.")],
+    as_json: JsonOpt = False,
+    watch: Annotated[
+        bool, typer.Option("--watch", help="Show a live progress bar until the job ends.")
+    ] = False,
+    interval: Annotated[float, typer.Option(help="Seconds between polls with --watch.")] = 1.0,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Show a job: status, evaluations / budget, dataset (--watch: a live progress bar)."""
+    import time
+
+    from placeit.workers.jobs import job_status
+
+    if not 0.05 <= interval <= 3600:
+        raise _fail(f"--interval must be between 0.05 and 3600 s, got {interval}")
+    with _catalogue(data_dir, database_url) as (queue, _repo, _layout):
+        job = _get_job(queue, job_id)
+        if watch and not job.status.is_terminal:
+            with _progress() as bar:
+                task = bar.add_task(f"job {job.id[:8]}", total=job.budget, info="")
+                while True:
+                    p = job.progress
+                    info = f"{job.status}"
+                    if "coverage" in p:
+                        info += f" · cvg {float(p['coverage']):.4f}"
+                    if p.get("stage"):
+                        info += f" · {p['stage']}"
+                    if job.attempts > 1:
+                        info += f" · attempt {job.attempts}"
+                    bar.update(task, completed=job.evaluations, total=job.budget, info=info)
+                    if job.status.is_terminal:
+                        break
+                    time.sleep(interval)
+                    job = queue.get(job.id)
+    d = job_status(job)
+    if as_json:
+        _print_json(d)
+    else:
+        table = Table(show_header=False)
+        for key in (
+            "id",
+            "status",
+            "scenario",
+            "method",
+            "seed",
+            "evaluations",
+            "budget",
+            "attempts",
+            "dataset_id",
+            "last_error",
+            "created_at",
+            "finished_at",
+        ):
+            value = d.get(key)
+            table.add_row(key, "" if value is None else str(value))  # fmt: skip
+        stdout.print(table)
+    if watch and job.status != "succeeded":
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def cancel(
+    job_id: Annotated[str, typer.Argument(metavar="ID", help="Job id.")],
+    as_json: JsonOpt = False,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Cancel a job: a queued job at once, a running one at its worker's next heartbeat."""
+    from placeit.catalog import JobNotFound
+
+    with _catalogue(data_dir, database_url) as (queue, _repo, _layout):
+        try:
+            job = queue.request_cancel(job_id)
+        except JobNotFound:
+            raise _fail(f"no job {job_id!r} (see `placeit jobs`)") from None
+    d = {"id": job.id, "status": str(job.status), "cancel_requested": job.cancel_requested}
+    if as_json:
+        _print_json(d)
+        return
+    if job.status == "cancelled":
+        console.print(f"job {job.id} cancelled")
+    elif job.status == "running":
+        console.print(f"job {job.id} is running; its worker stops it at the next heartbeat")
+    else:
+        console.print(f"job {job.id} already finished ({job.status}); nothing to cancel")
+
+
+@app.command("datasets")
+def datasets_list(
+    as_json: JsonOpt = False,
+    limit: Annotated[int, typer.Option(help="At most this many (newest first).")] = 100,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """List catalogued datasets, newest first."""
+    if not 1 <= limit <= 1000:
+        raise _fail(f"--limit must be in 1..1000, got {limit}")
+    with _catalogue(data_dir, database_url) as (_queue, repo, _layout):
+        datasets = repo.list_datasets(limit=limit)
+    rows = []
+    for ds in datasets:
+        spec = ds.meta.get("job_spec") or {}
+        scenario = spec.get("scenario")
+        rows.append(
+            {
+                "id": ds.id,
+                "job_id": ds.job_id,
+                "path": ds.path,
+                "created_at": ds.created_at.isoformat(),
+                "scenario": scenario.get("name") if isinstance(scenario, dict) else scenario,
+                "method": spec.get("method"),
+                "seed": spec.get("seed"),
+                "files": [
+                    {"name": f.name, "rows": f.rows, "bytes": f.bytes, "sha256": f.sha256}
+                    for f in ds.files
+                ],
+            }
+        )
+    if as_json:
+        _print_json(rows)
+        return
+    table = Table("id", "job", "scenario", "method", "seed", "files", "created")
+    for r in rows:
+        files = ", ".join(f"{f['name']} ({f['rows']})" for f in r["files"])
+        table.add_row(
+            r["id"], r["job_id"], str(r["scenario"]), str(r["method"]), str(r["seed"]), files,
+            r["created_at"],
+        )  # fmt: skip
+    stdout.print(table)
+
+
+@app.command()
+def verify(
+    ident: Annotated[str, typer.Argument(metavar="ID", help="Dataset id (or its job's id).")],
+    as_json: JsonOpt = False,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Check a dataset's files (sha256, sizes, row counts) against the catalogue."""
+    from placeit.datasets.catalogue import verify_dataset
+
+    with _catalogue(data_dir, database_url) as (queue, repo, _layout):
+        dataset = _get_dataset(repo, queue, ident)
+    from rich.markup import escape
+
+    report = verify_dataset(dataset)
+    if as_json:
+        _print_json(report.to_dict())
+    else:
+        for f in report.files:
+            mark = "[green]ok[/]" if f.ok else "[bold red]MISMATCH[/]"
+            detail = f"{f.rows} rows, {f.bytes} bytes" if f.ok else "; ".join(f.problems)
+            console.print(f"{mark} {f.name}: {escape(detail)}", soft_wrap=True)
+    if not report.ok:
+        bad = ", ".join(f.name for f in report.files if not f.ok)
+        console.print(
+            f"[bold red]error:[/] dataset {dataset.id} does not match the catalogue: {bad}"
+        )
+        raise typer.Exit(code=1)
+    console.print(f"dataset {dataset.id}: {len(report.files)} files verified")
+
+
+@app.command()
+def export(
+    ident: Annotated[str, typer.Argument(metavar="ID", help="Dataset id (or its job's id).")],
+    dest: Annotated[Path, typer.Argument(metavar="DIR", help="Bundle folder (new or empty).")],
+    as_json: JsonOpt = False,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+) -> None:
+    """Export a dataset bundle: data files, meta/info.json and a README dataset card."""
+    from placeit.catalog import JobNotFound
+    from placeit.datasets.catalogue import export_dataset
+
+    with _catalogue(data_dir, database_url) as (queue, repo, _layout):
+        dataset = _get_dataset(repo, queue, ident)
+        try:
+            job = queue.get(dataset.job_id)
+        except JobNotFound:
+            job = None
+    try:
+        result = export_dataset(dataset, job, dest)
+    except FileExistsError as exc:
+        raise _fail(str(exc)) from exc
+    except ValueError as exc:
+        raise _fail(f"{exc}; run `placeit verify {dataset.id}`") from exc
+    except OSError as exc:
+        raise _fail(f"could not write the bundle to {dest}: {exc}") from exc
+    if as_json:
+        _print_json({"dataset_id": dataset.id, "folder": str(result.folder), "files": result.files})
+        return
+    console.print(f"exported dataset {dataset.id} to {result.folder}")
+    for name in result.files:
+        console.print(f"  {name}")
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: Callable[[], None]) -> Iterator[None]:
+    """SIGTERM / SIGINT → graceful ``stop()``; a second signal exits at once.
+
+    The previous handlers are restored on exit (the CLI may run inside another
+    program, e.g. a test runner).
+    """
+    import os
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen: list[int] = []
+
+    def handler(signum: int, _frame: object) -> None:
+        if seen:
+            os._exit(128 + signum)
+        seen.append(signum)
+        logging.getLogger("placeit.cli").warning(
+            "signal received; stopping after the current batch",
+            extra={"action": "signal", "signal": signal.Signals(signum).name},
+        )
+        stop()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def _info_logging(quiet: bool) -> None:
+    if not quiet:
+        logging.getLogger("placeit").setLevel(logging.INFO)
+
+
+@app.command()
+def worker(
+    once: Annotated[bool, typer.Option("--once", help="Process one job, then exit.")] = False,
+    wait: Annotated[
+        float, typer.Option(help="With --once: wait up to this many seconds for a job.")
+    ] = 0.0,
+    poll_interval: Annotated[
+        float, typer.Option("--poll-interval", help="Seconds between claims when idle.")
+    ] = 2.0,
+    lease: Annotated[float, typer.Option(help="Lease seconds (heartbeat every lease/3).")] = 60.0,
+    heartbeat_interval: Annotated[
+        float | None, typer.Option(help="Seconds between heartbeats (default lease/3).")
+    ] = None,
+    reap_interval: Annotated[
+        float | None, typer.Option(help="Seconds between reaper runs (default lease/2).")
+    ] = None,
+    progress_interval: Annotated[
+        float, typer.Option(help="Seconds between progress reports (status --watch).")
+    ] = 2.0,
+    executor: ExecutorOpt = "auto",
+    processes: Annotated[
+        int, typer.Option(help="Local executor: evaluation processes (0: all cores).")
+    ] = 0,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(help="Evaluations between checkpoints (default: the executor's, ~2000)."),
+    ] = None,
+    num_evaluators: Annotated[
+        int | None, typer.Option(help="Ray executor: evaluator actors per job.")
+    ] = None,
+    worker_id: Annotated[
+        str | None, typer.Option(help="Lease owner id (default host:pid:random).")
+    ] = None,
+    ray_address: RayAddressOpt = None,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Log warnings only.")] = False,
+) -> None:
+    """The worker daemon: claim jobs, run them, publish their datasets.
+
+    SIGTERM/SIGINT stop it gracefully: the running job is checkpointed and requeued.
+    With --once it exits 0 when the job succeeded (or no job was queued), else 1.
+    """
+    from placeit.workers.daemon import Worker, WorkerConfig
+    from placeit.workers.executors import make_executor
+
+    _info_logging(quiet)
+    if processes < 0 or processes > 1024:
+        raise _fail(f"--processes must be between 0 (all cores) and 1024, got {processes}")
+    if checkpoint_every is not None and checkpoint_every < 1:
+        raise _fail(f"--checkpoint-every must be >= 1, got {checkpoint_every}")
+    if wait < 0:
+        raise _fail(f"--wait must be >= 0, got {wait}")
+    try:
+        config = WorkerConfig(
+            lease_seconds=lease,
+            heartbeat_interval=heartbeat_interval,
+            poll_interval=poll_interval,
+            reap_interval=reap_interval,
+            progress_interval=progress_interval,
+            **({"worker_id": worker_id} if worker_id else {}),
+        )
+        runner = make_executor(
+            executor,
+            ray_address=ray_address,
+            processes=processes,
+            checkpoint_every=checkpoint_every,
+            num_evaluators=num_evaluators,
+        )
+    except ValueError as exc:
+        raise _fail(str(exc)) from exc
+    with _catalogue(data_dir, database_url) as (queue, _repo, layout):
+        daemon = Worker(queue, runner, layout, config)
+        with _stop_on_signals(daemon.stop):
+            if not once:
+                daemon.run()
+                return
+            outcome = daemon.run_once(wait=wait)
+    if outcome is None:
+        console.print("no job queued")
+        _print_json({"job_id": None, "status": None})
+        return
+    _print_json(outcome.to_dict())
+    if outcome.status != "succeeded":
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def batch(
+    experiment_file: Annotated[
+        Path, typer.Argument(metavar="EXPERIMENT.yaml", help="The experiment grid (YAML).")
+    ],
+    executor: ExecutorOpt = "auto",
+    concurrency: Annotated[
+        int | None, typer.Option(help="Jobs at once (default: from the cluster's CPUs).")
+    ] = None,
+    lease: Annotated[float, typer.Option(help="Lease seconds of each job.")] = 60.0,
+    checkpoint_every: Annotated[
+        int | None, typer.Option(help="Local executors: evaluations between checkpoints.")
+    ] = None,
+    ray_address: RayAddressOpt = None,
+    data_dir: DataDirOpt = None,
+    database_url: DatabaseUrlOpt = None,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Log warnings only.")] = False,
+) -> None:
+    """Run an experiment grid (scenarios × methods × seeds × budgets) on Ray.
+
+    Works as the entrypoint of `ray job submit -- placeit batch exp.yaml`. Prints a
+    JSON summary last; exits 1 if a job did not succeed.
+    """
+    import threading
+
+    from placeit.workers.batch import expand, load_experiment, plan_batch, run_batch
+    from placeit.workers.daemon import WorkerConfig
+    from placeit.workers.jobs import InvalidJobSpec
+
+    _info_logging(quiet)
+    if concurrency is not None and not 1 <= concurrency <= 1024:
+        raise _fail(f"--concurrency must be in 1..1024, got {concurrency}")
+    try:
+        experiment = load_experiment(experiment_file)
+        specs = expand(experiment, base_dir=experiment_file.parent.absolute())
+        config = WorkerConfig(lease_seconds=lease)
+    except (InvalidJobSpec, ValueError) as exc:
+        raise _fail(str(exc)) from exc
+    with _catalogue(data_dir, database_url) as (queue, _repo, layout):
+        try:
+            plan = plan_batch(
+                len(specs),
+                executor=executor,
+                concurrency=concurrency or experiment.concurrency,
+                ray_address=ray_address,
+            )
+        except (ValueError, RuntimeError, ConnectionError) as exc:
+            raise _fail(str(exc)) from exc
+        stop = threading.Event()
+        console.print(
+            f"batch {experiment.name}: {len(specs)} jobs, executor {plan.executor_name}, "
+            f"{plan.concurrency} at once"
+        )
+        with _stop_on_signals(stop.set):
+            result = run_batch(
+                queue,
+                layout,
+                experiment,
+                specs,
+                plan,
+                worker_config=config,
+                stop_event=stop,
+                checkpoint_every=checkpoint_every,
+            )
+    _print_json(result.to_dict())
+    if not result.ok:
+        raise typer.Exit(code=1)
 
 
 def main() -> None:

@@ -115,7 +115,9 @@ def dataset_record(
         if size != f.bytes:
             raise ValueError(f"{path}: {size} bytes on disk but {f.bytes} were written")
         records.append(
-            DatasetFileRecord(name=f.name, path=str(path), rows=f.rows, bytes=f.bytes, sha256=f.sha256)
+            DatasetFileRecord(
+                name=f.name, path=str(path), rows=f.rows, bytes=f.bytes, sha256=f.sha256
+            )
         )
     return DatasetRecord(id=dataset_id, path=str(folder), files=tuple(records), meta=dict(meta))
 
@@ -284,8 +286,7 @@ def export_dataset(dataset: Dataset, job: Job | None, dest: Path) -> ExportResul
             digest = sha256_file(target)
             if digest != f.sha256:
                 raise ValueError(
-                    f"{f.name} changed while it was copied (sha256 {digest}, catalogue "
-                    f"{f.sha256})"
+                    f"{f.name} changed while it was copied (sha256 {digest}, catalogue {f.sha256})"
                 )
         parquet_meta = _parquet_meta(dataset)
         info = _info(dataset, job, parquet_meta)

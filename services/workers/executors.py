@@ -59,7 +59,7 @@ from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import resolve_scenario
-from placeit.engine.search import Search, SearchProgress
+from placeit.engine.search import Search
 from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.search import method_parts
@@ -85,7 +85,12 @@ class JobCancelled(Exception):  # noqa: N818 - the public name is the contract
 
 
 class Executor(Protocol):
-    """Runs one job and writes its dataset files into ``out_dir``."""
+    """Runs one job and writes its dataset files into ``out_dir``.
+
+    An executor may have a ``checkpoint_format`` attribute naming the format of the
+    checkpoints it writes; the daemon discards a checkpoint written in another format
+    (by another executor in an earlier attempt) instead of handing it over.
+    """
 
     def __call__(
         self,
@@ -115,6 +120,7 @@ def request_fingerprint(request: JobRequest) -> str:
         "seed": request.seed,
         "search": request.search.model_dump(mode="json"),
         "dr": request.dr,
+        "all_successes": bool(getattr(request, "all_successes", False)),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
 
@@ -191,6 +197,7 @@ class LocalExecutor:
     processes: int = 1
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
     name: str = field(default="local", init=False)
+    checkpoint_format: str = field(default=CHECKPOINT_FORMAT, init=False)
 
     def __call__(
         self,
@@ -311,9 +318,15 @@ def run_job_checkpointed(
                 )
         search_s = time.perf_counter() - t0
         outcome = search.outcome()
-        placements = outcome.optimizer_elites
+        placements = (
+            np.flatnonzero(outcome.log.drops.success)
+            if getattr(request, "all_successes", False)
+            else outcome.optimizer_elites
+        )
 
         def on_stage(stage: str, done: int, total: int) -> None:
+            if on_progress is not None:
+                on_progress({"stage": stage, "stage_done": done, "stage_total": total})
             if cancelled():
                 raise JobCancelled(f"cancelled during {stage} ({done}/{total})")
 
@@ -446,6 +459,13 @@ def cluster_cpus() -> int:
     return max(1, int(ray.cluster_resources().get("CPU", 1)))
 
 
+def cluster_nodes() -> int:
+    """Alive nodes of the connected Ray cluster."""
+    import ray
+
+    return sum(1 for n in ray.nodes() if n.get("Alive"))
+
+
 @dataclass
 class RayExecutor:
     """The distributed driver of ``placeit.workers.ray_runtime``.
@@ -457,7 +477,9 @@ class RayExecutor:
 
     address: str | None = None
     num_evaluators: int | None = None
+    checkpoint_every: int | None = None
     name: str = field(default="ray", init=False)
+    checkpoint_format: str = field(default="placeit.ray-archive", init=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
 
     def __call__(
@@ -478,6 +500,16 @@ class RayExecutor:
             )
         with self._lock:
             connect_ray(self.address)
+        extra: dict[str, Any] = {}
+        if self.checkpoint_every is not None:
+            extra["checkpoint_every"] = self.checkpoint_every
+        if on_progress is not None:
+            report = on_progress
+
+            def on_stage(stage: str, done: int, total: int) -> None:
+                report({"stage": stage, "stage_done": done, "stage_total": total})
+
+            extra["on_stage"] = on_stage
         try:
             summary: JobSummary = runtime.run_job_on_ray(
                 request,
@@ -486,6 +518,7 @@ class RayExecutor:
                 num_evaluators=self.num_evaluators,
                 on_progress=on_progress,
                 should_cancel=should_cancel,
+                **extra,
             )
         except runtime.JobCancelled as exc:
             raise JobCancelled(str(exc)) from exc
@@ -498,12 +531,12 @@ def _run_in_task(
     checkpoint_path: str,
     checkpoint_every: int,
     control: Any,
-) -> JobSummary:
-    """Body of a ``ray-task`` job (runs in a Ray worker process)."""
+) -> JobSummary | None:
+    """Body of a ``ray-task`` job (runs in a Ray worker process); ``None``: cancelled."""
     import ray
 
     def on_progress(progress: Any) -> None:
-        control.report.remote(progress_dict(progress))
+        control.report.remote({"stage": "search", **progress_dict(progress)})
 
     def should_cancel() -> bool:
         return bool(ray.get(control.cancelled.remote()))
@@ -519,7 +552,7 @@ def _run_in_task(
             checkpoint_every=checkpoint_every,
         )
     except JobCancelled:
-        return None  # type: ignore[return-value]  # the driver raises JobCancelled
+        return None  # the driver raises JobCancelled
 
 
 class _JobControl:
@@ -558,6 +591,7 @@ class RayTaskExecutor:
     poll_interval: float = 0.5
     cancel_grace: float = 30.0
     name: str = field(default="ray-task", init=False)
+    checkpoint_format: str = field(default=CHECKPOINT_FORMAT, init=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, init=False, repr=False)
     _remote: dict[str, Any] = field(default_factory=dict, init=False, repr=False)
 
@@ -595,7 +629,7 @@ class RayTaskExecutor:
                 if on_progress is not None:
                     latest = ray.get(control.latest.remote())
                     if latest is not None:
-                        on_progress(SearchProgress(**latest))
+                        on_progress(latest)
                 if ready:
                     summary = ray.get(ref)
                     if summary is None:
@@ -633,7 +667,7 @@ def make_executor(
     *,
     ray_address: str | None = None,
     processes: int = 1,
-    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    checkpoint_every: int | None = None,
     num_evaluators: int | None = None,
 ) -> Executor:
     """Builds an executor by name (see the module docstring).
@@ -642,7 +676,7 @@ def make_executor(
         name: ``auto``, ``local``, ``ray`` or ``ray-task``.
         ray_address: Ray address for the Ray executors.
         processes: Local executor: evaluation processes (0: one per core).
-        checkpoint_every: Local and ray-task executors: evaluations between checkpoints.
+        checkpoint_every: Evaluations between checkpoints (default: each executor's).
         num_evaluators: Ray executor: evaluator actors per job.
 
     Raises:
@@ -651,19 +685,25 @@ def make_executor(
     if name == "auto":
         name = "ray" if ray_runtime() is not None else "local"
     if name == "local":
-        return LocalExecutor(processes=processes, checkpoint_every=checkpoint_every)
+        return LocalExecutor(
+            processes=processes, checkpoint_every=checkpoint_every or DEFAULT_CHECKPOINT_EVERY
+        )
     if name == "ray":
         if ray_runtime() is None:
             raise ValueError(
                 f"--executor ray needs Ray and {RAY_RUNTIME_MODULE}, which is not available "
                 "here; use --executor local or --executor ray-task"
             )
-        return RayExecutor(address=ray_address, num_evaluators=num_evaluators)
+        return RayExecutor(
+            address=ray_address, num_evaluators=num_evaluators, checkpoint_every=checkpoint_every
+        )
     if name == "ray-task":
         if not ray_installed():
             raise ValueError(
                 "--executor ray-task needs Ray: pip install 'placeit[cluster]', or use "
                 "--executor local"
             )
-        return RayTaskExecutor(address=ray_address, checkpoint_every=checkpoint_every)
+        return RayTaskExecutor(
+            address=ray_address, checkpoint_every=checkpoint_every or DEFAULT_CHECKPOINT_EVERY
+        )
     raise ValueError(f"unknown executor {name!r}; use one of {', '.join(EXECUTOR_NAMES)}")

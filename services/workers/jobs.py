@@ -20,7 +20,7 @@ import os
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import yaml
 from pydantic import ValidationError
@@ -28,7 +28,9 @@ from pydantic import ValidationError
 from placeit.catalog import Job, JobQueue, default_url
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.scenario import ScenarioSpec
-from placeit.workers.local import JobRequest
+
+if TYPE_CHECKING:  # the engine is imported only where a job runs (fast CLI commands)
+    from placeit.workers.local import JobRequest
 
 DATA_DIR_ENV = "PLACEIT_DATA_DIR"
 DATABASE_URL_ENV = "PLACEIT_DATABASE_URL"
@@ -38,7 +40,7 @@ PARTIAL_PREFIX = ".partial-"
 ScenarioLoader = Callable[[str], ScenarioSpec]
 
 
-class InvalidJobSpec(ValueError):
+class InvalidJobSpec(ValueError):  # noqa: N818 - reads better than InvalidJobSpecError
     """A job spec that cannot run, with a message that says how to fix it."""
 
 
@@ -240,6 +242,8 @@ def stored_job_spec(job: Job) -> JobSpec:
 
 def job_request(spec: JobSpec, layout: DataLayout) -> JobRequest:
     """The executor's request for a resolved spec."""
+    from placeit.workers.local import JobRequest
+
     return JobRequest(
         scenario=spec.scenario_spec,
         method=spec.method,

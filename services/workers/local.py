@@ -49,6 +49,8 @@ class JobRequest:
         search: optimiser hyper-parameters.
         dr: run the DR filter on the placements.
         mesh_dir: uploaded-mesh store (for ``mesh_id`` references).
+        all_successes: placements are every successful evaluation (``placeit sample``)
+            instead of the optimiser's final archive elites.
     """
 
     scenario: ScenarioSpec
@@ -58,6 +60,7 @@ class JobRequest:
     search: SearchParams = field(default_factory=SearchParams)
     dr: bool = True
     mesh_dir: Path | None = None
+    all_successes: bool = False
 
 
 @dataclass(frozen=True)
@@ -138,7 +141,11 @@ def run_job_locally(
             progress=on_progress,
         )
         search_s = time.perf_counter() - t0
-        placements = outcome.optimizer_elites
+        placements = (
+            np.flatnonzero(outcome.log.drops.success)
+            if request.all_successes
+            else outcome.optimizer_elites
+        )
         t0 = time.perf_counter()
         stability = (
             _stability(

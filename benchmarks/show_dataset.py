@@ -1,0 +1,43 @@
+"""Print a short summary of a dataset folder (used by ``make demo``).
+
+Usage:
+    python benchmarks/show_dataset.py DIR
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+
+def main() -> None:
+    folder = Path(sys.argv[1])
+    placements = pq.read_table(folder / "placements.parquet")
+    evaluations = pq.read_table(folder / "evaluations.parquet", columns=["status"])
+    meta = json.loads(placements.schema.metadata[b"placeit"])
+    robust = pq.read_table(folder / "placements.parquet", filters=[("robust", "==", True)])
+    statuses = pc.value_counts(evaluations["status"]).to_pylist()
+    print(
+        f"{folder}: {evaluations.num_rows} evaluations, {placements.num_rows} placements, "
+        f"{robust.num_rows} robust"
+    )
+    print("statuses:", {s["values"]: s["counts"] for s in statuses})
+    print(
+        "scenario:", meta["scenario"]["name"], "| method:", meta["method"], "| seed:", meta["seed"]
+    )
+    print("first robust placement (object frame in support frame, m / xyzw):")
+    row = robust.slice(0, 1).to_pylist()
+    if row:
+        r = row[0]
+        print(
+            f"  pos = ({r['pos_x']:.4f}, {r['pos_y']:.4f}, {r['pos_z']:.4f})  "
+            f"quat = ({r['quat_x']:.4f}, {r['quat_y']:.4f}, {r['quat_z']:.4f}, {r['quat_w']:.4f})"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,747 @@
+"""The worker daemon: claim → run → publish, with a lease kept alive by heartbeats.
+
+A :class:`Worker` is a thin loop around the catalogue's :class:`JobQueue` and an
+:class:`~placeit.workers.executors.Executor`:
+
+1. ``claim`` the oldest queued job (a lease of ``lease_seconds``); the returned attempt
+   number fences every later write.
+2. A background :class:`LeaseKeeper` thread heartbeats every ``lease / 3`` with the
+   latest progress (``evaluations, budget, coverage, …``), records new checkpoints with
+   ``save_checkpoint``, learns about cancel requests, and runs the reaper.
+3. The executor runs the job into a hidden partial folder
+   ``datasets/.partial-<job>-<attempt>-<dataset>/``, resuming from
+   ``jobs/<job>/checkpoint.pkl`` when an earlier attempt left one.
+4. The folder is renamed to ``datasets/<dataset_id>/`` and only then recorded with
+   ``complete`` (files with rows, bytes, sha256). If ``complete`` is refused
+   (:class:`StaleAttempt`: another worker owns the job now) the files are deleted.
+
+Outcomes: a bad spec, scenario or mesh fails the job for good (``permanent``) with the
+message; any other error fails the attempt (the queue retries until ``max_attempts``);
+a file-system error (disk full, unwritable data folder) fails it with the OS reason. A
+cancel request stops the executor at the next batch and marks the job ``cancelled``;
+nothing is published and no partial file remains.
+
+Shutdown (SIGTERM/SIGINT, :meth:`Worker.stop`): the executor is stopped at its next
+batch (it writes a last checkpoint), the heartbeat thread is joined, and the attempt
+is failed *retryably* with "worker … stopped" — the job goes straight back to the
+queue (no waiting for the lease to expire) and the next attempt resumes from the
+checkpoint. If that was the job's last allowed attempt it fails with that reason.
+A worker killed outright (SIGKILL, power loss) leaves the lease to expire; any
+worker's reaper then requeues the job.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from placeit.catalog import (
+    DatasetConflict,
+    Job,
+    JobNotFound,
+    JobQueue,
+    JobStatus,
+    StaleAttempt,
+)
+from placeit.catalog.records import new_id
+from placeit.datasets.catalogue import dataset_record, publish_folder, remove_tree
+from placeit.datasets.files import read_metadata
+from placeit.engine.meshes import MeshError
+from placeit.workers.executors import Executor, JobCancelled, progress_dict
+from placeit.workers.jobs import (
+    DataLayout,
+    InvalidJobSpec,
+    job_request,
+    stored_job_spec,
+)
+from placeit.workers.local import JobSummary
+
+logger = logging.getLogger(__name__)
+
+PERMANENT_ERRORS: tuple[type[BaseException], ...] = (InvalidJobSpec, MeshError, ValidationError)
+"""Errors that retrying cannot fix: the job fails at once with the message."""
+
+
+def default_worker_id() -> str:
+    """``host:pid:random``: unique per worker process."""
+    return f"{socket.gethostname()}:{os.getpid()}:{new_id()[:6]}"
+
+
+@dataclass(frozen=True)
+class WorkerConfig:
+    """How a worker talks to the queue.
+
+    Attributes:
+        worker_id: Written to ``lease_owner``.
+        lease_seconds: Lease granted by a claim or heartbeat.
+        heartbeat_interval: Seconds between heartbeats (default: a third of the lease).
+        poll_interval: Seconds between claims while the queue is empty.
+        reap_interval: Seconds between reaper runs (default: half the lease, ≤ 30 s).
+        progress_interval: Seconds between progress reports between heartbeats (for
+            ``placeit status --watch``); progress also rides on every heartbeat.
+    """
+
+    worker_id: str = field(default_factory=default_worker_id)
+    lease_seconds: float = 60.0
+    heartbeat_interval: float | None = None
+    poll_interval: float = 2.0
+    reap_interval: float | None = None
+    progress_interval: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not self.lease_seconds > 0:
+            raise ValueError(f"lease_seconds must be > 0, got {self.lease_seconds}")
+        if self.heartbeat_interval is not None and not (
+            0 < self.heartbeat_interval < self.lease_seconds
+        ):
+            raise ValueError(
+                f"heartbeat_interval must be in (0, lease_seconds={self.lease_seconds}), "
+                f"got {self.heartbeat_interval}"
+            )
+        if not self.poll_interval > 0:
+            raise ValueError(f"poll_interval must be > 0, got {self.poll_interval}")
+        if self.reap_interval is not None and not self.reap_interval > 0:
+            raise ValueError(f"reap_interval must be > 0, got {self.reap_interval}")
+        if not self.progress_interval > 0:
+            raise ValueError(f"progress_interval must be > 0, got {self.progress_interval}")
+
+    @property
+    def heartbeat_every(self) -> float:
+        """Effective heartbeat interval (s)."""
+        return self.heartbeat_interval or self.lease_seconds / 3.0
+
+    @property
+    def reap_every(self) -> float:
+        """Effective reaper interval (s)."""
+        return self.reap_interval or min(self.lease_seconds / 2.0, 30.0)
+
+
+@dataclass(frozen=True)
+class JobOutcome:
+    """What happened to one claimed job.
+
+    Attributes:
+        job_id: The job.
+        attempt: The attempt this worker ran.
+        status: The job's status after this worker was done with it (``succeeded``,
+            ``failed``, ``cancelled``, ``queued`` for a retry), or ``lost`` when another
+            worker owns the job now (nothing was written).
+        dataset_id: The dataset published, if succeeded.
+        error: The error reported, if any.
+    """
+
+    job_id: str
+    attempt: int
+    status: str
+    dataset_id: str | None = None
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return dict(self.__dict__)
+
+
+class LeaseKeeper:
+    """Keeps one attempt's lease alive from a background thread.
+
+    Every ``heartbeat_every`` seconds it heartbeats with the latest progress, records
+    a new checkpoint file (by modification time) with ``save_checkpoint``, and every
+    ``reap_every`` seconds calls ``reap``. A transient database error is logged and
+    retried at the next tick; a refused write (:class:`StaleAttempt`) means the lease
+    is lost and the keeper stops.
+
+    Args:
+        queue: The queue.
+        job: The claimed job.
+        config: Intervals and lease.
+        checkpoint_path: The attempt's checkpoint file.
+        reap: Called periodically (the worker's reaper).
+    """
+
+    def __init__(
+        self,
+        queue: JobQueue,
+        job: Job,
+        config: WorkerConfig,
+        checkpoint_path: Path,
+        reap: Callable[[], object] | None = None,
+    ) -> None:
+        self._queue = queue
+        self._job = job
+        self._config = config
+        self._checkpoint = Path(checkpoint_path)
+        self._reap = reap
+        self._lock = threading.Lock()
+        self._progress: dict[str, Any] = {"evaluations": 0, "budget": job.budget}
+        self._done = threading.Event()
+        self.cancel_requested = threading.Event()
+        self.lost = threading.Event()
+        self._checkpoint_mtime = self._mtime()
+        self._thread = threading.Thread(target=self._run, name=f"lease-{job.id[:8]}", daemon=True)
+
+    def _mtime(self) -> int | None:
+        try:
+            return self._checkpoint.stat().st_mtime_ns
+        except OSError:
+            return None
+
+    def update(self, **progress: Any) -> None:
+        """Merges ``progress`` into what the next heartbeat reports."""
+        with self._lock:
+            self._progress.update(progress)
+
+    def on_progress(self, progress: Any) -> None:
+        """The executor's ``on_progress``: records a ``SearchProgress`` (or mapping)."""
+        values = progress_dict(progress)
+        values.setdefault("stage", "search")
+        self.update(**values)
+
+    def snapshot(self) -> dict[str, Any]:
+        """The progress the next heartbeat will send."""
+        with self._lock:
+            return dict(self._progress)
+
+    def start(self) -> LeaseKeeper:
+        """Starts the thread."""
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stops the thread and waits for it (at most one heartbeat round trip)."""
+        self._done.set()
+        if self._thread.is_alive() and self._thread is not threading.current_thread():
+            self._thread.join()
+
+    def _run(self) -> None:
+        config = self._config
+        tick = min(config.heartbeat_every, config.progress_interval)
+        last_reap = last_beat = time.monotonic()
+        reported = self.snapshot()
+        while not self._done.wait(tick):
+            now = time.monotonic()
+            if now - last_beat >= config.heartbeat_every - 1e-3:
+                last_beat = now
+                self.beat()
+                reported = self.snapshot()
+            elif (latest := self.snapshot()) != reported:
+                self.report(latest)
+                reported = latest
+            if self.lost.is_set():
+                return
+            if self._reap is not None and now - last_reap >= config.reap_every:
+                last_reap = now
+                self._reap()
+
+    def report(self, progress: dict[str, Any]) -> None:
+        """Records progress without renewing the lease; never raises."""
+        job = self._job
+        try:
+            self._queue.report_progress(job.id, job.attempts, progress)
+        except (StaleAttempt, JobNotFound) as exc:
+            logger.warning(
+                "lease lost",
+                extra={"action": "lease_lost", "job_id": job.id, "reason": str(exc)},
+            )
+            self.lost.set()
+        except Exception as exc:  # transient; the next heartbeat carries it anyway
+            logger.debug(
+                "progress report failed",
+                extra={"action": "progress_error", "job_id": job.id, "error": str(exc)},
+            )
+
+    def beat(self) -> None:
+        """One heartbeat (and checkpoint record); never raises."""
+        job = self._job
+        try:
+            result = self._queue.heartbeat(
+                job.id,
+                job.attempts,
+                progress=self.snapshot(),
+                lease_seconds=self._config.lease_seconds,
+            )
+            if result.cancel_requested and not self.cancel_requested.is_set():
+                logger.info(
+                    "cancel seen",
+                    extra={"action": "cancel_seen", "job_id": job.id, "attempt": job.attempts},
+                )
+                self.cancel_requested.set()
+            mtime = self._mtime()
+            if mtime is not None and mtime != self._checkpoint_mtime:
+                self._queue.save_checkpoint(job.id, job.attempts, str(self._checkpoint))
+                self._checkpoint_mtime = mtime
+        except (StaleAttempt, JobNotFound) as exc:
+            logger.warning(
+                "lease lost",
+                extra={
+                    "action": "lease_lost",
+                    "job_id": job.id,
+                    "attempt": job.attempts,
+                    "reason": str(exc),
+                },
+            )
+            self.lost.set()
+        except Exception as exc:  # transient: the database may be back next tick
+            logger.warning(
+                "heartbeat failed",
+                extra={
+                    "action": "heartbeat_error",
+                    "job_id": job.id,
+                    "attempt": job.attempts,
+                    "error": f"{type(exc).__name__}: {exc}",
+                },
+            )
+
+
+class Worker:
+    """Claims jobs from the queue and runs them with an executor.
+
+    Args:
+        queue: The catalogue's job queue.
+        executor: Runs a job (see :mod:`placeit.workers.executors`).
+        layout: The data folder.
+        config: Lease, heartbeat, polling and reaping intervals.
+        stop_event: Set it (or call :meth:`stop`) to shut the worker down gracefully.
+    """
+
+    def __init__(
+        self,
+        queue: JobQueue,
+        executor: Executor,
+        layout: DataLayout,
+        config: WorkerConfig | None = None,
+        *,
+        stop_event: threading.Event | None = None,
+    ) -> None:
+        self.queue = queue
+        self.executor = executor
+        self.layout = layout
+        self.config = config or WorkerConfig()
+        self._stop = stop_event or threading.Event()
+        self._last_reap = float("-inf")
+        self._reap_lock = threading.Lock()
+
+    @property
+    def worker_id(self) -> str:
+        """This worker's lease owner id."""
+        return self.config.worker_id
+
+    @property
+    def stopping(self) -> bool:
+        """Whether a shutdown was requested."""
+        return self._stop.is_set()
+
+    def stop(self) -> None:
+        """Requests a graceful shutdown (see the module docstring); returns at once."""
+        if not self._stop.is_set():
+            logger.info("worker stopping", extra={"action": "stop", "worker_id": self.worker_id})
+        self._stop.set()
+
+    # ------------------------------------------------------------------ loop
+
+    def reap(self) -> list[str]:
+        """Runs the queue's reaper and removes partial folders of dead attempts.
+
+        Never raises (a failing database is logged; the next round retries).
+        """
+        with self._reap_lock:
+            self._last_reap = time.monotonic()
+            try:
+                reaped = self.queue.reap()
+            except Exception as exc:
+                logger.warning(
+                    "reap failed",
+                    extra={"action": "reap_error", "error": f"{type(exc).__name__}: {exc}"},
+                )
+                return []
+            self._sweep_partials()
+            return reaped
+
+    def _sweep_partials(self) -> None:
+        """Deletes partial dataset folders whose attempt no longer runs."""
+        try:
+            entries = list(self.layout.datasets.iterdir())
+        except OSError:
+            return
+        for entry in entries:
+            parsed = DataLayout.parse_partial(entry.name)
+            if parsed is None:
+                continue
+            job_id, attempt, _ = parsed
+            try:
+                job = self.queue.get(job_id)
+            except JobNotFound:
+                job = None
+            except Exception:
+                continue
+            if job is None or job.status != JobStatus.RUNNING or job.attempts != attempt:
+                remove_tree(entry)
+                logger.info(
+                    "partial folder removed",
+                    extra={"action": "sweep", "path": str(entry), "job_id": job_id},
+                )
+
+    def _maybe_reap(self) -> None:
+        if time.monotonic() - self._last_reap >= self.config.reap_every:
+            self.reap()
+
+    def claim(self) -> Job | None:
+        """Reaps if due, then claims one job (``None`` when none is queued)."""
+        self._maybe_reap()
+        return self.queue.claim(self.worker_id, self.config.lease_seconds)
+
+    def run_once(self, wait: float = 0.0) -> JobOutcome | None:
+        """Processes at most one job.
+
+        Args:
+            wait: Keep polling (and reaping) up to this many seconds for a job.
+
+        Returns:
+            The outcome, or ``None`` when no job was claimed.
+        """
+        deadline = time.monotonic() + wait
+        while not self.stopping:
+            job = self.claim()
+            if job is not None:
+                return self._process_safely(job)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return None
+            self._stop.wait(min(self.config.poll_interval, remaining))
+        return None
+
+    def run(
+        self, *, max_jobs: int | None = None, idle_exit: Callable[[], bool] | None = None
+    ) -> int:
+        """Processes jobs until stopped.
+
+        Args:
+            max_jobs: Stop after this many jobs.
+            idle_exit: Called when the queue is empty; returning True ends the loop.
+
+        Returns:
+            How many jobs were processed.
+        """
+        logger.info(
+            "worker started",
+            extra={
+                "action": "start",
+                "worker_id": self.worker_id,
+                "executor": getattr(self.executor, "name", type(self.executor).__name__),
+                "lease_seconds": self.config.lease_seconds,
+                "data_dir": str(self.layout.root),
+            },
+        )
+        processed = 0
+        while not self.stopping and (max_jobs is None or processed < max_jobs):
+            try:
+                job = self.claim()
+            except Exception as exc:  # database down: keep the daemon alive
+                logger.warning(
+                    "claim failed",
+                    extra={"action": "claim_error", "error": f"{type(exc).__name__}: {exc}"},
+                )
+                self._stop.wait(self.config.poll_interval)
+                continue
+            if job is None:
+                if idle_exit is not None and idle_exit():
+                    break
+                self._stop.wait(self.config.poll_interval)
+                continue
+            self._process_safely(job)
+            processed += 1
+        logger.info(
+            "worker stopped",
+            extra={"action": "exit", "worker_id": self.worker_id, "processed": processed},
+        )
+        return processed
+
+    # ------------------------------------------------------------------ one job
+
+    def _process_safely(self, job: Job) -> JobOutcome:
+        """:meth:`process`, turning a catalogue failure into an ``unknown`` outcome.
+
+        If the database is unreachable while the outcome is written, the job keeps its
+        lease until it expires; the reaper then requeues (or fails) it.
+        """
+        try:
+            return self.process(job)
+        except Exception as exc:
+            error = f"{type(exc).__name__}: {exc}"
+            logger.error(
+                "job outcome not recorded",
+                extra={"action": "outcome_error", "job_id": job.id, "error": error},
+            )
+            return JobOutcome(job.id, job.attempts, "unknown", error=error)
+
+    def process(self, job: Job) -> JobOutcome:
+        """Runs a claimed job to an outcome; never raises for a job's own errors."""
+        attempt = job.attempts
+        log = {"job_id": job.id, "attempt": attempt, "worker_id": self.worker_id}
+        logger.info("job started", extra={"action": "run", **log})
+        try:
+            spec = stored_job_spec(job)
+            request = job_request(spec, self.layout)
+        except InvalidJobSpec as exc:
+            return self._fail(job, str(exc), permanent=True)
+        checkpoint = (
+            Path(job.checkpoint_path) if job.checkpoint_path else self.layout.checkpoint(job.id)
+        )
+        self._check_checkpoint_format(job, checkpoint)
+        dataset_id = new_id()
+        partial = self.layout.partial_dir(job.id, attempt, dataset_id)
+        keeper = LeaseKeeper(self.queue, job, self.config, checkpoint, reap=self.reap)
+        keeper.update(
+            stage="starting", worker_id=self.worker_id, attempt=attempt, budget=spec.budget
+        )
+        keeper.start()
+
+        def should_cancel() -> bool:
+            return keeper.cancel_requested.is_set() or keeper.lost.is_set() or self.stopping
+
+        try:
+            summary = self.executor(
+                request,
+                partial,
+                checkpoint_path=checkpoint,
+                on_progress=keeper.on_progress,
+                should_cancel=should_cancel,
+            )
+        except JobCancelled:
+            keeper.stop()
+            remove_tree(partial)
+            return self._stopped(job, keeper)
+        except PERMANENT_ERRORS as exc:
+            keeper.stop()
+            remove_tree(partial)
+            if keeper.lost.is_set():
+                return self._lost(job)
+            return self._fail(job, f"scenario {spec.scenario_name!r}: {exc}", permanent=True)
+        except OSError as exc:
+            keeper.stop()
+            remove_tree(partial)
+            if keeper.lost.is_set():
+                return self._lost(job)
+            return self._fail(
+                job, f"could not write the job's files under {self.layout.root}: {exc}"
+            )
+        except Exception as exc:
+            keeper.stop()
+            remove_tree(partial)
+            if keeper.lost.is_set():
+                return self._lost(job)
+            tb = "".join(traceback.format_exception(exc)[-6:])
+            return self._fail(job, f"{type(exc).__name__}: {exc}\n{tb}")
+        except BaseException:
+            keeper.stop()
+            remove_tree(partial)
+            raise
+        keeper.stop()
+        if keeper.lost.is_set():
+            remove_tree(partial)
+            return self._lost(job)
+        return self._publish(job, summary, partial, dataset_id, keeper.snapshot(), checkpoint)
+
+    def _check_checkpoint_format(self, job: Job, checkpoint: Path) -> None:
+        """Drops a checkpoint another kind of executor wrote; records ours.
+
+        ``<checkpoint>.format`` names the format of the checkpoint beside it. A job
+        resumed by a different executor (say ``local`` after ``ray``) starts over
+        rather than failing on a checkpoint it cannot read. Without a marker the file
+        is left to the executor, which checks what it loads.
+        """
+        fmt = getattr(self.executor, "checkpoint_format", None)
+        marker = checkpoint.with_name(checkpoint.name + ".format")
+        if fmt is None:  # an executor that does not say: the marker would be wrong
+            remove_tree(marker)
+            return
+        try:
+            previous: str | None = marker.read_text(encoding="utf-8").strip()
+        except OSError:
+            previous = None  # unknown: the executor validates the file itself
+        if checkpoint.exists() and previous is not None and previous != fmt:
+            logger.warning(
+                "checkpoint of another executor discarded",
+                extra={
+                    "action": "checkpoint_discarded",
+                    "job_id": job.id,
+                    "path": str(checkpoint),
+                    "format": previous,
+                    "expected": fmt,
+                },
+            )
+            remove_tree(checkpoint)
+        if previous != fmt:
+            try:
+                checkpoint.parent.mkdir(parents=True, exist_ok=True)
+                marker.write_text(fmt + "\n", encoding="utf-8")
+            except OSError:
+                pass  # the executor's own write will report an unwritable folder
+
+    def _publish(
+        self,
+        job: Job,
+        summary: JobSummary,
+        partial: Path,
+        dataset_id: str,
+        progress: dict[str, Any],
+        checkpoint: Path,
+    ) -> JobOutcome:
+        attempt = job.attempts
+        final = self.layout.dataset_dir(dataset_id)
+        try:
+            publish_folder(partial, final)
+            record = dataset_record(
+                dataset_id, final, summary.files, self._meta(job, summary, final)
+            )
+        except OSError as exc:
+            remove_tree(partial)
+            remove_tree(final)
+            return self._fail(job, f"could not publish the dataset under {self.layout.root}: {exc}")
+        except Exception as exc:
+            remove_tree(partial)
+            remove_tree(final)
+            return self._fail(job, f"could not record the dataset: {type(exc).__name__}: {exc}")
+        final_progress = {
+            **progress,
+            "stage": "done",
+            "evaluations": summary.evaluations,
+            "budget": summary.budget,
+            "coverage": summary.coverage,
+            "placements": summary.placements,
+        }
+        try:
+            self.queue.complete(job.id, attempt, dataset=record, progress=final_progress)
+        except (StaleAttempt, JobNotFound) as exc:
+            remove_tree(final)
+            logger.warning(
+                "completion refused; files removed",
+                extra={
+                    "action": "complete_refused",
+                    "job_id": job.id,
+                    "attempt": attempt,
+                    "dataset_id": dataset_id,
+                    "reason": str(exc),
+                },
+            )
+            return JobOutcome(job.id, attempt, "lost", error=str(exc))
+        except DatasetConflict as exc:
+            remove_tree(final)
+            return self._fail(job, str(exc))
+        except Exception as exc:
+            # The commit may or may not have happened (connection lost mid-commit).
+            return self._resolve_uncertain_complete(job, dataset_id, final, exc)
+        remove_tree(self.layout.job_dir(job.id))
+        if checkpoint.parent != self.layout.job_dir(job.id):
+            remove_tree(checkpoint)
+        logger.info(
+            "dataset published",
+            extra={
+                "action": "publish",
+                "job_id": job.id,
+                "attempt": attempt,
+                "dataset_id": dataset_id,
+                "path": str(final),
+            },
+        )
+        return JobOutcome(job.id, attempt, str(JobStatus.SUCCEEDED), dataset_id=dataset_id)
+
+    def _resolve_uncertain_complete(
+        self, job: Job, dataset_id: str, final: Path, exc: Exception
+    ) -> JobOutcome:
+        error = f"{type(exc).__name__}: {exc}"
+        try:
+            current = self.queue.get(job.id)
+        except Exception:
+            current = None
+        if current is not None and current.dataset_id == dataset_id:
+            return JobOutcome(job.id, job.attempts, str(current.status), dataset_id=dataset_id)
+        if current is not None:
+            remove_tree(final)
+        logger.error(
+            "complete failed",
+            extra={"action": "complete_error", "job_id": job.id, "error": error},
+        )
+        # Leave the job to its lease: the reaper requeues it if we cannot fail it.
+        try:
+            return self._fail(job, f"could not record the dataset: {error}")
+        except Exception:
+            return JobOutcome(job.id, job.attempts, "unknown", error=error)
+
+    def _meta(self, job: Job, summary: JobSummary, folder: Path) -> dict[str, Any]:
+        summary_dict = summary.to_dict()
+        summary_dict.pop("files", None)
+        meta: dict[str, Any] = {
+            "summary": summary_dict,
+            "job_spec": job.spec,
+            "worker_id": self.worker_id,
+            "executor": getattr(self.executor, "name", type(self.executor).__name__),
+        }
+        for f in summary.files:
+            if f.name.endswith(".parquet"):
+                try:
+                    meta["placeit"] = read_metadata(folder / f.name)
+                except (OSError, ValueError):
+                    continue
+                break
+        return meta
+
+    def _stopped(self, job: Job, keeper: LeaseKeeper) -> JobOutcome:
+        """The executor stopped: cancel, lost lease or shutdown."""
+        attempt = job.attempts
+        if keeper.lost.is_set():
+            return self._lost(job)
+        cancel = keeper.cancel_requested.is_set()
+        if not cancel:
+            try:
+                cancel = self.queue.get(job.id).cancel_requested
+            except Exception:
+                cancel = False
+        if cancel:
+            try:
+                self.queue.mark_cancelled(job.id, attempt)
+            except (StaleAttempt, JobNotFound):
+                return self._lost(job)
+            remove_tree(self.layout.job_dir(job.id))
+            return JobOutcome(job.id, attempt, str(JobStatus.CANCELLED))
+        return self._fail(
+            job,
+            f"worker {self.worker_id} stopped (shutdown requested) during attempt {attempt}; "
+            "the job is requeued and resumes from its last checkpoint",
+        )
+
+    def _lost(self, job: Job) -> JobOutcome:
+        logger.warning(
+            "attempt abandoned: another worker owns the job",
+            extra={"action": "lost", "job_id": job.id, "attempt": job.attempts},
+        )
+        return JobOutcome(job.id, job.attempts, "lost")
+
+    def _fail(self, job: Job, error: str, *, permanent: bool = False) -> JobOutcome:
+        try:
+            after = self.queue.fail(job.id, job.attempts, error, permanent=permanent)
+        except (StaleAttempt, JobNotFound):
+            return self._lost(job)
+        if after.status.is_terminal:
+            remove_tree(self.layout.job_dir(job.id))
+        logger.warning(
+            "job attempt failed",
+            extra={
+                "action": "job_failed",
+                "job_id": job.id,
+                "attempt": job.attempts,
+                "status": str(after.status),
+                "permanent": permanent,
+                "error": error.splitlines()[0] if error else "",
+            },
+        )
+        return JobOutcome(job.id, job.attempts, str(after.status), error=error)

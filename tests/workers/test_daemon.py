@@ -1,0 +1,204 @@
+"""The worker daemon in-process, on real SQLite and PostgreSQL catalogues.
+
+The executor is the real local one; where a test needs a competing worker it is a
+real second claim on the same database, not a fake.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+from dataclasses import dataclass, field
+from datetime import timedelta
+from pathlib import Path
+from typing import Any
+
+import pyarrow.parquet as pq
+import pytest
+
+from placeit.catalog import DatasetNotFound, JobStatus, utcnow
+from placeit.datasets.catalogue import export_dataset, verify_dataset
+from placeit.schemas.jobs import JobSpec
+from placeit.workers.daemon import Worker, WorkerConfig
+from placeit.workers.executors import LocalExecutor
+from placeit.workers.jobs import DataLayout, resolve_job_spec, submit_job
+from placeit.workers.local import JobRequest, JobSummary
+from tests.workers.jobs_testing import Catalogue, job_spec, visible_files
+
+QUIET = WorkerConfig(
+    lease_seconds=60, heartbeat_interval=50, poll_interval=0.1, progress_interval=1000
+)
+"""A config whose first heartbeat (or progress report) never comes during these short jobs."""
+
+
+def _submit(cat: Catalogue, **overrides: Any) -> str:
+    spec = resolve_job_spec(JobSpec.model_validate(job_spec(**overrides)))
+    return submit_job(cat.queue, spec).id
+
+
+def test_a_job_runs_to_a_verified_dataset(catalogue: Catalogue, data_dir: Path) -> None:
+    job_id = _submit(catalogue)
+    layout = DataLayout(data_dir)
+    worker = Worker(catalogue.queue, LocalExecutor(), layout, QUIET)
+    outcome = worker.run_once()
+    assert outcome is not None and outcome.status == "succeeded", outcome
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.SUCCEEDED and job.evaluations == 200
+    assert job.progress["stage"] == "done"
+    dataset = catalogue.repo.get_dataset_for_job(job_id)
+    assert dataset.id == job.dataset_id == outcome.dataset_id
+    assert Path(dataset.path) == layout.dataset_dir(dataset.id)
+    assert visible_files(layout.datasets) == sorted(
+        [dataset.id, f"{dataset.id}/evaluations.parquet", f"{dataset.id}/placements.parquet"]
+    )
+    assert not layout.job_dir(job_id).exists()  # checkpoint folder cleaned up
+    assert verify_dataset(dataset).ok
+    assert dataset.file("evaluations.parquet").rows == 200
+    assert dataset.meta["summary"]["evaluations"] == 200
+    assert dataset.meta["placeit"]["seed"] == 0
+
+    # A tampered file is detected, and export refuses to bundle it.
+    path = Path(dataset.file("placements.parquet").path)
+    path.write_bytes(path.read_bytes()[:-10])
+    report = verify_dataset(dataset)
+    assert not report.ok
+    assert any("sha256" in p for f in report.files for p in f.problems)
+    with pytest.raises(ValueError, match="does not match the catalogue"):
+        export_dataset(dataset, job, data_dir.parent / "bundle")
+    assert not (data_dir.parent / "bundle").exists()
+
+
+@dataclass
+class InterferingExecutor:
+    """The real executor, then a second worker takes the job over (lease expired)."""
+
+    cat: Catalogue
+    inner: LocalExecutor = field(default_factory=LocalExecutor)
+    taken: list[Any] = field(default_factory=list)
+    name: str = "interfering"
+
+    def __call__(self, request: JobRequest, out_dir: Path, **kwargs: Any) -> JobSummary:
+        summary = self.inner(request, out_dir, **kwargs)
+        assert sorted(p.name for p in out_dir.iterdir()) == [
+            "evaluations.parquet",
+            "placements.parquet",
+        ]
+        self.cat.queue.reap(now=utcnow() + timedelta(seconds=3600))
+        self.taken.append(self.cat.queue.claim("other-worker", 60))
+        return summary
+
+
+def test_a_stale_attempts_complete_is_refused_and_its_files_removed(
+    catalogue: Catalogue, data_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    job_id = _submit(catalogue)
+    layout = DataLayout(data_dir)
+    executor = InterferingExecutor(catalogue)
+    with caplog.at_level("INFO", logger="placeit"):
+        outcome = Worker(catalogue.queue, executor, layout, QUIET).run_once()
+    assert outcome is not None and outcome.status == "lost"
+    actions = [getattr(r, "action", None) for r in caplog.records]
+    assert "fence" in actions and "complete_refused" in actions  # refused by the queue
+    assert executor.taken[0] is not None and executor.taken[0].id == job_id
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.RUNNING
+    assert job.attempts == 2 and job.lease_owner == "other-worker"
+    assert job.dataset_id is None
+    with pytest.raises(DatasetNotFound):
+        catalogue.repo.get_dataset_for_job(job_id)
+    assert catalogue.repo.list_datasets() == []
+    assert visible_files(layout.datasets) == []  # neither partial nor published files
+
+
+def test_a_missing_mesh_fails_the_job_for_good(
+    catalogue: Catalogue, data_dir: Path, primitive_dir: Path, tmp_path: Path
+) -> None:
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    shutil.copy(primitive_dir / "cube.stl", meshes / "cube.stl")
+    scenario = tmp_path / "cube.yaml"
+    scenario.write_text(
+        f"name: cube\nobject: {{mesh: {meshes / 'cube.stl'}, mass: 0.2}}\n"
+        f"support: {{mesh: {primitive_dir / 'plane.stl'}}}\n"
+    )
+    job_id = _submit(catalogue, scenario=str(scenario), max_attempts=3)
+    (meshes / "cube.stl").unlink()  # the spec embeds the scenario, not the mesh bytes
+    outcome = Worker(catalogue.queue, LocalExecutor(), DataLayout(data_dir), QUIET).run_once()
+    assert outcome is not None and outcome.status == "failed"
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.FAILED and job.attempts == 1  # not retried
+    assert "cube.stl" in (job.last_error or "")
+    assert visible_files(DataLayout(data_dir).datasets) == []
+
+
+def test_shutdown_requeues_the_job_and_the_next_attempt_resumes(
+    catalogue: Catalogue, data_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    job_id = _submit(catalogue)
+    layout = DataLayout(data_dir)
+    stop = threading.Event()
+    batches: list[int] = []
+
+    @dataclass
+    class StopAfterTwoBatches:
+        name: str = "stop-after-two"
+
+        def __call__(self, request: JobRequest, out_dir: Path, **kwargs: Any) -> JobSummary:
+            outer = kwargs.pop("on_progress")
+
+            def on_progress(p: Any) -> None:
+                outer(p)
+                if hasattr(p, "evaluations"):
+                    batches.append(p.evaluations)
+                    if len(batches) == 2:
+                        stop.set()  # what SIGTERM does
+
+            return LocalExecutor()(request, out_dir, on_progress=on_progress, **kwargs)
+
+    worker = Worker(catalogue.queue, StopAfterTwoBatches(), layout, QUIET, stop_event=stop)
+    outcome = worker.run_once()
+    assert outcome is not None and outcome.status == "queued"
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.QUEUED and job.attempts == 1
+    assert "stopped" in (job.last_error or "")
+    assert layout.checkpoint(job_id).is_file()
+    assert visible_files(layout.datasets) == []
+
+    with caplog.at_level("INFO", logger="placeit.workers.executors"):
+        outcome = Worker(catalogue.queue, LocalExecutor(), layout, QUIET).run_once()
+    assert outcome is not None and outcome.status == "succeeded"
+    assert [r.evaluations for r in caplog.records if getattr(r, "action", "") == "resume"] == [100]
+    dataset = catalogue.repo.get_dataset_for_job(job_id)
+    evals = pq.read_table(dataset.file("evaluations.parquet").path)
+    assert sorted(evals.column("eval_index").to_pylist()) == list(range(200))
+
+
+def test_the_reaper_removes_partial_folders_of_dead_attempts(
+    catalogue: Catalogue, data_dir: Path
+) -> None:
+    job_id = _submit(catalogue)
+    layout = DataLayout(data_dir)
+    dead = layout.partial_dir(job_id, 1, "d" * 32)  # the job is queued: attempt 1 is dead
+    dead.mkdir(parents=True)
+    (dead / "evaluations.parquet").write_bytes(b"partial")
+    published = layout.dataset_dir("e" * 32)
+    published.mkdir()
+    Worker(catalogue.queue, LocalExecutor(), layout, QUIET).reap()
+    assert not dead.exists()
+    assert published.exists()  # only partial folders are swept
+
+
+def test_a_checkpoint_of_another_executor_is_discarded_not_fed_to_this_one(
+    catalogue: Catalogue, data_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    job_id = _submit(catalogue)
+    layout = DataLayout(data_dir)
+    checkpoint = layout.checkpoint(job_id)
+    checkpoint.parent.mkdir(parents=True)
+    checkpoint.write_bytes(b"PLACEIT-ARCHIVE...")  # as if the Ray runtime had written it
+    checkpoint.with_name("checkpoint.pkl.format").write_text("placeit.ray-archive\n")
+    with caplog.at_level("INFO", logger="placeit"):
+        outcome = Worker(catalogue.queue, LocalExecutor(), layout, QUIET).run_once()
+    assert outcome is not None and outcome.status == "succeeded"
+    actions = [getattr(r, "action", None) for r in caplog.records]
+    assert "checkpoint_discarded" in actions and "resume" not in actions
