@@ -32,7 +32,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.simulation import canonical_quat
+from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.search import SearchSpaceName
 
 if TYPE_CHECKING:
@@ -100,7 +100,7 @@ class NaiveSpace:
         lo, hi = self.box
         com_pos = lo + (g[:, :3] + 1.0) * 0.5 * (hi - lo)
         rotation = Rotation.from_rotvec(g[:, 3:6] * np.pi)
-        position = com_pos - rotation.apply(self.com)
+        position = com_pos - rotate(rotation, self.com)
         return position, canonical_quat(rotation.as_quat())
 
 
@@ -183,7 +183,7 @@ def space_geometry(evaluator: Evaluator) -> SpaceGeometry:
         support_mesh=evaluator.scenario.support.mesh,
         box=evaluator.box,
         naive_box=evaluator.release_box,
-        up=simulation.support_rotation.inv().apply([0.0, 0.0, 1.0]),
+        up=rotate(simulation.support_rotation.inv(), [0.0, 0.0, 1.0])[0],
     )
 
 
@@ -479,11 +479,11 @@ class ContactSpace:
         sin_alpha = np.sqrt(np.clip(1.0 - cos_alpha**2, 0.0, None))
         phi = g[:, 4] * np.pi
         local = np.stack([sin_alpha * np.cos(phi), sin_alpha * np.sin(phi), cos_alpha], axis=1)
-        direction = faces.frame(k).apply(local)
+        direction = rotate(faces.frame(k), local)
         d_min, d_max = self.distance
         com_pos = point + (d_min + _unit(g[:, 5]) * (d_max - d_min))[:, None] * direction
         rotation = Rotation.from_rotvec(g[:, 6:9] * np.pi)
-        position = com_pos - rotation.apply(self.geometry.object_com)
+        position = com_pos - rotate(rotation, self.geometry.object_com)
         return position, canonical_quat(rotation.as_quat())
 
 
@@ -585,7 +585,7 @@ class FaceAlignmentSpace:
         normal = sup.normal[ks]
         align = sup.frame(ks, flip=True) * obj.frame(ko).inv()
         rotation = Rotation.from_rotvec((g[:, 4] * np.pi)[:, None] * normal) * align
-        position = point + self.gap * normal - rotation.apply(obj.centroid[ko])
+        position = point + self.gap * normal - rotate(rotation, obj.centroid[ko])
         return position, canonical_quat(rotation.as_quat())
 
 
@@ -679,12 +679,12 @@ class PcaAlignmentSpace:
         perturbation = Rotation.from_rotvec(g[:, 1:4] * self.max_perturbation)
         rotation = perturbation * self.aligned_orientations(g)
         # COM height above the object's lowest point: max over hull vertices of −(R v)·up.
-        up_in_object = rotation.inv().apply(up)
+        up_in_object = rotate(rotation.inv(), up)
         depth = np.max(-(self._hull_from_com @ up_in_object.T), axis=0)
         axis_point = self.support_centroid - np.dot(self.support_centroid, up) * up
         height = self.top + self.gap + _unit(g[:, 6]) * geo.object_radius + depth
         com_pos = (
             axis_point + height[:, None] * up + (g[:, 4:6] * self.max_offset) @ self._horizontal
         )
-        position = com_pos - rotation.apply(geo.object_com)
+        position = com_pos - rotate(rotation, geo.object_com)
         return position, canonical_quat(rotation.as_quat())

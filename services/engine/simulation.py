@@ -46,6 +46,28 @@ class RigidTransform:
         return canonical_quat(self.rotation.as_quat())
 
 
+def rotate(rotation: Rotation, vectors: np.ndarray | list[float]) -> np.ndarray:
+    """Rotate vectors, bit-for-bit the same whatever the batch size.
+
+    scipy's ``Rotation.apply`` takes another code path for one rotation than for
+    many, which changes the last bit of the result; a simulation amplifies that into
+    a different outcome. This computes R·v from ``as_matrix()`` with a fixed order of
+    operations, so a pose evaluated alone equals the same pose evaluated in a batch.
+
+    Args:
+        rotation: one rotation or n rotations.
+        vectors: (3,) or (n, 3) vectors (broadcast against the rotations).
+
+    Returns:
+        (n, 3) rotated vectors (n = 1 for a single rotation and a single vector).
+    """
+    m = rotation.as_matrix()
+    if m.ndim == 2:
+        m = m[None, :, :]
+    v = np.atleast_2d(np.asarray(vectors, dtype=np.float64))[:, None, :]
+    return m[..., 0] * v[..., 0] + m[..., 1] * v[..., 1] + m[..., 2] * v[..., 2]
+
+
 def canonical_quat(quat: np.ndarray) -> np.ndarray:
     """Normalise quaternions (…, 4) ``x, y, z, w`` and flip them so that ``w ≥ 0``."""
     q = np.asarray(quat, dtype=np.float64)
@@ -158,7 +180,7 @@ class Simulation:
         # Support geometry in the support frame, for measures and the fall test.
         sup_vertices = np.asarray(support.mesh.vertices, dtype=np.float64)
         self.support_bounds = np.stack([sup_vertices.min(axis=0), sup_vertices.max(axis=0)])
-        world_vertices = self.support_rotation.apply(sup_vertices) + self.support_position
+        world_vertices = rotate(self.support_rotation, sup_vertices) + self.support_position
         self.fall_height = float(world_vertices[:, 2].min()) - radius
         #: (2, 3) world AABB of the support grown by the object's radius: outside it
         #: (in x or y) the object's COM cannot be touching the support.
@@ -205,7 +227,7 @@ class Simulation:
         with tempfile.TemporaryDirectory(prefix="placeit-hulls-") as tmp:
             files = []
             for i, hull in enumerate(obj.hulls):
-                body_vertices = principal.inv().apply(np.asarray(hull.vertices) - com)
+                body_vertices = rotate(principal.inv(), np.asarray(hull.vertices) - com)
                 path = Path(tmp) / f"hull_{i}.obj"
                 trimesh.Trimesh(body_vertices, np.asarray(hull.faces), process=False).export(path)
                 files.append(str(path))
@@ -234,8 +256,9 @@ class Simulation:
         """
         r_so = Rotation.from_quat(np.asarray(quat, dtype=np.float64))
         r_wb = self.support_rotation * r_so * self.frames.principal
-        p_wb = self.support_position + self.support_rotation.apply(
-            np.asarray(position, dtype=np.float64) + r_so.apply(self.frames.com)
+        p_wb = self.support_position + rotate(
+            self.support_rotation,
+            np.asarray(position, dtype=np.float64) + rotate(r_so, self.frames.com),
         )
         return RigidTransform(np.atleast_2d(p_wb), r_wb)
 
@@ -248,14 +271,15 @@ class Simulation:
         """
         r_wb = Rotation.from_quat(np.asarray(quat, dtype=np.float64))
         r_so = self.support_rotation.inv() * r_wb * self.frames.principal.inv()
-        p_so = self.support_rotation.inv().apply(
-            np.asarray(position, dtype=np.float64) - self.support_position
-        ) - r_so.apply(self.frames.com)
+        p_so = rotate(
+            self.support_rotation.inv(),
+            np.asarray(position, dtype=np.float64) - self.support_position,
+        ) - rotate(r_so, self.frames.com)
         return RigidTransform(np.atleast_2d(p_so), r_so)
 
     def com_in_support(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""
-        return np.asarray(position) + Rotation.from_quat(np.asarray(quat)).apply(self.frames.com)
+        return np.asarray(position) + rotate(Rotation.from_quat(np.asarray(quat)), self.frames.com)
 
     # -- state --------------------------------------------------------------------
 
@@ -290,7 +314,7 @@ class Simulation:
         if self._support_convex:
             return False
         com_world, _ = pybullet.getBasePositionAndOrientation(self.object_id, physicsClientId=c)
-        com = self.support_rotation.inv().apply(np.asarray(com_world) - self.support_position)
+        com = rotate(self.support_rotation.inv(), np.asarray(com_world) - self.support_position)[0]
         lo, hi = self.support_bounds
         if np.any(com < lo) or np.any(com > hi):
             return False

@@ -108,15 +108,15 @@ def test_outcome_does_not_depend_on_batch_or_order() -> None:
     with Evaluator.from_spec(builtin_scenario("mug-on-table")) as ev:
         batch = ev.evaluate(genomes)
         reverse = ev.evaluate(genomes[::-1])
-        alone = [ev.evaluate(genomes[i : i + 1]) for i in (5, 17, 0)]
+        alone = [ev.evaluate(genomes[i : i + 1]) for i in range(len(genomes))]
     assert batch.success.any(), "the sample should contain successes"
     for field in ("status", "final_pos", "final_quat", "variance", "steps"):
         a, b = getattr(batch, field), getattr(reverse, field)[::-1]
         np.testing.assert_array_equal(a, b, err_msg=field)
-    for i, res in zip((5, 17, 0), alone, strict=True):
-        # The physics is bitwise identical; the frame conversion is vectorised over the
-        # batch, which may differ in the last bit (1e-17 m).
-        np.testing.assert_allclose(res.final_pos[0], batch.final_pos[i], rtol=0, atol=1e-12)
+    for i, res in enumerate(alone):
+        # Bit for bit: frame conversions do not depend on the batch size either.
+        np.testing.assert_array_equal(res.final_pos[0], batch.final_pos[i])
+        np.testing.assert_array_equal(res.final_quat[0], batch.final_quat[i])
         assert res.status[0] == batch.status[i]
         assert res.steps[0] == batch.steps[i]
 
