@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 import os
 import pickle
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -41,6 +42,7 @@ from placeit.schemas.search import OptimizerName, SearchParams, SearchSpaceName
 __all__ = [
     "CHECKPOINT_FORMAT",
     "DEFAULT_CHECKPOINT_EVERY",
+    "DEFAULT_CHECKPOINT_MIN_INTERVAL_S",
     "ArchiveActor",
     "ArchiveSpec",
     "ArchiveStatus",
@@ -58,8 +60,16 @@ logger = logging.getLogger(__name__)
 DEFAULT_CHECKPOINT_EVERY = 2000
 """Evaluations between two checkpoints of the archive actor (DESIGN.md §7)."""
 
+DEFAULT_CHECKPOINT_MIN_INTERVAL_S = 2.0
+"""Seconds between the starts of two checkpoints, at least (our choice). A checkpoint
+rewrites the whole search (its size grows with the evaluations), so on a large cluster,
+where 2000 evaluations take a fraction of a second, checkpoints every 2000 evaluations
+would be disk-bound; this caps their rate. On one machine 2000 evaluations take longer
+than this and the rule changes nothing."""
+
 CHECKPOINT_FORMAT = "placeit.archive-checkpoint"
 _CHECKPOINT_VERSION = 1
+_MAGIC = b"PLACEIT-CKPT\n"
 
 
 def job_seeds(seed: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
@@ -208,6 +218,9 @@ class ArchiveSpec:
         checkpoint_path: where the checkpoint lives (on the driver's node or on
             shared storage).
         checkpoint_every: evaluations between checkpoints (≥ 1).
+        checkpoint_min_interval_s: seconds between the starts of two checkpoints, at
+            least (≥ 0; 0: checkpoint every ``checkpoint_every`` evaluations whatever
+            the rate).
     """
 
     optimizer: OptimizerName
@@ -218,11 +231,17 @@ class ArchiveSpec:
     seed: int
     checkpoint_path: Path
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY
+    checkpoint_min_interval_s: float = DEFAULT_CHECKPOINT_MIN_INTERVAL_S
 
     def __post_init__(self) -> None:
         if self.checkpoint_every < 1:
             raise ValueError(
                 f"checkpoint_every must be at least 1 evaluation, got {self.checkpoint_every}"
+            )
+        if not self.checkpoint_min_interval_s >= 0.0:
+            raise ValueError(
+                "checkpoint_min_interval_s must be ≥ 0 seconds, got "
+                f"{self.checkpoint_min_interval_s}"
             )
 
     def identity(self) -> dict[str, object]:
@@ -259,29 +278,47 @@ class ArchiveStatus:
 class CheckpointedSearch:
     """A job's :class:`Search` that checkpoints itself to a file and resumes from it.
 
-    A checkpoint is written after a tell once ``checkpoint_every`` evaluations have
-    passed since the last one, and when the budget is spent; it is written to a
-    temporary name, fsynced, renamed over the old one and the folder fsynced, so the
-    file is always a complete checkpoint. Batches told after the last checkpoint are
-    lost with the process; a resumed search asks them again, identically.
+    After a tell, once ``checkpoint_every`` evaluations have passed since the last
+    checkpoint (and at least ``checkpoint_min_interval_s`` since it started), the
+    search's state is serialised (in the caller's thread: the state between two
+    batches) and written by a background thread while the search goes on: temporary
+    name, fsync, rename over the old file, fsync of the folder, so the file is always
+    one complete checkpoint. While a write is in progress no other starts (the next
+    tell tries again), so checkpoints never queue up behind a slow disk; the work lost
+    with the process is at most ``checkpoint_every`` evaluations, or the minimum
+    interval's worth, plus those told during one write. The last checkpoint (budget
+    spent) and :meth:`checkpoint` are written before they return. A failed write is
+    raised by the next tell, before that tell records anything. A resumed search asks
+    the lost batches again, identically.
+
+    File layout: ``MAGIC``, the length of the header (8 bytes, little-endian), the
+    header (a pickled dict: format, version, job identity, evaluations, state length),
+    then :meth:`Search.state` as is (no copy of the state into the header).
 
     Args:
         spec: the job's search and its checkpoint path.
 
     Raises:
-        CheckpointMismatchError: the file at ``spec.checkpoint_path`` is not a checkpoint of
-            this job (delete it or use another path).
+        CheckpointMismatchError: the file at ``spec.checkpoint_path`` is not a
+            checkpoint of this job (delete it or use another path).
     """
 
     def __init__(self, spec: ArchiveSpec) -> None:
         self.spec = spec
-        self._path = Path(spec.checkpoint_path)
-        self._checkpointed_at: int | None = None
+        self._path = Path(spec.checkpoint_path).absolute()
+        self._lock = threading.Lock()
+        self._writer: threading.Thread | None = None
+        self._write_error: BaseException | None = None
+        self._checkpointed_at: int | None = None  # last checkpoint on disk
+        self._scheduled_at: int | None = None  # last checkpoint serialised
+        self._started: float | None = None  # time.monotonic() when it was
         self.resumed_from = 0
+        for stale in self._path.parent.glob(f".{self._path.name}.*.tmp"):
+            stale.unlink(missing_ok=True)  # a write cut short by a killed process
         if self._path.exists():
             self._search = self._load()
             self.resumed_from = self._search.evaluations
-            self._checkpointed_at = self._search.evaluations
+            self._checkpointed_at = self._scheduled_at = self._search.evaluations
             logger.info(
                 "search resumed from %s at %d evaluations",
                 self._path,
@@ -305,30 +342,38 @@ class CheckpointedSearch:
         return Search(optimizer, archive, spec.budget)
 
     def _load(self) -> Search:
-        try:
-            data = pickle.loads(self._path.read_bytes())
-        except (pickle.UnpicklingError, EOFError, AttributeError, ValueError) as exc:
-            raise CheckpointMismatchError(
-                f"{self._path} is not a readable archive checkpoint ({exc}); delete it to "
-                "restart the search from scratch"
-            ) from exc
-        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        data = self._path.read_bytes()
+        header: object = None
+        if data.startswith(_MAGIC) and len(data) >= len(_MAGIC) + 8:
+            size = int.from_bytes(data[len(_MAGIC) : len(_MAGIC) + 8], "little")
+            start = len(_MAGIC) + 8
+            try:
+                header = pickle.loads(data[start : start + size])
+            except (pickle.UnpicklingError, EOFError, AttributeError, ValueError):
+                header = None
+        if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointMismatchError(
                 f"{self._path} is not an archive checkpoint; delete it or choose another "
                 "checkpoint_path"
             )
-        if data.get("version") != _CHECKPOINT_VERSION:
+        if header.get("version") != _CHECKPOINT_VERSION:
             raise CheckpointMismatchError(
-                f"{self._path} has checkpoint version {data.get('version')}, this version "
+                f"{self._path} has checkpoint version {header.get('version')}, this version "
                 f"reads {_CHECKPOINT_VERSION}; delete it to restart the search"
             )
         expected = self.spec.identity()
-        if data.get("job") != expected:
+        if header.get("job") != expected:
             raise CheckpointMismatchError(
-                f"{self._path} is the checkpoint of another job ({data.get('job')}), not "
+                f"{self._path} is the checkpoint of another job ({header.get('job')}), not "
                 f"of {expected}; delete it or give this job its own checkpoint_path"
             )
-        return Search.from_state(data["search"])
+        state = memoryview(data)[start + size :]
+        if len(state) != header.get("state_bytes"):
+            raise CheckpointMismatchError(
+                f"{self._path} is truncated ({len(state)} of {header.get('state_bytes')} "
+                "state bytes); delete it to restart the search"
+            )
+        return Search.from_state(bytes(state))
 
     @property
     def evaluations(self) -> int:
@@ -337,11 +382,13 @@ class CheckpointedSearch:
 
     def status(self) -> ArchiveStatus:
         """Progress, whether the budget is spent, and the checkpoint state."""
+        with self._lock:
+            checkpointed_at = self._checkpointed_at
         return ArchiveStatus(
             progress=self._search.progress(),
             done=self._search.done,
             resumed_from=self.resumed_from,
-            checkpointed_at=self._checkpointed_at,
+            checkpointed_at=checkpointed_at,
         )
 
     def ask(self) -> np.ndarray:
@@ -349,12 +396,27 @@ class CheckpointedSearch:
         return self._search.ask()
 
     def tell(self, drops: DropResults) -> SearchProgress:
-        """Record the outcomes of the last ask, in order; checkpoint when due."""
+        """Record the outcomes of the last ask, in order; checkpoint when due.
+
+        Raises:
+            OSError: the previous checkpoint could not be written.
+        """
+        self._raise_write_error()
         progress = self._search.tell(drops)
-        since = self._search.evaluations - (self._checkpointed_at or 0)
-        if since >= self.spec.checkpoint_every or self._search.done:
+        if self._search.done:
             self.checkpoint()
+        elif self._due():
+            self._start_write()
         return progress
+
+    def _due(self) -> bool:
+        spec = self.spec
+        if self._search.evaluations - (self._scheduled_at or 0) < spec.checkpoint_every:
+            return False
+        if self._writing():
+            return False
+        since = None if self._started is None else time.monotonic() - self._started
+        return since is None or since >= spec.checkpoint_min_interval_s
 
     def outcome(self) -> SearchOutcome:
         """The search's result (once the budget is spent)."""
@@ -366,31 +428,71 @@ class CheckpointedSearch:
         return self._search.outcome()
 
     def checkpoint(self) -> int:
-        """Write the checkpoint now (between batches); returns its evaluations."""
+        """Write the checkpoint now (between batches) and wait for it; its evaluations.
+
+        Raises:
+            OSError: this or the previous checkpoint could not be written.
+        """
+        self._start_write()
+        self._join_writer()
+        self._raise_write_error()
+        return self._search.evaluations
+
+    def _start_write(self) -> None:
+        self._join_writer()
+        self._raise_write_error()
         t0 = time.perf_counter()
-        blob = pickle.dumps(
+        at = self._search.evaluations
+        state = self._search.state()
+        header = pickle.dumps(
             {
                 "format": CHECKPOINT_FORMAT,
                 "version": _CHECKPOINT_VERSION,
                 "job": self.spec.identity(),
-                "search": self._search.state(),
+                "evaluations": at,
+                "state_bytes": len(state),
             },
             protocol=pickle.HIGHEST_PROTOCOL,
         )
-        _write_atomic(self._path, blob)
-        self._checkpointed_at = self._search.evaluations
+        parts = (_MAGIC, len(header).to_bytes(8, "little"), header, state)
+        self._scheduled_at, self._started = at, time.monotonic()
+        self._writer = threading.Thread(
+            target=self._write, args=(parts, at, t0), name="checkpoint-writer", daemon=True
+        )
+        self._writer.start()
+
+    def _writing(self) -> bool:
+        return self._writer is not None and self._writer.is_alive()
+
+    def _write(self, parts: tuple[bytes, ...], at: int, t0: float) -> None:
+        size = sum(len(p) for p in parts)
+        try:
+            _write_atomic(self._path, parts)
+        except BaseException as exc:  # raised in the actor's thread by the next call
+            with self._lock:
+                self._write_error = exc
+            return
+        with self._lock:
+            self._checkpointed_at = at
         logger.info(
             "checkpoint at %d evaluations (%d bytes, %.3f s)",
-            self._checkpointed_at,
-            len(blob),
+            at,
+            size,
             time.perf_counter() - t0,
-            extra={
-                "action": "archive_checkpoint",
-                "evaluations": self._checkpointed_at,
-                "bytes": len(blob),
-            },
+            extra={"action": "archive_checkpoint", "evaluations": at, "bytes": size},
         )
-        return self._checkpointed_at
+
+    def _join_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.join()
+            self._writer = None
+
+    def _raise_write_error(self) -> None:
+        with self._lock:
+            exc, self._write_error = self._write_error, None
+        if exc is not None:
+            self._scheduled_at = self._checkpointed_at  # try again at the next one due
+            raise exc
 
     def warm_up(self) -> float:
         """Compile the optimiser's JIT code (CMA-ES) on a throwaway copy; seconds taken.
@@ -437,14 +539,15 @@ def _null_drops(n: int) -> DropResults:
     )
 
 
-def _write_atomic(path: Path, blob: bytes) -> None:
-    """Write bytes to ``path``: temporary name, fsync, rename, fsync the folder."""
+def _write_atomic(path: Path, parts: tuple[bytes, ...]) -> None:
+    """Write ``parts`` in order to ``path``: temporary name, fsync, rename, fsync folder."""
     path = path.absolute()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
         with tmp.open("wb") as fh:
-            fh.write(blob)
+            for part in parts:
+                fh.write(part)
             fh.flush()
             os.fsync(fh.fileno())
         tmp.replace(path)

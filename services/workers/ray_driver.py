@@ -14,7 +14,8 @@ number of evaluators, the chunk size, or the actors that died on the way:
   since its last checkpoint are asked again, and are the same batches.
 
 ``should_cancel`` is polled between batches (and about once a second during DR); a
-cancelled job raises :class:`JobCancelled` and writes nothing in ``out_dir``.
+cancelled job checkpoints its search, raises :class:`JobCancelled` and writes nothing
+in ``out_dir`` (a daemon draining a worker can requeue it and resume elsewhere).
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from placeit.workers.local import JobRequest, JobSummary
 from placeit.workers.pool import default_processes
 from placeit.workers.ray_actors import (
     DEFAULT_CHECKPOINT_EVERY,
+    DEFAULT_CHECKPOINT_MIN_INTERVAL_S,
     ArchiveActor,
     ArchiveSpec,
     ArchiveStatus,
@@ -70,6 +72,7 @@ __all__ = [
     "JobCancelled",
     "RayJobSummary",
     "TooManyFailuresError",
+    "chunk_stop",
     "connect",
     "run_job_on_ray",
 ]
@@ -80,7 +83,10 @@ StageFn = Callable[[str, int, int], None]
 
 _ACTOR_LOST = (RayActorError, ObjectLostError)
 _SEARCH_CHUNK = (4, 64)  # guided chunk bounds, evaluations
-_DR_CHUNK = (1, 8)  # guided chunk bounds, placements
+_DR_CHUNK = (2, 8)  # guided chunk bounds, placements
+# placeit.workers.local DR-tests placements in chunks of 64: its last placement is
+# tested alone when their number is 64k + 1 (see chunk_stop for why that matters).
+_LOCAL_DR_CHUNK = 64
 _WAIT_LOG_S = 30.0  # log when nothing came back for this long
 _CANCEL_POLL_S = 1.0  # DR: poll should_cancel at most this often
 _STARTUP_TIMEOUT_S = 120.0  # wait this long for all evaluators before starting without some
@@ -201,6 +207,34 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> bool:
 
 
 # --------------------------------------------------------------------------- evaluators
+
+
+def chunk_stop(start: int, size: int, n: int, alone: frozenset[int] = frozenset()) -> int:
+    """End of the chunk of rows that starts at ``start``: never one row unless it must be.
+
+    The engine's results are bit-identical for any split of a batch into parts of at
+    least two rows, but not for a part of one row: scipy's ``Rotation`` takes another
+    code path for a single rotation, which changes poses in the last bit, and the
+    simulation amplifies that. So a chunk is one row only when that row is in
+    ``alone`` (the reference pipeline evaluated it alone) or the batch is one row; a
+    chunk stops before a row of ``alone`` and never leaves a single row behind it.
+
+    Args:
+        start: first row of the chunk.
+        size: wanted rows (≥ 1).
+        n: rows in the batch.
+        alone: rows to evaluate on their own.
+
+    Returns:
+        One past the chunk's last row.
+    """
+    if start in alone:
+        return start + 1
+    end = min((a for a in alone if a > start), default=n)
+    stop = min(end, start + max(size, 2))
+    if end - stop == 1:  # do not strand one row before ``end``
+        stop = end
+    return stop
 
 
 @dataclass
@@ -363,10 +397,16 @@ class EvaluatorPool:
         chunk_size: int | None,
         stage: str,
         batch: int,
+        alone: frozenset[int] = frozenset(),
         poll: Callable[[], None] | None = None,
         on_rows: Callable[[int], None] | None = None,
     ) -> list[Any]:
         """Run ``submit`` over rows [0, n) in chunks; the results in row order."""
+        if chunk_size is not None and chunk_size < 2:
+            raise ValueError(
+                f"chunk_size must be at least 2, got {chunk_size} (see chunk_stop: a "
+                "one-row chunk takes another numerical path in the engine)"
+            )
         results: dict[int, tuple[int, Any]] = {}
         retry: list[tuple[int, int]] = []
         cursor = 0
@@ -382,7 +422,7 @@ class EvaluatorPool:
             size = chunk_size or min(
                 hi, max(lo, math.ceil((n - cursor) / (ready * self.max_in_flight)))
             )
-            start, cursor = cursor, min(n, cursor + size)
+            start, cursor = cursor, chunk_stop(cursor, size, n, alone)
             return start, cursor
 
         def fill() -> None:
@@ -462,7 +502,7 @@ class EvaluatorPool:
         Args:
             genomes: the batch.
             batch: batch number (for the hook and the logs).
-            chunk_size: genomes per chunk (None: guided, from 64 down to 4 as the
+            chunk_size: genomes per chunk, ≥ 2 (None: guided, from 64 down to 4 as the
                 batch drains, so that no actor idles long at the end of a batch).
         """
         genomes = np.ascontiguousarray(genomes, dtype=np.float64)
@@ -508,6 +548,7 @@ class EvaluatorPool:
             chunk_size=None,
             stage="dr",
             batch=-1,
+            alone=frozenset({n - 1}) if n > 1 and n % _LOCAL_DR_CHUNK == 1 else frozenset(),
             poll=poll,
             on_rows=on_rows,
         )
@@ -550,8 +591,8 @@ class _ArchiveClient:
         """The result of a call; a dead actor is re-created and ``_ArchiveLost`` raised."""
         try:
             return ray.get(ref)
-        except RayActorError as exc:
-            if exc.actor_init_failed:
+        except _ACTOR_LOST as exc:
+            if isinstance(exc, RayActorError) and exc.actor_init_failed:
                 raise ActorStartError(f"the archive actor could not start: {exc}") from exc
             self.restarts += 1
             logger.warning(
@@ -591,6 +632,7 @@ def run_job_on_ray(
     should_cancel: Callable[[], bool] | None = None,
     max_in_flight_per_actor: int = 2,
     checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
+    checkpoint_min_interval_s: float = DEFAULT_CHECKPOINT_MIN_INTERVAL_S,
     max_failures: int = 8,
     on_batch: Callable[[BatchEvent], None] | None = None,
     on_chunk: Callable[[ChunkEvent], None] | None = None,
@@ -604,14 +646,17 @@ def run_job_on_ray(
             belongs to this job). Keep it out of ``out_dir``; it is left in place when
             the job ends, for the caller to delete once the dataset is catalogued.
         num_evaluators: evaluator actors (default: the cluster's CPUs).
-        chunk_size: genomes per search chunk (None: guided, see
+        chunk_size: genomes per search chunk, ≥ 2 (None: guided, see
             :meth:`EvaluatorPool.evaluate`). No effect on the results.
         on_progress: called after every search batch. After an archive restart the
             evaluations go back to the last checkpoint.
         on_stage: called as ``(stage, done, total)`` during DR.
-        should_cancel: polled between batches and during DR; True → :class:`JobCancelled`.
+        should_cancel: polled between batches and during DR; True → a last checkpoint
+            (during the search), then :class:`JobCancelled`.
         max_in_flight_per_actor: chunks queued on each evaluator.
         checkpoint_every: evaluations between two archive checkpoints.
+        checkpoint_min_interval_s: seconds between two checkpoint starts, at least
+            (caps the checkpoint rate on large clusters; see :class:`ArchiveSpec`).
         max_failures: deaths tolerated per kind of actor before :class:`TooManyFailuresError`.
         on_batch: called after every batch with the actors (monitoring, fault tests).
         on_chunk: called after every chunk that came back (monitoring, fault tests).
@@ -629,6 +674,8 @@ def run_job_on_ray(
             "Ray is not initialised: call placeit.workers.ray_runtime.connect() first "
             "(no address: an embedded local Ray; RAY_ADDRESS or an address: a cluster)"
         )
+    if chunk_size is not None and chunk_size < 2:
+        raise ValueError(f"chunk_size must be at least 2 genomes (or None), got {chunk_size}")
     optimizer_name, space_name = method_parts(request.method)
     _, dr_seed = job_seeds(request.seed)
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
@@ -643,6 +690,7 @@ def run_job_on_ray(
         seed=request.seed,
         checkpoint_path=Path(checkpoint_path),
         checkpoint_every=checkpoint_every,
+        checkpoint_min_interval_s=checkpoint_min_interval_s,
     )
     log_extra = {"scenario": spec.name, "method": request.method.value, "seed": request.seed}
     logger.info("job starting on %d evaluators", size, extra={"action": "job_start", **log_extra})
@@ -677,7 +725,7 @@ def run_job_on_ray(
             archive, pool, chunk_size, check_cancel, on_progress, on_batch
         )
         search_s = time.perf_counter() - t0
-        placements = outcome.optimizer_elites
+        placements = _placements(request, outcome)
         t0 = time.perf_counter()
         stability = None
         if request.dr:
@@ -762,6 +810,13 @@ def run_job_on_ray(
     return summary
 
 
+def _placements(request: JobRequest, outcome: SearchOutcome) -> np.ndarray:
+    """Eval indices of the dataset's placements, as the local pipeline chooses them."""
+    if getattr(request, "all_successes", False):  # ``placeit sample``: every success
+        return np.flatnonzero(outcome.log.drops.success)
+    return outcome.optimizer_elites
+
+
 def _search(
     archive: _ArchiveClient,
     pool: EvaluatorPool,
@@ -777,7 +832,12 @@ def _search(
             status: ArchiveStatus = archive.call("status")
             resumed_from = status.resumed_from
             while not status.done:
-                check_cancel()
+                try:
+                    check_cancel()
+                except JobCancelled:  # keep what was done for a later attempt
+                    with contextlib.suppress(_ArchiveLost):
+                        archive.call("checkpoint")
+                    raise
                 genomes = archive.call("ask")
                 drops = pool.evaluate(genomes, batch=batch, chunk_size=chunk_size)
                 progress: SearchProgress = archive.call("tell", drops)

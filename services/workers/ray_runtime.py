@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from placeit.workers.ray_actors import (
     DEFAULT_CHECKPOINT_EVERY,
+    DEFAULT_CHECKPOINT_MIN_INTERVAL_S,
     ArchiveActor,
     ArchiveSpec,
     ArchiveStatus,
@@ -34,12 +35,14 @@ from placeit.workers.ray_driver import (
     JobCancelled,
     RayJobSummary,
     TooManyFailuresError,
+    chunk_stop,
     connect,
     run_job_on_ray,
 )
 
 __all__ = [
     "DEFAULT_CHECKPOINT_EVERY",
+    "DEFAULT_CHECKPOINT_MIN_INTERVAL_S",
     "ActorStartError",
     "ArchiveActor",
     "ArchiveSpec",
@@ -55,6 +58,7 @@ __all__ = [
     "RayJobSummary",
     "SceneHandle",
     "TooManyFailuresError",
+    "chunk_stop",
     "connect",
     "job_seeds",
     "put_scene",

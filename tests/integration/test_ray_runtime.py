@@ -7,6 +7,7 @@ The reference for every comparison is ``run_job_locally`` on the same request.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import threading
 import time
@@ -23,7 +24,7 @@ from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.schemas.datasets import EVALUATIONS_FILE, METADATA_KEY, PLACEMENTS_FILE
 from placeit.schemas.search import MethodName, OptimizerName, SearchParams
-from placeit.workers import ray_actors
+from placeit.workers import ray_actors, ray_driver
 from placeit.workers.local import JobRequest, run_job_locally
 from placeit.workers.ray_runtime import (
     ActorStartError,
@@ -34,6 +35,8 @@ from placeit.workers.ray_runtime import (
     ChunkEvent,
     EvaluatorPool,
     JobCancelled,
+    chunk_stop,
+    connect,
     run_job_on_ray,
 )
 
@@ -47,6 +50,7 @@ REQUEST = JobRequest(
     seed=3,
     search=PARAMS,
 )
+FAULT_REQUEST = dataclasses.replace(REQUEST, dr=False)
 
 
 @pytest.fixture(scope="module")
@@ -67,12 +71,20 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
+@pytest.fixture(scope="module")
+def reference_no_dr(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The local pipeline's dataset for FAULT_REQUEST (the fault tests skip DR: faster)."""
+    out = tmp_path_factory.mktemp("local-no-dr") / "dataset"
+    run_job_locally(FAULT_REQUEST, out)
+    return out
+
+
 def assert_same_dataset(a: Path, b: Path) -> None:
     for name in (EVALUATIONS_FILE, PLACEMENTS_FILE):
         ta, tb = pq.read_table(a / name), pq.read_table(b / name)
         assert ta.replace_schema_metadata(None).equals(tb.replace_schema_metadata(None)), name
-        ma = json.loads(ta.schema.metadata[METADATA_KEY.encode()])
-        mb = json.loads(tb.schema.metadata[METADATA_KEY.encode()])
+        ma = json.loads(ta.schema.metadata[METADATA_KEY])
+        mb = json.loads(tb.schema.metadata[METADATA_KEY])
         assert ma == mb, name
 
 
@@ -122,12 +134,31 @@ def test_ray_dataset_equals_the_local_one(
     assert not list((tmp_path / "ckpt").glob(".*.tmp"))
 
 
+@pytest.mark.ray
+def test_sampling_every_success_equals_the_local_one(local_ray: None, tmp_path: Path) -> None:
+    """``placeit sample``'s placements (every success), random sampling, 3 batches."""
+    if "all_successes" not in JobRequest.__dataclass_fields__:
+        pytest.skip("this JobRequest has no all_successes")
+    request = dataclasses.replace(
+        REQUEST,
+        method=MethodName.RAND_SAMPLE,
+        budget=130,
+        all_successes=True,  # type: ignore[call-arg]
+    )
+    run_job_locally(request, tmp_path / "local")
+    summary = run_job_on_ray(
+        request, tmp_path / "ray", checkpoint_path=tmp_path / "job.ckpt", num_evaluators=2
+    )
+    assert summary.placements == summary.statuses["success"]
+    assert_same_dataset(tmp_path / "local", tmp_path / "ray")
+
+
 # ------------------------------------------------------------------ faults
 
 
 @pytest.mark.ray
 def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
-    local_ray: None, reference: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    local_ray: None, reference_no_dr: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     puts: list[object] = []
     real_put = ray.put
@@ -154,7 +185,7 @@ def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
             scene_refs.update(info.scene_ref for info in infos)
 
     summary = run_job_on_ray(
-        REQUEST,
+        FAULT_REQUEST,
         tmp_path / "out",
         checkpoint_path=tmp_path / "job.ckpt",
         num_evaluators=2,
@@ -167,7 +198,7 @@ def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
     assert summary.resubmitted_evaluations > 0
     assert summary.evaluations == BUDGET
     assert_complete_log(tmp_path / "out", BUDGET)
-    assert_same_dataset(reference, tmp_path / "out")
+    assert_same_dataset(reference_no_dr, tmp_path / "out")
     # The meshes went through the object store once, and every actor was built from it.
     assert len(puts) == 1 and isinstance(puts[0], ResolvedScenario)
     assert scene_refs == {summary.scene_ref}
@@ -175,7 +206,7 @@ def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
 
 @pytest.mark.ray
 def test_a_killed_archive_actor_resumes_from_its_checkpoint(
-    local_ray: None, reference: Path, tmp_path: Path
+    local_ray: None, reference_no_dr: Path, tmp_path: Path
 ) -> None:
     checkpoint = tmp_path / "job.ckpt"
     seen: list[int] = []
@@ -189,7 +220,7 @@ def test_a_killed_archive_actor_resumes_from_its_checkpoint(
             ray.kill(event.archive, no_restart=True)
 
     summary = run_job_on_ray(
-        REQUEST,
+        FAULT_REQUEST,
         tmp_path / "out",
         checkpoint_path=checkpoint,
         num_evaluators=2,
@@ -203,18 +234,18 @@ def test_a_killed_archive_actor_resumes_from_its_checkpoint(
     assert seen == [40, 80, 120, 160, 200, 160, 200, 240, 280, 300]
     assert summary.evaluations == BUDGET
     assert_complete_log(tmp_path / "out", BUDGET)
-    assert_same_dataset(reference, tmp_path / "out")
+    assert_same_dataset(reference_no_dr, tmp_path / "out")
 
 
 @pytest.mark.ray
 def test_cancel_writes_nothing_and_a_new_attempt_resumes(
-    local_ray: None, reference: Path, tmp_path: Path
+    local_ray: None, reference_no_dr: Path, tmp_path: Path
 ) -> None:
     out, checkpoint = tmp_path / "out", tmp_path / "job.ckpt"
     told: list[int] = []
     with pytest.raises(JobCancelled):
         run_job_on_ray(
-            REQUEST,
+            FAULT_REQUEST,
             out,
             checkpoint_path=checkpoint,
             num_evaluators=2,
@@ -226,12 +257,12 @@ def test_cancel_writes_nothing_and_a_new_attempt_resumes(
     assert not out.exists()
     assert wait_for_free_cpus() == 2.0, "the cancelled job's actors are still alive"
 
-    # The next attempt on the same checkpoint picks up at 120 evaluations.
+    # A last checkpoint was written on cancel: the next attempt picks up at 160.
     summary = run_job_on_ray(
-        REQUEST, out, checkpoint_path=checkpoint, num_evaluators=1, checkpoint_every=100
+        FAULT_REQUEST, out, checkpoint_path=checkpoint, num_evaluators=1, checkpoint_every=100
     )
-    assert summary.resumed_from == 120
-    assert_same_dataset(reference, out)
+    assert summary.resumed_from == 160
+    assert_same_dataset(reference_no_dr, out)
 
 
 @pytest.mark.ray
@@ -249,22 +280,36 @@ def test_an_evaluator_that_cannot_start_fails_the_job_without_retrying(
 
 
 @pytest.mark.ray
-def test_cancel_from_another_thread_during_dr(local_ray: None, tmp_path: Path) -> None:
-    flag = threading.Event()
+def test_cancel_during_dr_writes_nothing(
+    local_ray: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(ray_driver, "_CANCEL_POLL_S", 0.0)  # poll at every DR chunk
+    flag = threading.Event()  # set from the DR progress callback, as a daemon would
+    stages: list[tuple[int, int]] = []
 
     def on_stage(stage: str, done: int, total: int) -> None:
+        stages.append((done, total))
         flag.set()
 
+    request = dataclasses.replace(REQUEST, budget=120)
     with pytest.raises(JobCancelled):
         run_job_on_ray(
-            REQUEST,
+            request,
             tmp_path / "out",
             checkpoint_path=tmp_path / "job.ckpt",
             num_evaluators=2,
             on_stage=on_stage,
             should_cancel=flag.is_set,
         )
+    assert len(stages) == 1 and stages[0][0] < stages[0][1]  # stopped after one chunk
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.ray
+def test_connect_is_idempotent(local_ray: None) -> None:
+    assert connect() is False
+    assert connect("ray://nowhere:1") is False  # already attached: nothing changes
+    assert ray.is_initialized()
 
 
 # ------------------------------------------------------------------ the archive's checkpoints
@@ -300,6 +345,7 @@ def test_checkpointed_search_resumes_identically(evaluator: Evaluator, tmp_path:
     first = CheckpointedSearch(_archive_spec(path))
     for _ in range(3):  # 120 evaluations: checkpointed at 80
         first.tell(evaluator.evaluate(first.ask()))
+    first._join_writer()  # the background write of the 80-evaluation checkpoint
     assert first.status().checkpointed_at == 80
     resumed = CheckpointedSearch(_archive_spec(path))  # the first one "died"
     assert resumed.resumed_from == 80 and resumed.status().progress.evaluations == 80
@@ -327,8 +373,69 @@ def test_a_foreign_checkpoint_is_refused(
         CheckpointedSearch(_archive_spec(path, **change))
 
 
+def test_an_unwritable_checkpoint_fails_loudly(evaluator: Evaluator, tmp_path: Path) -> None:
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    search = CheckpointedSearch(_archive_spec(blocker / "job.ckpt"))
+    search.tell(evaluator.evaluate(search.ask()))  # 40 evaluations: not due yet
+    search.tell(evaluator.evaluate(search.ask()))  # 80 ≥ 50: written in the background…
+    drops = evaluator.evaluate(search.ask())
+    with pytest.raises(OSError):
+        search.tell(drops)  # …and its failure raised here, before anything is recorded
+    assert search.tell(drops).evaluations == 120  # the caller may go on…
+    with pytest.raises(OSError):
+        search.checkpoint()  # …but no checkpoint gets written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]
+
+
+@pytest.mark.parametrize(("min_interval", "written"), [(0.0, [40, 80, 120]), (3600.0, [40])])
+def test_checkpoints_are_rate_limited(
+    evaluator: Evaluator, tmp_path: Path, min_interval: float, written: list[int]
+) -> None:
+    spec = _archive_spec(
+        tmp_path / "job.ckpt",
+        budget=160,
+        checkpoint_every=40,
+        checkpoint_min_interval_s=min_interval,
+    )
+    search = CheckpointedSearch(spec)
+    seen = []
+    for _ in range(3):
+        search.tell(evaluator.evaluate(search.ask()))
+        search._join_writer()
+        seen.append(search.status().checkpointed_at)
+    assert sorted(set(seen)) == written
+    search.tell(evaluator.evaluate(search.ask()))
+    assert search.status().checkpointed_at == 160  # the last one is always written
+
+
 def test_warm_up_does_not_change_the_search(tmp_path: Path) -> None:
     cold = CheckpointedSearch(_archive_spec(tmp_path / "a.ckpt"))
     warm = CheckpointedSearch(_archive_spec(tmp_path / "b.ckpt"))
     warm.warm_up()
     np.testing.assert_array_equal(cold.ask(), warm.ask())
+
+
+# ------------------------------------------------------------------ chunk planning
+
+
+def _plan(n: int, sizes: list[int], alone: frozenset[int] = frozenset()) -> list[tuple[int, int]]:
+    chunks, start, i = [], 0, 0
+    while start < n:
+        stop = chunk_stop(start, sizes[i % len(sizes)], n, alone)
+        chunks.append((start, stop))
+        start, i = stop, i + 1
+    return chunks
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 40, 65, 129])
+@pytest.mark.parametrize("sizes", [[1], [2], [3], [64, 20, 4], [7]])
+def test_chunks_cover_the_batch_and_are_never_one_row_unless_asked(
+    n: int, sizes: list[int]
+) -> None:
+    alone = frozenset({n - 1}) if n > 1 and n % 64 == 1 else frozenset()
+    chunks = _plan(n, sizes, alone)
+    assert [a for a, _ in chunks] == [0] + [b for _, b in chunks[:-1]]
+    assert chunks[-1][1] == n
+    singles = {a for a, b in chunks if b - a == 1}
+    assert singles == (set(alone) if n > 1 else {0})
