@@ -19,6 +19,7 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/placeit run mug-on-table --method cma_mae --budget 10000 --seed 0 --out $(DEMO_OUT)/mug-on-table
 	$(BIN)/python benchmarks/show_dataset.py $(DEMO_OUT)/mug-on-table
+	$(BIN)/python -m placeit.api.demo --out $(DEMO_OUT)/rest
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

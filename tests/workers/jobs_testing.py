@@ -84,10 +84,15 @@ def run_placeit(
 
 
 def last_json(text: str) -> Any:
-    """The JSON document printed last on stdout (rich pretty-prints over lines)."""
+    """The JSON document printed last on stdout (rich pretty-prints over lines).
+
+    Text after the document is ignored: ``ray job submit`` prints its own status lines
+    after the entrypoint's output.
+    """
     start = text.rfind("\n{")
     start = 0 if start < 0 and text.lstrip().startswith("{") else start + 1
-    return json.loads(text[start:])
+    document, _ = json.JSONDecoder().raw_decode(text[start:])
+    return document
 
 
 def start_worker(

@@ -1,0 +1,256 @@
+"""Errors of the REST API: one JSON envelope, stable codes, a 4xx for every client error.
+
+Every error response is ``{"error": {"code", "message", "field"}}`` (DESIGN.md §6c),
+optionally with ``details`` (one entry per invalid field). ``code`` is a stable,
+machine-readable string (``validation_error``, ``job_not_found``, ``payload_too_large``,
+…); ``message`` tells a person how to fix the request; ``field`` names the offending
+field (dotted path into the JSON body, or a parameter name) when there is one.
+
+Route code raises :class:`ApiError`; catalogue exceptions (``NotFound``,
+``IdempotencyConflict``, ``InvalidApiKey``…) and FastAPI's validation errors are mapped
+by the handlers that :func:`install_exception_handlers` registers.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from placeit.api.mesh_check import MeshRejected
+from placeit.catalog import (
+    AlreadyExists,
+    CatalogError,
+    IdempotencyConflict,
+    InvalidApiKey,
+    NotFound,
+)
+from placeit.schemas.api import ErrorResponse
+
+logger = logging.getLogger(__name__)
+
+STATUS_CODES: Mapping[int, str] = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    406: "not_acceptable",
+    409: "conflict",
+    411: "length_required",
+    413: "payload_too_large",
+    415: "unsupported_media_type",
+    422: "validation_error",
+    429: "too_many_requests",
+    503: "unavailable",
+}
+"""The default ``code`` of an HTTP status when nothing more specific applies."""
+
+BEARER_CHALLENGE = {"WWW-Authenticate": 'Bearer realm="placeit"'}
+
+
+class ApiError(StarletteHTTPException):
+    """A client error with a stable code, raised by route code.
+
+    Args:
+        status_code: The HTTP status (4xx).
+        code: Stable machine-readable code, e.g. ``"mesh_too_large"``.
+        message: What went wrong and how to fix it.
+        field: The offending field or parameter, if any.
+        headers: Extra response headers.
+    """
+
+    def __init__(
+        self,
+        status_code: int,
+        code: str,
+        message: str,
+        *,
+        field: str | None = None,
+        headers: Mapping[str, str] | None = None,
+    ) -> None:
+        super().__init__(status_code=status_code, detail=message, headers=dict(headers or {}))
+        self.code = code
+        self.message = message
+        self.field = field
+
+
+def error_body(
+    code: str,
+    message: str,
+    field: str | None = None,
+    details: Sequence[Mapping[str, Any]] | None = None,
+) -> dict[str, Any]:
+    """The JSON envelope of an error."""
+    error: dict[str, Any] = {"code": code, "message": message, "field": field}
+    if details:
+        error["details"] = [dict(d) for d in details]
+    return {"error": error}
+
+
+def error_response(
+    status_code: int,
+    code: str,
+    message: str,
+    field: str | None = None,
+    *,
+    details: Sequence[Mapping[str, Any]] | None = None,
+    headers: Mapping[str, str] | None = None,
+) -> JSONResponse:
+    """A JSON error response."""
+    return JSONResponse(
+        status_code=status_code,
+        content=jsonable_encoder(error_body(code, message, field, details)),
+        headers=dict(headers or {}),
+    )
+
+
+def responses(*statuses: int, json_route: bool = True) -> dict[int | str, dict[str, Any]]:
+    """The OpenAPI ``responses`` entries of the given error statuses (one schema).
+
+    Args:
+        *statuses: The error statuses the route can answer.
+        json_route: False for routes whose success is not JSON (files, event streams):
+            their errors are still JSON, so the schema is given as explicit content.
+    """
+    descriptions = {
+        400: "Malformed request (e.g. a broken multipart body).",
+        401: "Missing, unknown or revoked API key (send `Authorization: Bearer <key>`).",
+        404: "No such resource visible to this API key.",
+        409: "Conflicts with the current state (idempotency key reuse, finished job…).",
+        413: "The request body is larger than the server accepts.",
+        415: "Unsupported content type or file type.",
+        422: "The request is well-formed but invalid; `field` names the problem.",
+        503: "A dependency (database, Ray) is unreachable.",
+    }
+    out: dict[int | str, dict[str, Any]] = {}
+    for s in statuses:
+        entry: dict[str, Any] = {"description": descriptions.get(s, "Error.")}
+        if json_route:
+            entry["model"] = ErrorResponse
+        else:
+            entry["content"] = {
+                "application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"}}
+            }
+        out[s] = entry
+    return out
+
+
+def _field_of(loc: Sequence[Any]) -> tuple[str | None, str | None]:
+    """``(field, location)`` of a pydantic error location like ``("body", "object", "scale")``."""
+    parts = [str(p) for p in loc]
+    if not parts:
+        return None, None
+    location = parts[0] if parts[0] in {"body", "query", "path", "header", "cookie"} else None
+    rest = parts[1:] if location else parts
+    field = ".".join(rest) if rest else None
+    return field, location
+
+
+def _validation_code(error_type: str) -> str:
+    if error_type == "extra_forbidden":
+        return "unknown_field"
+    if error_type == "json_invalid":
+        return "invalid_json"
+    if error_type == "missing":
+        return "missing_field"
+    return "validation_error"
+
+
+async def _request_validation_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    details = []
+    for err in exc.errors():
+        field, location = _field_of(err.get("loc", ()))
+        message = str(err.get("msg", "invalid value"))
+        details.append(
+            {
+                "code": _validation_code(str(err.get("type", ""))),
+                "field": field,
+                "location": location,
+                "message": message,
+            }
+        )
+    first = details[0] if details else {"code": "validation_error", "field": None, "message": ""}
+    where = f"{first['field']}: " if first["field"] else ""
+    message = f"{where}{first['message']}"
+    if len(details) > 1:
+        message += f" (and {len(details) - 1} more problem(s), see details)"
+    return error_response(422, str(first["code"]), message, first["field"], details=details)
+
+
+async def _api_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ApiError)
+    return error_response(exc.status_code, exc.code, exc.message, exc.field, headers=exc.headers)
+
+
+async def _http_exception_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    status = exc.status_code
+    code = STATUS_CODES.get(status, "error" if status >= 500 else "client_error")
+    message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+    if status == 404 and message == "Not Found":
+        message = f"no route {request.method} {request.url.path}; see /docs for the API"
+    elif status == 400 and "json" in request.headers.get("content-type", "").lower():
+        code, message = "invalid_json", "the request body is not valid UTF-8 JSON"
+    return error_response(status, code, message, headers=exc.headers)
+
+
+async def _mesh_rejected_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, MeshRejected)
+    return error_response(exc.status, exc.code, exc.message, "file")
+
+
+async def _not_found_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, NotFound)
+    code = f"{exc.kind.replace(' ', '_')}_not_found"
+    return error_response(404, code, str(exc), f"{exc.kind.replace(' ', '_')}_id")
+
+
+async def _idempotency_handler(request: Request, exc: Exception) -> JSONResponse:
+    return error_response(409, "idempotency_conflict", str(exc), "Idempotency-Key")
+
+
+async def _already_exists_handler(request: Request, exc: Exception) -> JSONResponse:
+    return error_response(409, "already_exists", str(exc))
+
+
+async def _invalid_key_handler(request: Request, exc: Exception) -> JSONResponse:
+    return error_response(
+        401, "invalid_api_key", str(exc), "Authorization", headers=BEARER_CHALLENGE
+    )
+
+
+async def _catalog_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    return error_response(409, "conflict", str(exc))
+
+
+async def _unexpected_handler(request: Request, exc: Exception) -> JSONResponse:
+    logger.exception(
+        "unhandled error",
+        extra={"action": "http_error", "path": request.url.path, "method": request.method},
+        exc_info=exc,
+    )
+    return error_response(
+        500, "internal_error", "internal server error; the server log has the details"
+    )
+
+
+def install_exception_handlers(app: FastAPI) -> None:
+    """Registers the handlers that turn every error into the JSON envelope."""
+    app.add_exception_handler(RequestValidationError, _request_validation_handler)
+    app.add_exception_handler(ApiError, _api_error_handler)
+    app.add_exception_handler(StarletteHTTPException, _http_exception_handler)
+    app.add_exception_handler(MeshRejected, _mesh_rejected_handler)
+    app.add_exception_handler(NotFound, _not_found_handler)
+    app.add_exception_handler(IdempotencyConflict, _idempotency_handler)
+    app.add_exception_handler(AlreadyExists, _already_exists_handler)
+    app.add_exception_handler(InvalidApiKey, _invalid_key_handler)
+    app.add_exception_handler(CatalogError, _catalog_error_handler)
+    app.add_exception_handler(Exception, _unexpected_handler)

@@ -1,0 +1,168 @@
+"""``/v1/meshes``: upload a mesh (multipart, size-limited while streaming) and read it."""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import os
+from typing import Annotated, Any
+
+import anyio
+from fastapi import APIRouter, Path, Query, Request
+
+from placeit.api.context import ApiContext
+from placeit.api.deps import Ctx, Owner
+from placeit.api.errors import responses
+from placeit.api.mesh_check import MESH_FORMATS, precheck_header, sniff_format
+from placeit.api.uploads import FILE_FIELD, StagedUpload, receive_upload
+from placeit.api.views import mesh_public
+from placeit.catalog import Mesh
+from placeit.schemas.api import MeshPublic
+
+router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
+
+_UPLOAD_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "description": (
+            "multipart/form-data with one part, `file`: the mesh file. Its name's extension "
+            f"gives the type ({', '.join(MESH_FORMATS)}). Archives are refused."
+        ),
+        "content": {
+            "multipart/form-data": {
+                "schema": {
+                    "type": "object",
+                    "properties": {
+                        FILE_FIELD: {
+                            "type": "string",
+                            "format": "binary",
+                            "description": "The mesh file, e.g. apple.obj.",
+                        }
+                    },
+                    "required": [FILE_FIELD],
+                    "additionalProperties": False,
+                },
+                "encoding": {FILE_FIELD: {"contentType": "application/octet-stream"}},
+            }
+        },
+    }
+}
+
+
+def _store(
+    ctx: ApiContext, staged: StagedUpload, fmt: str, report: dict[str, Any], owner: str
+) -> Mesh:
+    """Moves the checked file into the mesh store as ``<sha256>.<ext>`` and records it."""
+    store = ctx.layout.meshes
+    store.mkdir(parents=True, exist_ok=True)
+    existing = sorted(store.glob(f"{staged.sha256}.*"))
+    target = existing[0] if existing else store / f"{staged.sha256}.{fmt}"
+    created = False
+    if not existing:
+        with open(staged.path, "rb") as fh:
+            os.fsync(fh.fileno())
+        os.replace(staged.path, target)
+        created = True
+    try:
+        return ctx.repo.add_mesh(
+            staged.sha256,
+            filename=staged.filename,
+            stored_path=str(target),
+            format=fmt,
+            bytes=staged.size,
+            report=report,
+            owner=owner,
+        )
+    except BaseException:
+        if created:
+            with contextlib.suppress(OSError):
+                target.unlink()
+        raise
+
+
+@router.post(
+    "",
+    status_code=201,
+    response_model=MeshPublic,
+    summary="Upload a mesh",
+    description=(
+        "Uploads one mesh file as multipart/form-data in the field `file`. The body is "
+        "counted while it streams and the upload is aborted with 413 past the size limit "
+        "(with or without Content-Length). The file is parsed from bytes with no file "
+        "resolver (an OBJ `mtllib` or a glTF `uri` never reads the server's disk) in a "
+        "time- and memory-limited child process, validated (finite, not flat, at most 5 m "
+        "across after `scale`…), and stored under its sha256, which is its id. Uploading "
+        "the same bytes again returns the same id."
+    ),
+    responses=responses(400, 401, 413, 415, 422),
+    openapi_extra=_UPLOAD_BODY,
+)
+async def upload_mesh(
+    request: Request,
+    ctx: Ctx,
+    owner: Owner,
+    scale: Annotated[
+        float,
+        Query(
+            gt=0.0,
+            le=100.0,
+            description="Scale the mesh is validated at (e.g. 0.001 for a file in mm); use "
+            "the same scale in the scenario.",
+            openapi_examples={"metres": {"value": 1.0}, "millimetres": {"value": 0.001}},
+        ),
+    ] = 1.0,
+) -> MeshPublic:
+    """Receives, checks and stores one mesh."""
+    settings = ctx.settings
+    staged = await receive_upload(
+        request, staging_dir=ctx.staging_dir, max_file_bytes=settings.max_upload_bytes
+    )
+    try:
+        fmt = sniff_format(staged.filename, staged.head)
+        precheck_header(
+            fmt,
+            staged.head,
+            staged.size,
+            max_vertices=settings.mesh_max_vertices,
+            max_faces=settings.mesh_max_faces,
+        )
+        report = await anyio.to_thread.run_sync(
+            functools.partial(
+                ctx.meshes.check,
+                staged.path,
+                fmt,
+                staged.sha256,
+                scale=scale,
+                max_vertices=settings.mesh_max_vertices,
+                max_faces=settings.mesh_max_faces,
+            )
+        )
+        mesh = await ctx.db(_store, ctx, staged, fmt, report, owner)
+    finally:
+        with contextlib.suppress(OSError):
+            staged.path.unlink()
+    return mesh_public(mesh, report)
+
+
+@router.get(
+    "/{mesh_id}",
+    response_model=MeshPublic,
+    summary="Get a mesh",
+    description="The mesh's record and validation report. 404 unless this API key uploaded it.",
+    responses=responses(401, 404, 422),
+)
+async def get_mesh(
+    ctx: Ctx,
+    owner: Owner,
+    mesh_id: Annotated[
+        str,
+        Path(
+            max_length=64,
+            description="The mesh id (sha256 of its bytes).",
+            openapi_examples={"mesh": {"value": "9f2c4e1b" + "0" * 56}},
+        ),
+    ],
+) -> MeshPublic:
+    """Returns one of the caller's meshes."""
+    mesh = await ctx.db(ctx.repo.get_mesh, mesh_id, owner)
+    return mesh_public(mesh)
