@@ -139,7 +139,14 @@ def _progress() -> Progress:
 
 
 def _run(
-    scenario: str, method: MethodName, budget: int, seed: int, out: Path, dr: bool, workers: int
+    scenario: str,
+    method: MethodName,
+    budget: int,
+    seed: int,
+    out: Path,
+    dr: bool,
+    workers: int,
+    all_successes: bool = False,
 ) -> None:
     import time
 
@@ -152,7 +159,14 @@ def _run(
         raise _fail(f"--workers must be between 0 (all cores) and 1024, got {workers}")
     processes = workers or default_processes()
     spec = _load(scenario)
-    request = JobRequest(scenario=spec, method=method, budget=budget, seed=seed, dr=dr)
+    request = JobRequest(
+        scenario=spec,
+        method=method,
+        budget=budget,
+        seed=seed,
+        dr=dr,
+        all_successes=all_successes,
+    )
     start = time.perf_counter()
     with _progress() as bar:
         search_task = bar.add_task("search", total=budget, info="")
@@ -201,8 +215,11 @@ def sample(
     dr: Annotated[bool, typer.Option(help="Run the DR filter on the placements.")] = True,
     workers: Annotated[int, typer.Option(help="Evaluation processes (0: all cores).")] = 0,
 ) -> None:
-    """N random drops (rand_sample), DR on the placements, Parquet dataset in OUT."""
-    _run(scenario, MethodName.RAND_SAMPLE, n, seed, out, dr, workers)
+    """N random drops (rand_sample), DR on every success, Parquet dataset in OUT.
+
+    Every successful drop is a placement (``run`` keeps one elite per archive cell).
+    """
+    _run(scenario, MethodName.RAND_SAMPLE, n, seed, out, dr, workers, all_successes=True)
 
 
 @app.command()

@@ -67,13 +67,13 @@ def test_sample_writes_both_files_with_the_contract_columns(sample_dir: Path) ->
     assert 0 < placements.num_rows <= evaluations.num_rows
 
 
-def test_placements_are_successful_evaluations_one_per_cell(sample_dir: Path) -> None:
+def test_sample_placements_are_all_the_successful_evaluations(sample_dir: Path) -> None:
     placements = pq.read_table(sample_dir / "placements.parquet").to_pandas()
     evaluations = pq.read_table(sample_dir / "evaluations.parquet").to_pandas()
     joined = placements.merge(evaluations, on="eval_index", suffixes=("", "_e"))
     assert (joined["status"] == "success").all()
     np.testing.assert_array_equal(joined["pos_x"], joined["pos_x_e"])
-    assert placements["cell"].is_unique
+    assert len(placements) == int((evaluations["status"] == "success").sum())
     assert placements["robust"].notna().all()
     quat = placements[["quat_x", "quat_y", "quat_z", "quat_w"]].to_numpy()
     np.testing.assert_allclose(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
