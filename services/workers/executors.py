@@ -54,16 +54,14 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.search import Search
 from placeit.engine.search_spaces import make_search_space, space_geometry
-from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.search import method_parts
-from placeit.workers.local import JobRequest, JobSummary, StabilityFn, _stability
+from placeit.workers.local import JobRequest, JobSummary, StabilityFn, _stability, publish_outcome
 from placeit.workers.pool import PoolEvaluator, default_processes
 
 logger = logging.getLogger(__name__)
@@ -346,55 +344,24 @@ def run_job_checkpointed(
             else None
         )
         dr_s = time.perf_counter() - t0
-        meta = dataset_metadata(
-            scenario=resolved.metadata(),
-            sim=spec.sim.model_dump(),
-            dr=spec.dr.model_dump(),
-            search={
-                "optimizer": optimizer_name.value,
-                "space": space_name.value,
-                **request.search.model_dump(),
-            },
-            method=request.method.value,
-            seed=request.seed,
-            budget=request.budget,
-            measure_box=evaluator.box,
-            extra={
-                "object_com": evaluator.simulation.frames.com.tolist(),
-                "coverage": outcome.archive.coverage,
-            },
-        )
+        measure_box = evaluator.box
+        object_com = evaluator.simulation.frames.com
     if cancelled():
         raise JobCancelled("cancelled before writing the dataset")
-    files = write_dataset(
-        out_dir,
-        scenario_name=spec.name,
-        method=request.method.value,
-        seed=request.seed,
-        log=outcome.log,
-        placements=placements,
-        stability=stability,
-        meta=meta,
-    )
-    status = outcome.log.drops.status
-    n = len(status)
-    done_here = n - start_evaluations
     return JobSummary(
-        scenario=spec.name,
-        method=request.method.value,
-        budget=request.budget,
-        seed=request.seed,
-        evaluations=n,
-        statuses={s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
-        success_rate=float(outcome.log.drops.success.mean()),
-        coverage=outcome.archive.coverage,
-        filled_cells=outcome.archive.filled,
-        placements=len(placements),
-        robust=int(stability.robust.sum()) if stability is not None else None,
-        search_seconds=search_s,
-        evals_per_s=done_here / search_s if search_s > 0 else float("nan"),
-        dr_seconds=dr_s,
-        files=files,
+        **publish_outcome(
+            request,
+            resolved,
+            out_dir,
+            outcome,
+            placements,
+            stability,
+            measure_box=measure_box,
+            object_com=object_com,
+            search_seconds=search_s,
+            dr_seconds=dr_s,
+            evaluations_here=len(outcome.log) - start_evaluations,
+        )
     )
 
 

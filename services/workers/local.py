@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +23,7 @@ from placeit.datasets.files import WrittenFile
 from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
-from placeit.engine.scene import resolve_scenario
+from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.engine.search import SearchOutcome, SearchProgress, run_search
 from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.engine.stability import Perturbations, StabilityResults, draw_perturbations
@@ -160,24 +161,74 @@ def run_job_locally(
             else None
         )
         dr_s = time.perf_counter() - t0
-        meta = dataset_metadata(
-            scenario=resolved.metadata(),
-            sim=spec.sim.model_dump(),
-            dr=spec.dr.model_dump(),
-            search={
-                "optimizer": optimizer_name.value,
-                "space": space_name.value,
-                **request.search.model_dump(),
-            },
-            method=request.method.value,
-            seed=request.seed,
-            budget=request.budget,
-            measure_box=evaluator.box,
-            extra={
-                "object_com": evaluator.simulation.frames.com.tolist(),
-                "coverage": outcome.archive.coverage,
-            },
+        measure_box = evaluator.box
+        object_com = evaluator.simulation.frames.com
+    return JobSummary(
+        **publish_outcome(
+            request,
+            resolved,
+            out_dir,
+            outcome,
+            placements,
+            stability,
+            measure_box=measure_box,
+            object_com=object_com,
+            search_seconds=search_s,
+            dr_seconds=dr_s,
+            evaluations_here=len(outcome.log),
         )
+    )
+
+
+def publish_outcome(
+    request: JobRequest,
+    resolved: ResolvedScenario,
+    out_dir: Path,
+    outcome: SearchOutcome,
+    placements: np.ndarray,
+    stability: StabilityResults | None,
+    *,
+    measure_box: np.ndarray,
+    object_com: np.ndarray,
+    search_seconds: float,
+    dr_seconds: float,
+    evaluations_here: int,
+) -> dict[str, Any]:
+    """Write a finished search's dataset; return the :class:`JobSummary` fields.
+
+    The one place where every executor (this one, the checkpointing local executor
+    and the Ray driver) turns a search outcome into files, so their datasets agree.
+
+    Args:
+        request: the job.
+        resolved: its scenario.
+        out_dir: the dataset folder.
+        outcome: the search's outcome.
+        placements: (k,) eval indices of the placements.
+        stability: their DR results, or None.
+        measure_box: (2, 3) the measure box (support frame, m).
+        object_com: (3,) the object's COM in its frame, m.
+        search_seconds: time spent searching.
+        dr_seconds: time spent in DR.
+        evaluations_here: evaluations made by this attempt (for evals/s).
+    """
+    spec = resolved.spec
+    optimizer_name, space_name = method_parts(request.method)
+    meta = dataset_metadata(
+        scenario=resolved.metadata(),
+        sim=spec.sim.model_dump(),
+        dr=spec.dr.model_dump(),
+        search={
+            "optimizer": optimizer_name.value,
+            "space": space_name.value,
+            **request.search.model_dump(),
+        },
+        method=request.method.value,
+        seed=request.seed,
+        budget=request.budget,
+        measure_box=measure_box,
+        extra={"object_com": np.asarray(object_com).tolist(), "coverage": outcome.archive.coverage},
+    )
     files = write_dataset(
         out_dir,
         scenario_name=spec.name,
@@ -189,24 +240,23 @@ def run_job_locally(
         meta=meta,
     )
     status = outcome.log.drops.status
-    n = len(status)
-    return JobSummary(
-        scenario=spec.name,
-        method=request.method.value,
-        budget=request.budget,
-        seed=request.seed,
-        evaluations=n,
-        statuses={s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
-        success_rate=float(outcome.log.drops.success.mean()),
-        coverage=outcome.archive.coverage,
-        filled_cells=outcome.archive.filled,
-        placements=len(placements),
-        robust=int(stability.robust.sum()) if stability is not None else None,
-        search_seconds=search_s,
-        evals_per_s=n / search_s if search_s > 0 else float("nan"),
-        dr_seconds=dr_s,
-        files=files,
-    )
+    return {
+        "scenario": spec.name,
+        "method": request.method.value,
+        "budget": request.budget,
+        "seed": request.seed,
+        "evaluations": len(status),
+        "statuses": {s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
+        "success_rate": float(outcome.log.drops.success.mean()),
+        "coverage": outcome.archive.coverage,
+        "filled_cells": outcome.archive.filled,
+        "placements": len(placements),
+        "robust": int(stability.robust.sum()) if stability is not None else None,
+        "search_seconds": search_seconds,
+        "evals_per_s": evaluations_here / search_seconds if search_seconds > 0 else float("nan"),
+        "dr_seconds": dr_seconds,
+        "files": files,
+    }
 
 
 def _stability(

@@ -36,7 +36,6 @@ from ray.actor import ActorHandle
 from ray.exceptions import ObjectLostError, RayActorError
 from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
-from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.engine.drops import DropResults
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.search import SearchOutcome, SearchProgress
@@ -47,9 +46,8 @@ from placeit.engine.search_spaces import (
     PcaAlignmentSpace,
 )
 from placeit.engine.stability import Perturbations, StabilityResults, draw_perturbations
-from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.search import SearchSpaceName, method_parts
-from placeit.workers.local import JobRequest, JobSummary
+from placeit.workers.local import JobRequest, JobSummary, publish_outcome
 from placeit.workers.pool import default_processes
 from placeit.workers.ray_actors import (
     DEFAULT_CHECKPOINT_EVERY,
@@ -748,52 +746,21 @@ def run_job_on_ray(
         pool.close()
         archive.close()
 
-    meta = dataset_metadata(
-        scenario=resolved.metadata(),
-        sim=spec.sim.model_dump(),
-        dr=spec.dr.model_dump(),
-        search={
-            "optimizer": optimizer_name.value,
-            "space": space_name.value,
-            **request.search.model_dump(),
-        },
-        method=request.method.value,
-        seed=request.seed,
-        budget=request.budget,
-        measure_box=info.measure_box,
-        extra={
-            "object_com": info.object_com.tolist(),
-            "coverage": outcome.archive.coverage,
-        },
-    )
-    files = write_dataset(
-        out_dir,
-        scenario_name=spec.name,
-        method=request.method.value,
-        seed=request.seed,
-        log=outcome.log,
-        placements=placements,
-        stability=stability,
-        meta=meta,
-    )
-    status = outcome.log.drops.status
-    n = len(status)
+    n = len(outcome.log)
     summary = RayJobSummary(
-        scenario=spec.name,
-        method=request.method.value,
-        budget=request.budget,
-        seed=request.seed,
-        evaluations=n,
-        statuses={s.value: int((status == i).sum()) for i, s in enumerate(STATUS_CODES)},
-        success_rate=float(outcome.log.drops.success.mean()),
-        coverage=outcome.archive.coverage,
-        filled_cells=outcome.archive.filled,
-        placements=len(placements),
-        robust=int(stability.robust.sum()) if stability is not None else None,
-        search_seconds=search_s,
-        evals_per_s=n / search_s if search_s > 0 else float("nan"),
-        dr_seconds=dr_s,
-        files=files,
+        **publish_outcome(
+            request,
+            resolved,
+            out_dir,
+            outcome,
+            placements,
+            stability,
+            measure_box=info.measure_box,
+            object_com=info.object_com,
+            search_seconds=search_s,
+            dr_seconds=dr_s,
+            evaluations_here=n,
+        ),
         evaluators=size,
         resumed_from=resumed_from,
         archive_restarts=archive.restarts,
