@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import functools
 import hashlib
 import importlib
 import importlib.util
@@ -54,15 +53,19 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from placeit.engine.drops import MEASURE_DIM, DropResults
-from placeit.engine.evaluator import Evaluator
+from placeit.engine.drops import MEASURE_DIM
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.search import Search
-from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.schemas.search import method_parts
-from placeit.workers.local import JobRequest, JobSummary, StabilityFn, _stability, publish_outcome
-from placeit.workers.pool import PoolEvaluator, default_processes
+from placeit.workers.local import (
+    JobRequest,
+    JobSummary,
+    _stability,
+    open_evaluation,
+    publish_outcome,
+)
+from placeit.workers.pool import default_processes
 
 logger = logging.getLogger(__name__)
 
@@ -258,17 +261,9 @@ def run_job_checkpointed(
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
     spec = resolved.spec
     with contextlib.ExitStack() as stack:
-        evaluator = stack.enter_context(Evaluator(resolved))
-        space = make_search_space(space_name, space_geometry(evaluator))
-        tester: StabilityFn = evaluator.stability_test
-        if processes > 1:
-            pool = stack.enter_context(
-                PoolEvaluator(spec, space_name, processes=processes, mesh_dir=request.mesh_dir)
-            )
-            evaluate: Callable[[np.ndarray], DropResults] = pool
-            tester = pool.stability_test
-        else:
-            evaluate = functools.partial(evaluator.evaluate, space=space)
+        evaluator, space, evaluate, tester = open_evaluation(
+            stack, resolved, space_name, processes, request.mesh_dir
+        )
         search = load_search_checkpoint(checkpoint_path, fingerprint)
         if search is None:
             optimizer = make_optimizer(

@@ -25,11 +25,11 @@ from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.engine.search import SearchOutcome, SearchProgress, run_search
-from placeit.engine.search_spaces import make_search_space, space_geometry
+from placeit.engine.search_spaces import SearchSpace, make_search_space, space_geometry
 from placeit.engine.stability import Perturbations, StabilityResults, draw_perturbations
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import ScenarioSpec
-from placeit.schemas.search import MethodName, SearchParams, method_parts
+from placeit.schemas.search import MethodName, SearchParams, SearchSpaceName, method_parts
 from placeit.workers.pool import PoolEvaluator
 
 logger = logging.getLogger(__name__)
@@ -91,6 +91,33 @@ class JobSummary:
         return out
 
 
+def open_evaluation(
+    stack: contextlib.ExitStack,
+    resolved: ResolvedScenario,
+    space_name: SearchSpaceName,
+    processes: int,
+    mesh_dir: Path | None,
+) -> tuple[Evaluator, SearchSpace, Callable[[np.ndarray], DropResults], StabilityFn]:
+    """The scene, its search space, and how to evaluate and DR-test on this machine.
+
+    One process evaluates in the scene itself; more use a :class:`PoolEvaluator`
+    (one scene per worker process). Everything opened is closed with ``stack``.
+    """
+    evaluator = stack.enter_context(Evaluator(resolved))
+    space = make_search_space(space_name, space_geometry(evaluator))
+    if processes > 1:
+        pool = stack.enter_context(
+            PoolEvaluator(resolved.spec, space_name, processes=processes, mesh_dir=mesh_dir)
+        )
+        return evaluator, space, pool, pool.stability_test
+    return (
+        evaluator,
+        space,
+        functools.partial(evaluator.evaluate, space=space),
+        (evaluator.stability_test),
+    )
+
+
 def run_job_locally(
     request: JobRequest,
     out_dir: Path,
@@ -113,17 +140,9 @@ def run_job_locally(
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
     spec = resolved.spec
     with contextlib.ExitStack() as stack:
-        evaluator = stack.enter_context(Evaluator(resolved))
-        space = make_search_space(space_name, space_geometry(evaluator))
-        tester: StabilityFn = evaluator.stability_test
-        if processes > 1:
-            pool = stack.enter_context(
-                PoolEvaluator(spec, space_name, processes=processes, mesh_dir=request.mesh_dir)
-            )
-            evaluate: Callable[[np.ndarray], DropResults] = pool
-            tester = pool.stability_test
-        else:
-            evaluate = functools.partial(evaluator.evaluate, space=space)
+        evaluator, space, evaluate, tester = open_evaluation(
+            stack, resolved, space_name, processes, request.mesh_dir
+        )
         optimizer = make_optimizer(
             optimizer_name,
             space.genome_dim,
