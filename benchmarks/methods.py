@@ -32,11 +32,13 @@ CACHE = HERE / "cache"
 RESULTS = HERE / "results"
 QD = ("me_rand", "me_scs", "cma_mae", "contact_me_rand", "contact_me_scs", "contact_cma_mae")
 CURVE_STEP = 500
+CACHE_VERSION = 2
 
 
-def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, float]) -> dict:
+def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, str]) -> dict:
+    """A run's identity: only what changes its outcome (the optimiser's own parameters)."""
     from placeit.engine.scenarios import builtin_scenario
-    from placeit.schemas.search import SearchParams
+    from placeit.schemas.search import SearchParams, method_parts, params_for
 
     params = SearchParams(**variant) if variant else SearchParams()
     spec = builtin_scenario(scenario)
@@ -45,21 +47,43 @@ def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[st
         "method": method,
         "seed": seed,
         "budget": budget,
-        "variant": variant,
-        "search": params.model_dump(mode="json"),
+        "search": params_for(method_parts(method)[0], params),
         "sim": spec.sim.model_dump(mode="json"),
         "resolution": list(spec.measure_resolution),
         "release_height": spec.release_height,
-        "cache_version": 1,
+        "cache_version": CACHE_VERSION,
     }
+
+
+def _upgraded(config: dict) -> dict:
+    """A version-1 config (full SearchParams and the override dict) as version 2.
+
+    Version 1 keyed a run by every SearchParams field, so changing a default that the
+    method does not read (e.g. CMA-MAE's alpha for rand_sample) would have orphaned
+    the whole cache; version 2 keeps only the fields the method's optimiser reads.
+    """
+    if config.get("cache_version") == CACHE_VERSION:
+        return config
+    from placeit.schemas.search import OPTIMIZER_PARAMS, method_parts
+
+    read = OPTIMIZER_PARAMS[method_parts(config["method"])[0]]
+    upgraded = {k: v for k, v in config.items() if k != "variant"}
+    upgraded["search"] = {k: config["search"][k] for k in read}
+    upgraded["cache_version"] = CACHE_VERSION
+    return upgraded
 
 
 def _key(config: dict) -> str:
     return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:20]
 
 
-def _label(method: str, variant: dict[str, float]) -> str:
-    return method + "".join(f"@{k}={v:g}" for k, v in sorted(variant.items()))
+def _label(config: dict) -> str:
+    """The method's name, plus every parameter that differs from today's defaults."""
+    from placeit.schemas.search import SearchParams, method_parts, params_for
+
+    defaults = params_for(method_parts(config["method"])[0], SearchParams())
+    changed = {k: v for k, v in config["search"].items() if defaults[k] != v}
+    return config["method"] + "".join(f"@{k}={v}" for k, v in sorted(changed.items()))
 
 
 def run_one(config: dict) -> dict:
@@ -74,7 +98,7 @@ def run_one(config: dict) -> dict:
 
     spec = builtin_scenario(config["scenario"])
     optimizer_name, space_name = method_parts(MethodName(config["method"]))
-    params = SearchParams(**config["variant"]) if config["variant"] else SearchParams()
+    params = SearchParams(**config["search"])
     t0 = time.perf_counter()
     with Evaluator.from_spec(spec) as ev:
         space = make_search_space(space_name, space_geometry(ev))
@@ -99,7 +123,25 @@ def run_one(config: dict) -> dict:
 
 
 def _load_cached(cache: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted(cache.glob("*.json"))]
+    """Every cached run, re-filed under its current key first if its config is older."""
+    runs = []
+    for path in sorted(cache.glob("*.json")):
+        run = json.loads(path.read_text())
+        config = _upgraded(run["config"])
+        target = cache / f"{_key(config)}.json"
+        if config is not run["config"] or target != path:
+            run["config"] = config
+            _write_atomically(target, run)
+            if target != path:
+                path.unlink()
+        runs.append(run)
+    return runs
+
+
+def _write_atomically(path: Path, run: dict) -> None:
+    tmp = path.with_name(f".{path.stem}.tmp")
+    tmp.write_text(json.dumps(run))
+    tmp.replace(path)
 
 
 def _write_outputs(runs: list[dict], results: Path) -> dict:
@@ -107,7 +149,7 @@ def _write_outputs(runs: list[dict], results: Path) -> dict:
     rows = []
     for run in runs:
         c = run["config"]
-        label = _label(c["method"], c["variant"])
+        label = _label(c)
         for i, ev in enumerate(run["evaluations"]):
             rows.append(
                 {
@@ -137,7 +179,7 @@ def _summarise(runs: list[dict]) -> dict:
     for run in runs:
         c = run["config"]
         final.setdefault(c["scenario"], {}).setdefault(
-            _label(c["method"], c["variant"]), []
+            _label(c), []
         ).append(run["coverage"][-1])
     out: dict[str, dict] = {}
     for scenario, methods in sorted(final.items()):
@@ -170,7 +212,7 @@ def _figure(runs: list[dict], path: Path) -> None:
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in runs:
         c = r["config"]
-        groups.setdefault((c["scenario"], _label(c["method"], c["variant"])), []).append(r)
+        groups.setdefault((c["scenario"], _label(c)), []).append(r)
     colours = plt.get_cmap("tab20")
     labels = sorted({m for _, m in groups})
     for ax, scenario in zip(axes.flat, scenarios, strict=False):
@@ -213,13 +255,14 @@ def main() -> None:
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
     cache, results = args.cache, args.results
-    variant = {k: float(v) for k, v in (item.split("=", 1) for item in args.variant)}
+    variant = dict(item.split("=", 1) for item in args.variant)
 
     cache.mkdir(parents=True, exist_ok=True)
+    _load_cached(cache)  # re-files runs cached under an older key scheme
     todo = []
-    for scenario in args.scenarios:
+    for seed in args.seeds:  # seed-major: a first full picture comes early
         for method in args.methods:
-            for seed in args.seeds:
+            for scenario in args.scenarios:
                 config = _config(scenario, method, seed, args.budget, variant)
                 if not (cache / f"{_key(config)}.json").exists():
                     todo.append(config)
@@ -240,11 +283,9 @@ def main() -> None:
             done = next(as_completed(pending))
             config = pending.pop(done)
             result = done.result()
-            tmp = cache / f".{_key(config)}.tmp"
-            tmp.write_text(json.dumps(result))
-            tmp.replace(cache / f"{_key(config)}.json")
+            _write_atomically(cache / f"{_key(config)}.json", result)
             print(
-                f"{config['scenario']} {_label(config['method'], config['variant'])} "
+                f"{config['scenario']} {_label(config)} "
                 f"seed {config['seed']}: coverage {result['coverage'][-1]:.5f} "
                 f"in {result['seconds']:.0f} s",
                 flush=True,

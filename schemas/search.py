@@ -274,3 +274,41 @@ class SearchParams(BaseModel):
             "uniform point.)"
         ),
     )
+
+
+#: The :class:`SearchParams` fields each optimiser reads; the others do not change its
+#: genomes. Two runs of one optimiser with equal values for these fields (and equal
+#: seeds, scenario and budget) propose the same genomes.
+OPTIMIZER_PARAMS: MappingProxyType[OptimizerName, tuple[str, ...]] = MappingProxyType(
+    {
+        OptimizerName.RANDOM: ("batch_size", "f_min"),
+        OptimizerName.ME_RAND: ("mu", "lambda_", "mutation_prob", "mutation_sigma", "f_min"),
+        OptimizerName.ME_SCS: ("mu", "lambda_", "mutation_prob", "mutation_sigma", "f_min"),
+        OptimizerName.CMA_MAE: (
+            "n_emitters",
+            "emitter_batch",
+            "sigma0",
+            "alpha",
+            "f_min",
+            "ranker",
+            "selection_rule",
+            "restart_rule",
+            "cma_x0",
+        ),
+    }
+)
+
+
+def params_for(optimizer: OptimizerName | str, params: SearchParams) -> dict[str, object]:
+    """The hyper-parameters ``optimizer`` reads, as JSON-ready values.
+
+    Args:
+        optimizer: An :class:`OptimizerName` or its value.
+        params: The full hyper-parameter set.
+
+    Returns:
+        ``{field: value}`` for the fields in :data:`OPTIMIZER_PARAMS` of ``optimizer``,
+        in that order.
+    """
+    dumped = params.model_dump(mode="json")
+    return {name: dumped[name] for name in OPTIMIZER_PARAMS[OptimizerName(optimizer)]}

@@ -25,8 +25,10 @@ from placeit.schemas.search import (
     OptimizerName,
     SearchParams,
     SearchSpaceName,
+    OPTIMIZER_PARAMS,
     method_of,
     method_parts,
+    params_for,
 )
 
 D, M = 4, 2
@@ -209,6 +211,45 @@ def test_same_seed_same_run_and_different_seed_different_run(name: OptimizerName
         assert not np.array_equal(ga, gc)
     assert_elites_equal(a.elites(), b.elites())
     assert len(a.elites()) > 0
+
+
+# Values different from SMALL's for every field, still valid.
+OTHER_VALUES = {
+    "batch_size": 50,
+    "mu": 33,
+    "lambda_": 21,
+    "mutation_prob": 0.6,
+    "mutation_sigma": 0.25,
+    "n_emitters": 2,
+    "emitter_batch": 5,
+    "sigma0": 0.4,
+    "alpha": 0.01,
+    "f_min": -500.0,
+    "ranker": "obj",
+    "selection_rule": "filter",
+    "restart_rule": 3,
+    "cma_x0": "zeros",
+}
+
+
+@pytest.mark.parametrize("name", ALL)
+def test_optimizer_params_lists_every_field_that_changes_the_run(name: OptimizerName) -> None:
+    assert set(OTHER_VALUES) == set(SearchParams.model_fields)
+    read = OPTIMIZER_PARAMS[name]
+    assert list(params_for(name, SMALL)) == list(read)
+    unread = {k: v for k, v in OTHER_VALUES.items() if k not in read}
+    a, b = build(name, seed=3), build(name, seed=3, params=SMALL.model_copy(update=unread))
+    for _ in range(4):
+        np.testing.assert_array_equal(step(a), step(b))
+    for field in read:
+        if field == "f_min":
+            continue  # only the failure fitness told to the archive; tested elsewhere
+        changed = build(name, seed=3, params=SMALL.model_copy(update={field: OTHER_VALUES[field]}))
+        reference = build(name, seed=3)
+        runs = [[step(opt) for _ in range(15)] for opt in (reference, changed)]
+        assert any(
+            x.shape != y.shape or not np.array_equal(x, y) for x, y in zip(*runs, strict=True)
+        ), f"{name}: changing {field} did not change the genomes"
 
 
 def test_seed_can_be_a_generator_or_seed_sequence() -> None:
