@@ -178,9 +178,7 @@ def _summarise(runs: list[dict]) -> dict:
     final: dict[str, dict[str, list[float]]] = {}
     for run in runs:
         c = run["config"]
-        final.setdefault(c["scenario"], {}).setdefault(
-            _label(c), []
-        ).append(run["coverage"][-1])
+        final.setdefault(c["scenario"], {}).setdefault(_label(c), []).append(run["coverage"][-1])
     out: dict[str, dict] = {}
     for scenario, methods in sorted(final.items()):
         means = {m: float(np.mean(v)) for m, v in methods.items()}

@@ -21,11 +21,11 @@ from placeit.engine.qd.optimizers import (
 )
 from placeit.schemas.search import (
     METHOD_PARTS,
+    OPTIMIZER_PARAMS,
     MethodName,
     OptimizerName,
     SearchParams,
     SearchSpaceName,
-    OPTIMIZER_PARAMS,
     method_of,
     method_parts,
     params_for,
