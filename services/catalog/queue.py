@@ -25,7 +25,7 @@ from the injectable ``clock`` so tests drive lease expiry without sleeping.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator, Mapping
+from collections.abc import Collection, Iterator, Mapping
 from contextlib import contextmanager
 from datetime import datetime, timedelta
 from typing import Any
@@ -422,7 +422,13 @@ class JobQueue:
 
     # ----------------------------------------------------------------- workers
 
-    def claim(self, worker_id: str, lease_seconds: float) -> Job | None:
+    def claim(
+        self,
+        worker_id: str,
+        lease_seconds: float,
+        *,
+        job_ids: Collection[str] | None = None,
+    ) -> Job | None:
         """Claims the oldest queued job for ``worker_id``, in one transaction.
 
         "Oldest" is by submission time, so a requeued job keeps its place in line.
@@ -435,13 +441,17 @@ class JobQueue:
         Args:
             worker_id: Identifies the worker (host, pid, …) in ``lease_owner``.
             lease_seconds: Lease duration (> 0).
+            job_ids: Claim only among these jobs (a batch runs its own jobs, not
+                whatever else is queued); None for any queued job.
 
         Returns:
-            The claimed job, or ``None`` when the queue is empty (no queued job) — the
-            only meaning of ``None``; errors raise.
+            The claimed job, or ``None`` when the queue is empty (no queued job, or
+            none among ``job_ids``) — the only meaning of ``None``; errors raise.
         """
         if not worker_id:
             raise ValueError("worker_id must be a non-empty string")
+        if job_ids is not None and isinstance(job_ids, str):
+            raise TypeError("job_ids must be a collection of job ids, not one string")
         now = self._now()
         values = {
             "status": JobStatus.RUNNING,
@@ -453,12 +463,12 @@ class JobQueue:
             "cancel_requested": False,
             "updated_at": now,
         }
-        oldest = (
-            select(_jobs.c.id)
-            .where(_jobs.c.status == JobStatus.QUEUED)
-            .order_by(_jobs.c.created_at, _jobs.c.id)
-            .limit(1)
-        )
+        queued = _jobs.c.status == JobStatus.QUEUED
+        if job_ids is not None:
+            if not job_ids:
+                return None
+            queued = queued & _jobs.c.id.in_(sorted(job_ids))
+        oldest = select(_jobs.c.id).where(queued).order_by(_jobs.c.created_at, _jobs.c.id).limit(1)
         with self._write() as conn:
             if self._dialect == "postgresql":
                 job_id = conn.execute(oldest.with_for_update(skip_locked=True)).scalar_one_or_none()

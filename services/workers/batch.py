@@ -18,9 +18,8 @@ checkpoints and datasets go through the catalogue exactly as with ``placeit work
 so daemons working the same catalogue may take some of the batch's jobs, and a batch
 killed half-way is resumed by running it again (or by any worker).
 
-Note: the queue hands out the oldest queued job, so batch threads also run jobs that
-were queued before the batch's own; point the batch at its own catalogue
-(``--database-url``) to keep them apart.
+Batch threads claim only the batch's own jobs (``JobQueue.claim(job_ids=…)``): other
+jobs queued in the same catalogue wait for the worker daemons.
 """
 
 from __future__ import annotations
@@ -284,7 +283,7 @@ def run_batch(
 
     def work(index: int) -> None:
         config = dataclasses.replace(base, worker_id=f"{base.worker_id}/batch-{index}")
-        worker = Worker(queue, executor, layout, config, stop_event=stop)
+        worker = Worker(queue, executor, layout, config, stop_event=stop, only_jobs=ids)
         worker.run(idle_exit=finished)
 
     threads = [

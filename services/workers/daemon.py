@@ -38,7 +38,7 @@ import socket
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -311,6 +311,8 @@ class Worker:
         layout: The data folder.
         config: Lease, heartbeat, polling and reaping intervals.
         stop_event: Set it (or call :meth:`stop`) to shut the worker down gracefully.
+        only_jobs: Claim only these jobs (``placeit batch`` works its own grid, not
+            jobs other users queued); None for any queued job.
     """
 
     def __init__(
@@ -321,11 +323,13 @@ class Worker:
         config: WorkerConfig | None = None,
         *,
         stop_event: threading.Event | None = None,
+        only_jobs: Collection[str] | None = None,
     ) -> None:
         self.queue = queue
         self.executor = executor
         self.layout = layout
         self.config = config or WorkerConfig()
+        self.only_jobs = None if only_jobs is None else frozenset(only_jobs)
         self._stop = stop_event or threading.Event()
         self._last_reap = float("-inf")
         self._reap_lock = threading.Lock()
@@ -397,7 +401,7 @@ class Worker:
     def claim(self) -> Job | None:
         """Reaps if due, then claims one job (``None`` when none is queued)."""
         self._maybe_reap()
-        return self.queue.claim(self.worker_id, self.config.lease_seconds)
+        return self.queue.claim(self.worker_id, self.config.lease_seconds, job_ids=self.only_jobs)
 
     def run_once(self, wait: float = 0.0) -> JobOutcome | None:
         """Processes at most one job.

@@ -136,6 +136,8 @@ class EvaluatorInfo:
         measure_box: (2, 3) the measure box (support frame, m).
         object_com: (3,) the object's centre of mass in its mesh frame, m.
         evaluations: genomes it has evaluated so far.
+        engine_cpu_s: CPU seconds its thread spent inside the engine (evaluations and
+            DR tests) so far; the rest of its CPU time is Ray's per-call work.
     """
 
     pid: int
@@ -145,6 +147,7 @@ class EvaluatorInfo:
     measure_box: np.ndarray
     object_com: np.ndarray
     evaluations: int
+    engine_cpu_s: float = 0.0
 
 
 @ray.remote(num_cpus=1, max_restarts=0)
@@ -170,10 +173,13 @@ class EvaluatorActor:
         self._evaluator = Evaluator(ray.get(scene.ref))
         self._space: SearchSpace = make_search_space(space, space_geometry(self._evaluator))
         self._evaluations = 0
+        self._engine_cpu_s = 0.0
 
     def evaluate(self, genomes: np.ndarray) -> DropResults:
         """Evaluate genomes (n, d) in [-1, 1]; results in input order."""
+        t0 = time.thread_time()
         drops = self._evaluator.evaluate(genomes, self._space)
+        self._engine_cpu_s += time.thread_time() - t0
         self._evaluations += len(drops)
         return drops
 
@@ -181,7 +187,12 @@ class EvaluatorActor:
         self, position: np.ndarray, quat: np.ndarray, axis: np.ndarray, sign: np.ndarray
     ) -> StabilityResults:
         """DR-test poses (n, 3), (n, 4) with perturbations ``axis``, ``sign`` (n, M)."""
-        return self._evaluator.stability_test(position, quat, Perturbations(axis=axis, sign=sign))
+        t0 = time.thread_time()
+        results = self._evaluator.stability_test(
+            position, quat, Perturbations(axis=axis, sign=sign)
+        )
+        self._engine_cpu_s += time.thread_time() - t0
+        return results
 
     def ping(self) -> EvaluatorInfo:
         """Liveness and scene facts (the driver waits for it before sending work)."""
@@ -194,6 +205,7 @@ class EvaluatorActor:
             measure_box=self._evaluator.box.copy(),
             object_com=np.asarray(self._evaluator.simulation.frames.com, dtype=np.float64),
             evaluations=self._evaluations,
+            engine_cpu_s=self._engine_cpu_s,
         )
 
 

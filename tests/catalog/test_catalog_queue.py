@@ -137,6 +137,25 @@ def test_claim_takes_the_oldest_first_and_none_when_empty(
     assert queue.claim("w9", LEASE) is None  # queue empty
 
 
+def test_claim_among_job_ids_leaves_other_jobs_queued(queue: JobQueue, clock: FakeClock) -> None:
+    ids = []
+    for seed in range(4):
+        ids.append(queue.submit({**SPEC, "seed": seed}, budget=10).id)
+        clock.advance(1)
+    mine = {ids[1], ids[3]}
+    first = queue.claim("w", LEASE, job_ids=mine)
+    second = queue.claim("w", LEASE, job_ids=mine)
+    assert first is not None and second is not None
+    assert [first.id, second.id] == [ids[1], ids[3]]  # oldest first among them
+    assert queue.claim("w", LEASE, job_ids=mine) is None
+    assert queue.claim("w", LEASE, job_ids=[]) is None
+    assert queue.claim("w", LEASE, job_ids=["no-such-job"]) is None
+    assert {j.id for j in queue.list_jobs(status="queued")} == {ids[0], ids[2]}
+    with pytest.raises(TypeError, match="collection"):
+        queue.claim("w", LEASE, job_ids=ids[0])
+    assert _claim(queue).id == ids[0]  # without job_ids: any queued job
+
+
 def test_claim_validates_arguments(queue: JobQueue) -> None:
     queue.submit(SPEC, budget=10)
     with pytest.raises(ValueError, match="lease_seconds"):

@@ -7,7 +7,14 @@ from pathlib import Path
 from typer.testing import CliRunner
 
 from placeit.cli import app
-from tests.workers.jobs_testing import TINY_SEARCH, Catalogue, cli_env, last_json, write_yaml
+from tests.workers.jobs_testing import (
+    TINY_SEARCH,
+    Catalogue,
+    cli_env,
+    job_spec,
+    last_json,
+    write_yaml,
+)
 
 
 def test_a_local_batch_records_every_job_and_dataset(tmp_path: Path) -> None:
@@ -42,3 +49,29 @@ def test_a_local_batch_records_every_job_and_dataset(tmp_path: Path) -> None:
     again = runner.invoke(app, ["batch", str(exp), "--executor", "local", "-q"], env=env)
     assert again.exit_code == 0, again.output
     assert [j["id"] for j in last_json(again.stdout)["jobs"]] == [j["id"] for j in summary["jobs"]]
+
+
+def test_a_batch_runs_only_its_own_jobs(tmp_path: Path) -> None:
+    data = tmp_path / "data"
+    runner = CliRunner()
+    env = cli_env(data)
+    other = write_yaml(tmp_path / "other.yaml", job_spec(budget=50))
+    submitted = runner.invoke(app, ["submit", str(other), "--json"], env=env)
+    assert submitted.exit_code == 0, submitted.output
+    other_id = last_json(submitted.stdout)["id"]
+    exp = write_yaml(
+        tmp_path / "exp.yaml",
+        {"name": "own-jobs", "scenarios": ["mug-on-table"], "methods": ["rand_sample"],
+         "seeds": [0], "budgets": [60], "dr": False, "search": TINY_SEARCH},
+    )  # fmt: skip
+    result = runner.invoke(app, ["batch", str(exp), "--executor", "local", "-q"], env=env)
+    assert result.exit_code == 0, result.output
+    summary = last_json(result.stdout)
+    assert summary["counts"] == {"succeeded": 1}
+    assert other_id not in {j["id"] for j in summary["jobs"]}
+    cat = Catalogue.sqlite(data)
+    try:
+        assert cat.queue.get(other_id).status == "queued"
+        assert [d.job_id for d in cat.repo.list_datasets()] == [summary["jobs"][0]["id"]]
+    finally:
+        cat.close()
