@@ -15,6 +15,9 @@ For each method (the first one gives the headline figures), on one embedded loca
   production. The Ray runs evaluate exactly the plain loop's genomes (checked);
 - ``speedup_2_vs_1`` = evals_per_s_2 / evals_per_s_1;
 - ``ray_overhead`` = 1 − evals_per_s_1 / plain_evals_per_s;
+- these are measured ``--repeats`` times (default 3) in interleaved rounds (plain, ×1,
+  ×2, then ×2, ×1, plain, …): the rates printed are medians over rounds, the ratios
+  medians of the per-round ratios, and every round is in ``rounds``;
 - ``shares``: for the evaluating processes (this one for the plain loop, the actors
   for Ray), the mean share of the wall time they ran, waited for a CPU (runnable, not
   scheduled: another process had it) and idled (no work: the runtime's barriers and
@@ -129,12 +132,18 @@ def ray_run(spec: ScenarioSpec, method: MethodName, budget: int, seed: int, n: i
     marks: list[tuple[float, np.ndarray, int]] = []
     pids: list[int] = []
 
+    engine_cpu: list[float] = []
+
     def on_batch(event: BatchEvent) -> None:
+        infos = None
         if event.batch == 0:
-            pids.extend(info.pid for info in ray.get([a.ping.remote() for a in event.evaluators]))
+            infos = ray.get([a.ping.remote() for a in event.evaluators])
+            pids.extend(info.pid for info in infos)
         if event.batch == 0 or event.progress.evaluations >= budget:
             stats = sum(schedstat(p) for p in pids)
             marks.append((time.perf_counter(), stats, event.progress.evaluations))
+            infos = infos or ray.get([a.ping.remote() for a in event.evaluators])
+            engine_cpu.append(sum(info.engine_cpu_s for info in infos))
 
     request = JobRequest(scenario=spec, method=method, budget=budget, seed=seed, dr=False)
     with tempfile.TemporaryDirectory() as tmp:
@@ -148,12 +157,46 @@ def ray_run(spec: ScenarioSpec, method: MethodName, budget: int, seed: int, n: i
         table = pq.read_table(Path(tmp) / "out" / "evaluations.parquet", columns=["genome"])
         genomes = np.array(table.column("genome").to_pylist())
     (t0, c0, e0), (t1, c1, e1) = marks
+    share = shares(c0, c1, t1 - t0, n, e1 - e0)
+    # Of the actors' CPU time, the part inside the engine (the rest: Ray's per-call work).
+    share["engine_share_of_cpu"] = (engine_cpu[1] - engine_cpu[0]) / (c1 - c0)[0]
     return {
         "evals_per_s": summary.evals_per_s,
         "seconds": summary.search_seconds,
-        "shares": shares(c0, c1, t1 - t0, n, e1 - e0),
+        "shares": share,
         "genomes": genomes,
     }
+
+
+def measure_rounds(
+    spec: ScenarioSpec, method: MethodName, budget: int, seed: int, repeats: int
+) -> list[dict]:
+    """``repeats`` rounds of the plain loop and Ray with 1 and 2 actors, interleaved.
+
+    A shared VM's speed drifts by ±5 % over minutes, as much as the effect measured;
+    alternating the order (plain, ×1, ×2 then ×2, ×1, plain, …) puts each Ray run next
+    to a plain run, and the figures reported are medians over rounds.
+    """
+    rounds = []
+    for r in range(repeats):
+        order = ["plain", "ray_1", "ray_2"] if r % 2 == 0 else ["ray_2", "ray_1", "plain"]
+        runs: dict[str, dict] = {"order": order}
+        for kind in order:
+            if kind == "plain":
+                runs[kind] = plain_loop(spec, method, budget, seed)
+            else:
+                runs[kind] = ray_run(spec, method, budget, seed, int(kind[-1]))
+            print(
+                f"{method.value} round {r}: {kind} {runs[kind]['evals_per_s']:.1f} evals/s "
+                f"({_fmt(runs[kind]['shares'])})",
+                flush=True,
+            )
+        for kind in ("ray_1", "ray_2"):
+            runs[kind]["same_genomes"] = bool(
+                np.array_equal(runs[kind]["genomes"], runs["plain"]["log"].genomes)
+            )
+        rounds.append(runs)
+    return rounds
 
 
 def synthetic_drops(rng: np.random.Generator, n: int) -> DropResults:
@@ -267,6 +310,9 @@ def main() -> None:
     parser.add_argument("--budget", type=int, default=24_000)
     parser.add_argument("--tell-budget", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--repeats", type=int, default=3, help="rounds of (plain, Ray ×1, Ray ×2), interleaved"
+    )
     args = parser.parse_args()
 
     spec = load_scenario(args.scenario)
@@ -276,21 +322,8 @@ def main() -> None:
     try:
         for name in args.methods:
             method = MethodName(name)
-            plain = plain_loop(spec, method, args.budget, args.seed)
-            print(
-                f"{name}: plain {plain['evals_per_s']:.1f} evals/s ({_fmt(plain['shares'])})",
-                flush=True,
-            )
-            runs = {}
-            for n in (1, 2):
-                runs[n] = ray_run(spec, method, args.budget, args.seed, n)
-                same = np.array_equal(runs[n]["genomes"], plain["log"].genomes)
-                print(
-                    f"{name}: ray x{n} {runs[n]['evals_per_s']:.1f} evals/s "
-                    f"({_fmt(runs[n]['shares'])}, same genomes: {same})",
-                    flush=True,
-                )
-                runs[n]["same_genomes"] = same
+            rounds = measure_rounds(spec, method, args.budget, args.seed, args.repeats)
+            plain = rounds[0]["plain"]
             dim = plain["genome_dim"]
             tells = tell_rate(spec, method, dim, args.tell_budget, DEFAULT_CHECKPOINT_EVERY)
             tells_2000 = tell_rate(spec, method, dim, args.tell_budget, DEFAULT_CHECKPOINT_EVERY, 0)
@@ -302,32 +335,36 @@ def main() -> None:
                 f"in-process {inproc:.0f})",
                 flush=True,
             )
+            rates = {k: [r[k]["evals_per_s"] for r in rounds] for k in ("plain", "ray_1", "ray_2")}
+            med = {k: float(np.median(v)) for k, v in rates.items()}
+            per_round_overhead = [
+                1.0 - r1 / p for p, r1 in zip(rates["plain"], rates["ray_1"], strict=True)
+            ]
+            per_round_speedup = [
+                r2 / r1 for r1, r2 in zip(rates["ray_1"], rates["ray_2"], strict=True)
+            ]
             results[name] = {
-                "plain_evals_per_s": round(plain["evals_per_s"], 1),
-                "evals_per_s_1": round(runs[1]["evals_per_s"], 1),
-                "evals_per_s_2": round(runs[2]["evals_per_s"], 1),
-                "speedup_2_vs_1": round(runs[2]["evals_per_s"] / runs[1]["evals_per_s"], 3),
-                "ray_overhead": round(1.0 - runs[1]["evals_per_s"] / plain["evals_per_s"], 4),
-                "shares": {
-                    "plain": _round(plain["shares"]),
-                    "ray_1": _round(runs[1]["shares"]),
-                    "ray_2": _round(runs[2]["shares"]),
-                },
-                # What the rates would be if the evaluating processes had not waited
-                # for a CPU (the machine is shared): evals / (wall − waiting time).
-                "uncontended_estimate": {
-                    "plain": round(_uncontended(plain), 1),
-                    "ray_1": round(_uncontended(runs[1]), 1),
-                    "ray_2": round(_uncontended(runs[2]), 1),
-                    "speedup_2_vs_1": round(_uncontended(runs[2]) / _uncontended(runs[1]), 3),
-                    "ray_overhead": round(1.0 - _uncontended(runs[1]) / _uncontended(plain), 4),
-                },
-                "same_genomes": bool(runs[1]["same_genomes"] and runs[2]["same_genomes"]),
-                "seconds": {
-                    "plain": round(plain["seconds"], 1),
-                    "ray_1": round(runs[1]["seconds"], 1),
-                    "ray_2": round(runs[2]["seconds"], 1),
-                },
+                "plain_evals_per_s": round(med["plain"], 1),
+                "evals_per_s_1": round(med["ray_1"], 1),
+                "evals_per_s_2": round(med["ray_2"], 1),
+                "speedup_2_vs_1": round(float(np.median(per_round_speedup)), 3),
+                "ray_overhead": round(float(np.median(per_round_overhead)), 4),
+                "rounds": [
+                    {
+                        "order": r["order"],
+                        **{f"{k}_evals_per_s": round(r[k]["evals_per_s"], 1) for k in rates},
+                        "ray_overhead": round(o, 4),
+                        "speedup_2_vs_1": round(sp, 3),
+                        "shares": {k: _round(r[k]["shares"]) for k in rates},
+                        # The rates if the evaluating processes had not waited for a
+                        # CPU (the machine is shared): evals / (wall − waiting time).
+                        "uncontended_estimate": {k: round(_uncontended(r[k]), 1) for k in rates},
+                    }
+                    for r, o, sp in zip(rounds, per_round_overhead, per_round_speedup, strict=True)
+                ],
+                "same_genomes": all(
+                    r[k]["same_genomes"] for r in rounds for k in ("ray_1", "ray_2")
+                ),
                 "archive_tells_per_s": round(tells),
                 "archive_tells_per_s_every_2000": round(tells_2000),
                 "archive_tells_per_s_no_checkpoint": round(tells_nock),
