@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import hashlib
 import json
 import time
@@ -32,7 +33,7 @@ CACHE = HERE / "cache"
 RESULTS = HERE / "results"
 QD = ("me_rand", "me_scs", "cma_mae", "contact_me_rand", "contact_me_scs", "contact_cma_mae")
 CURVE_STEP = 500
-CACHE_VERSION = 2
+CACHE_VERSION = 3
 
 
 def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, str]) -> dict:
@@ -48,29 +49,75 @@ def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[st
         "seed": seed,
         "budget": budget,
         "search": params_for(method_parts(method)[0], params),
-        "sim": spec.sim.model_dump(mode="json"),
+        "sim": _sim_identity(scenario, spec.sim.model_dump(mode="json")),
         "resolution": list(spec.measure_resolution),
         "release_height": spec.release_height,
         "cache_version": CACHE_VERSION,
     }
 
 
+@functools.cache
+def _support_is_convex(scenario: str) -> bool:
+    from placeit.engine.scenarios import builtin_scenario
+    from placeit.engine.scene import resolve_scenario
+
+    return resolve_scenario(builtin_scenario(scenario)).support.is_convex
+
+
+def _sim_identity(scenario: str, sim: dict) -> dict:
+    """The simulation parameters that change a run of ``scenario``.
+
+    A convex support is one convex shape whatever ``support_collision`` says, and
+    ``support_max_faces`` only matters for a concave support simulated as triangles.
+    """
+    sim = dict(sim)
+    if _support_is_convex(scenario):
+        sim.pop("support_collision", None)
+        sim.pop("support_max_faces", None)
+    elif sim.get("support_collision") == "hulls":
+        sim.pop("support_max_faces", None)
+    return sim
+
+
 def _upgraded(config: dict) -> dict:
-    """A version-1 config (full SearchParams and the override dict) as version 2.
+    """An older config in today's form (same run, same outcome, current key).
 
     Version 1 keyed a run by every SearchParams field, so changing a default that the
     method does not read (e.g. CMA-MAE's alpha for rand_sample) would have orphaned
     the whole cache; version 2 keeps only the fields the method's optimiser reads.
+    Version 3 adds ``sim.support_collision``: runs before it simulated concave
+    supports as triangles (``"trimesh"``).
     """
-    if config.get("cache_version") == CACHE_VERSION:
+    version = config.get("cache_version", 1)
+    if version == CACHE_VERSION:
         return config
-    from placeit.schemas.search import OPTIMIZER_PARAMS, method_parts
-
-    read = OPTIMIZER_PARAMS[method_parts(config["method"])[0]]
     upgraded = {k: v for k, v in config.items() if k != "variant"}
-    upgraded["search"] = {k: config["search"][k] for k in read}
+    if version < 2:
+        from placeit.schemas.search import OPTIMIZER_PARAMS, method_parts
+
+        read = OPTIMIZER_PARAMS[method_parts(config["method"])[0]]
+        upgraded["search"] = {k: config["search"][k] for k in read}
+    if version < 3:
+        sim = {**config["sim"], "support_collision": "trimesh"}
+        upgraded["sim"] = _sim_identity(config["scenario"], sim)
     upgraded["cache_version"] = CACHE_VERSION
     return upgraded
+
+
+def _is_current(config: dict) -> bool:
+    """Whether a cached run used today's scenario (simulation, measures, release box).
+
+    Runs of an older scenario definition stay in the cache (they are evidence of the
+    change) but are left out of the curves and the figure.
+    """
+    from placeit.engine.scenarios import builtin_scenario
+
+    spec = builtin_scenario(config["scenario"])
+    return (
+        config["sim"] == _sim_identity(config["scenario"], spec.sim.model_dump(mode="json"))
+        and config["resolution"] == list(spec.measure_resolution)
+        and config["release_height"] == spec.release_height
+    )
 
 
 def _key(config: dict) -> str:
@@ -288,7 +335,10 @@ def main() -> None:
                 f"in {result['seconds']:.0f} s",
                 flush=True,
             )
-    summary = _write_outputs(_load_cached(cache), results)
+    runs = _load_cached(cache)
+    current = [r for r in runs if _is_current(r["config"])]
+    summary = _write_outputs(current, results)
+    summary["superseded_runs_in_cache"] = len(runs) - len(current)
     print(json.dumps(summary))
 
 

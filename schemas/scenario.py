@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Literal, Self
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -208,14 +208,24 @@ class SimParams(_Frozen):
         default=10, ge=1, le=1000, description="How often (steps) the early-exit test runs."
     )
     solver_iterations: int = Field(default=50, ge=1, le=1000)
+    support_collision: Literal["hulls", "trimesh"] = Field(
+        default="hulls",
+        description="How Bullet sees a concave support. 'hulls': the compound of its convex "
+        "parts, exactly as an object is simulated (the procedural supports' designed "
+        "parts are exact; a scanned mesh uses its convex decomposition, given or CoACD) — "
+        "4-10x faster than 'trimesh' on the built-in concave scenarios with 96-99.6 % of "
+        "drops classified alike (RESULTS.md §2b). 'trimesh': its triangles (decimated to "
+        "support_max_faces), exact for scanned supports whose decomposition is coarse. "
+        "A convex support is one convex shape either way.",
+    )
     support_max_faces: int = Field(
         default=4000,
         ge=0,
         le=1_000_000,
-        description="A concave support with more triangles is simulated with a quadric "
-        "decimation to this many (0: the exact mesh). Contact cost grows with the triangles "
-        "under the object; at 4000 faces the YCB bowl and mug deviate by 0.15 mm on "
-        "average (1.5 mm at most) from their 16k-face scans.",
+        description="support_collision='trimesh': a concave support with more triangles "
+        "is simulated with a quadric decimation to this many (0: the exact mesh). Contact "
+        "cost grows with the triangles under the object; at 4000 faces the YCB bowl and "
+        "mug deviate by 0.15 mm on average (1.5 mm at most) from their 16k-face scans.",
     )
     gravity: float = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
     overlap_tolerance: float = Field(

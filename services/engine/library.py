@@ -174,21 +174,51 @@ def load_unscaled(ref: MeshRef, *, mesh_dir: Path | None = None) -> Unscaled:
 
 
 def body_geometry(
-    unscaled: Unscaled, scale: float, *, need_hulls: bool, cache_dir: Path | None
+    unscaled: Unscaled,
+    scale: float,
+    *,
+    need_hulls: bool,
+    cache_dir: Path | None,
+    simplify_hulls: bool = True,
+    max_hulls: int | None = None,
 ) -> BodyGeometry:
-    """Scale and validate a mesh; give it convex hulls (given or computed and cached)."""
+    """Scale and validate a mesh; give it convex hulls (given or computed and cached).
+
+    Args:
+        unscaled: the loaded mesh (and its given hulls, if any).
+        scale: uniform scale to metres.
+        need_hulls: the body is simulated as its hulls (a decomposition is computed
+            when none is given and the mesh is not convex).
+        cache_dir: where decompositions are cached.
+        simplify_hulls: with ``need_hulls``, reduce every hull to at most
+            ``MAX_HULL_VERTICES`` vertices (Bullet's cost grows with them).
+        max_hulls: at most this many hulls (a computed decomposition is asked for no
+            more; given hulls beyond it are an error); None for the decomposition's
+            default.
+
+    Raises:
+        MeshError: the mesh is unusable, its decomposition is empty, or it has more
+            than ``max_hulls`` given hulls.
+    """
     report = validate_mesh(unscaled.mesh, unscaled.sha256, scale=scale)
     hulls = unscaled.hulls
     if hulls is None and is_convex_solid(unscaled.mesh):
         hulls = (unscaled.mesh.convex_hull,)  # exact: no decomposition needed
     if hulls is None:
         if need_hulls or not unscaled.mesh.is_watertight:
-            hulls = tuple(convex_decomposition(unscaled.mesh, unscaled.sha256, cache_dir))
+            limit = {} if max_hulls is None else {"max_hulls": max_hulls}
+            hulls = tuple(convex_decomposition(unscaled.mesh, unscaled.sha256, cache_dir, **limit))
         else:
             hulls = ()  # a closed static support: inside tests use the exact surface
     if need_hulls and not hulls:
         raise MeshError(f"{unscaled.source}: the convex decomposition is empty")
-    if need_hulls:
+    if max_hulls is not None and len(hulls) > max_hulls:
+        raise MeshError(
+            f"{unscaled.source}: {len(hulls)} convex hulls given, at most {max_hulls} can be "
+            "simulated for an object (PyBullet's limit per rigid body); merge some, or leave "
+            "the hulls out to have the mesh decomposed"
+        )
+    if need_hulls and simplify_hulls:
         hulls = tuple(simplify_hull(h, MAX_HULL_VERTICES) for h in hulls)
     return BodyGeometry(
         name=unscaled.name,

@@ -25,6 +25,9 @@ MIN_EXTENT_M = 1e-3
 MIN_THICKNESS_M = 1e-4
 MAX_EXTENT_M = 5.0
 MAX_HULLS = 256
+#: Convex parts of a simulated object at most: PyBullet's createCollisionShapeArray
+#: keeps only its first 16 shapes (MAX_COMPOUND_COLLISION_SHAPES) without a word.
+MAX_OBJECT_HULLS = 16
 #: Vertices per simulated convex hull at most (see :func:`simplify_hull`).
 MAX_HULL_VERTICES = 64
 

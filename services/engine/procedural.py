@@ -14,6 +14,7 @@ documented per shape; they are what the scenario definitions rely on.
 from __future__ import annotations
 
 import inspect
+import itertools
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -379,42 +380,66 @@ def _extrude(
     return _oriented(vertices, faces)
 
 
-def _slab_hulls_around_holes(
+def _hulls_around_polygon_holes(
     *,
     size_x: float,
     size_y: float,
     z_low: float,
     z_high: float,
     hole_xs: Sequence[float],
-    half_side: float,
+    polygon: FloatArray,
 ) -> list[trimesh.Trimesh]:
-    """Boxes tiling a block minus square holes in a row along x (centred at y = 0).
+    """Convex pieces whose union is exactly a block minus polygonal holes along x.
+
+    The block (centred at x = y = 0) is cut at the midpoints between hole centres into
+    one rectangle per hole. Around its hole, a rectangle is split by the rays from the
+    hole centre through the polygon's vertices: each piece is the part of a ray wedge
+    beyond one polygon edge — an intersection of convex sets, so convex — and the
+    pieces tile the rectangle minus the hole without gaps or overlaps.
 
     Args:
         size_x: Block extent along x, metres (centred at x = 0).
         size_y: Block extent along y, metres (centred at y = 0).
-        z_low: Bottom of the slabs, metres.
-        z_high: Top of the slabs, metres.
-        hole_xs: Sorted x of the square hole centres, metres.
-        half_side: Half the side of each square hole, metres.
+        z_low: Bottom of the pieces, metres.
+        z_high: Top of the pieces, metres.
+        hole_xs: Sorted x of the hole centres (at y = 0), metres.
+        polygon: (k, 2) the hole's convex polygon around its centre, counter-clockwise.
 
     Returns:
-        Two full-length slabs in front of and behind the holes, and the blocks between
-        (and outside) the holes.
+        ``len(hole_xs) * k`` convex prisms.
     """
     hx, hy = size_x / 2.0, size_y / 2.0
-    pieces = [
-        _box((-hx, half_side, z_low), (hx, hy, z_high)),
-        _box((-hx, -hy, z_low), (hx, -half_side, z_high)),
-    ]
-    edges = [-hx]
-    for x in hole_xs:
-        edges.extend((x - half_side, x + half_side))
-    edges.append(hx)
-    for x0, x1 in zip(edges[0::2], edges[1::2], strict=True):
-        if x1 > x0:
-            pieces.append(_box((x0, -half_side, z_low), (x1, half_side, z_high)))
+    cuts = [-hx] + [(a + b) / 2.0 for a, b in itertools.pairwise(hole_xs)]
+    cuts.append(hx)
+    pieces = []
+    for i, xc in enumerate(hole_xs):
+        lo = np.array([cuts[i] - xc, -hy])
+        hi = np.array([cuts[i + 1] - xc, hy])
+        corners = np.array([[hi[0], hi[1]], [lo[0], hi[1]], [lo[0], lo[1]], [hi[0], lo[1]]])
+        corner_angles = np.arctan2(corners[:, 1], corners[:, 0]) % (2.0 * math.pi)
+        for a, b in zip(polygon, np.roll(polygon, -1, axis=0), strict=True):
+            angle_a = math.atan2(a[1], a[0]) % (2.0 * math.pi)
+            sweep = (math.atan2(b[1], b[0]) - angle_a) % (2.0 * math.pi)
+            inside = ((corner_angles - angle_a) % (2.0 * math.pi)) < sweep
+            outline = [a, b, _ray_to_rectangle(b, lo, hi), *corners[inside]]
+            outline.append(_ray_to_rectangle(a, lo, hi))
+            flat = np.array(outline) + np.array([xc, 0.0])
+            points = np.vstack(
+                [np.column_stack((flat, np.full(len(flat), z))) for z in (z_low, z_high)]
+            )
+            pieces.append(_hull(points))
     return pieces
+
+
+def _ray_to_rectangle(direction: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Where the ray from the origin along ``direction`` leaves the box [lo, hi] (2-D)."""
+    steps = [
+        bound / d
+        for d, bounds in zip(direction, zip(lo, hi, strict=True), strict=True)
+        for bound in bounds
+        if d != 0.0 and bound / d > 0.0
+    ]
+    return direction * min(steps)
 
 
 # --------------------------------------------------------------------------------------
@@ -615,10 +640,9 @@ def hole_block(
     *inscribed* radius is ``peg_radius + clearance``, so the radial gap to a faceted peg
     is at least ``clearance`` everywhere. Made with a manifold3d boolean difference.
 
-    The ``hulls`` approximate the round hole by a square of side ``2 * (peg_radius +
-    clearance)``: the floor slab under the hole plus four slabs around the square. That
-    approximation is acceptable for hulls only; a static support does not need hulls, they
-    are provided for completeness.
+    The ``hulls`` are an exact convex decomposition (the support is simulated as them by
+    default, ``SimParams.support_collision``): the floor slab under the hole and one
+    prism per side of the hole's polygon.
 
     Args:
         size_x: Block extent along x, metres.
@@ -666,13 +690,13 @@ def hole_block(
     cutter = _prism(hole_polygon, floor_z, height + max(hole_depth, height) * 0.25)
     mesh = _difference(block, [cutter])
     hulls = [_box((-size_x / 2.0, -size_y / 2.0, 0.0), (size_x / 2.0, size_y / 2.0, floor_z))]
-    hulls += _slab_hulls_around_holes(
+    hulls += _hulls_around_polygon_holes(
         size_x=size_x,
         size_y=size_y,
         z_low=floor_z,
         z_high=height,
         hole_xs=[0.0],
-        half_side=hole_radius,
+        polygon=hole_polygon,
     )
     return ProceduralMesh(
         name="hole_block",
@@ -912,8 +936,8 @@ def screwdriver_support(
     Frame: centred in x, y; the bottom face is at z = 0 and the top face at z = ``height``.
     Hole axes are vertical, at y = 0 and x = -size_x/2 + (i + 1/2) * size_x / n_holes.
     Each hole is a regular polygon whose inscribed radius is ``shaft_radius + clearance``.
-    Made with a manifold3d boolean difference. The ``hulls`` approximate each round hole
-    by a square of side ``2 * (shaft_radius + clearance)`` (slabs around the squares).
+    Made with a manifold3d boolean difference. The ``hulls`` are an exact convex decomposition: one
+    prism per side of each hole's polygon (see ``_hulls_around_polygon_holes``).
 
     Args:
         size_x: Block extent along x (the row of holes), metres.
@@ -969,13 +993,13 @@ def screwdriver_support(
     margin = 0.25 * height
     cutters = [_prism(hole_polygon + np.array([x, 0.0]), -margin, height + margin) for x in hole_xs]
     mesh = _difference(block, cutters)
-    hulls = _slab_hulls_around_holes(
+    hulls = _hulls_around_polygon_holes(
         size_x=size_x,
         size_y=size_y,
         z_low=0.0,
         z_high=height,
         hole_xs=hole_xs,
-        half_side=hole_radius,
+        polygon=hole_polygon,
     )
     return ProceduralMesh(
         name="screwdriver_support",

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from placeit.engine.library import body_geometry, default_cache_dir, load_unscaled
-from placeit.engine.meshes import BodyGeometry, MeshError
+from placeit.engine.meshes import MAX_OBJECT_HULLS, BodyGeometry, MeshError
 from placeit.schemas.scenario import Friction, ScenarioSpec
 
 
@@ -76,8 +76,16 @@ def resolve_scenario(
             f"scenario {spec.name!r}: give the object's mass in kg (object.mass); only "
             "built-in YCB meshes have a default mass"
         )
-    obj = body_geometry(obj_raw, spec.object.scale, need_hulls=True, cache_dir=cache)
-    sup = body_geometry(sup_raw, spec.support.scale, need_hulls=False, cache_dir=cache)
+    obj = body_geometry(
+        obj_raw, spec.object.scale, need_hulls=True, cache_dir=cache, max_hulls=MAX_OBJECT_HULLS
+    )
+    sup = body_geometry(
+        sup_raw,
+        spec.support.scale,
+        need_hulls=spec.sim.support_collision == "hulls",
+        cache_dir=cache,
+        simplify_hulls=False,  # static: its parts' vertex count costs little
+    )
     return ResolvedScenario(
         spec=spec,
         object=obj,

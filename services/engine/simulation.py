@@ -27,6 +27,8 @@ from placeit.schemas.scenario import Friction, Pose, SimParams
 logger = logging.getLogger(__name__)
 
 _FAR_AWAY = (0.0, 0.0, 1.0e4)
+#: PyBullet's MAX_COMPOUND_COLLISION_SHAPES: createCollisionShapeArray drops the rest.
+_MAX_SHAPE_ARRAY = 16
 
 
 @dataclass(frozen=True)
@@ -99,8 +101,9 @@ class Simulation:
 
     Args:
         obj: geometry of the dynamic object (its hulls are simulated).
-        support: geometry of the static support (its exact triangles are simulated;
-            a convex support is simulated as its convex hull, which is then exact).
+        support: geometry of the static support: a convex support is simulated as its
+            convex hull (exact); a concave one as the compound of its hulls
+            (``sim.support_collision == "hulls"``) or its triangles (``"trimesh"``).
         mass: object mass, kg.
         object_friction: object friction.
         support_friction: support friction.
@@ -154,9 +157,12 @@ class Simulation:
         radius = float(np.linalg.norm(hull_vertices - mp.com, axis=1).max())
         self.frames = ObjectFrames(com=mp.com, principal=principal, radius=radius)
 
-        self.support_id = self._create_support(support)
+        #: The support's static bodies: one, or one per 16 convex parts.
+        self.support_ids = self._create_support(support)
         self.object_id = self._create_object(obj)
-        for body, fr in ((self.object_id, object_friction), (self.support_id, support_friction)):
+        bodies = [(self.object_id, object_friction)]
+        bodies += [(body, support_friction) for body in self.support_ids]
+        for body, fr in bodies:
             pybullet.changeDynamics(
                 body,
                 -1,
@@ -192,9 +198,20 @@ class Simulation:
         self._support_mesh = support.mesh if support.mesh.is_watertight else None
         self._support_hull_planes = [_hull_planes(h) for h in support.hulls]
 
-    def _create_support(self, support: BodyGeometry) -> int:
+    def _create_support(self, support: BodyGeometry) -> tuple[int, ...]:
         c = self.client
         mesh = support.mesh
+        position = self.support_position.tolist()
+        orientation = self.support_rotation.as_quat().tolist()
+        if not support.is_convex and self.sim.support_collision == "hulls":
+            if not support.hulls:
+                raise ValueError(
+                    f"support {support.source} has no convex parts to simulate; resolve the "
+                    "scenario with resolve_scenario (it decomposes the support when "
+                    "sim.support_collision is 'hulls') or use support_collision='trimesh'"
+                )
+            parts = [np.asarray(h.vertices) for h in support.hulls]
+            return self._static_compound(parts, support, position, orientation)
         if support.is_convex:
             hull = mesh.convex_hull
             shape = pybullet.createCollisionShape(
@@ -213,28 +230,30 @@ class Simulation:
             )
         if shape < 0:
             raise RuntimeError(f"PyBullet rejected the support mesh {support.source}")
-        return pybullet.createMultiBody(
+        body = pybullet.createMultiBody(
             baseMass=0.0,
             baseCollisionShapeIndex=shape,
-            basePosition=self.support_position.tolist(),
-            baseOrientation=self.support_rotation.as_quat().tolist(),
+            basePosition=position,
+            baseOrientation=orientation,
             physicsClientId=c,
         )
+        return (body,)
 
     def _create_object(self, obj: BodyGeometry) -> int:
-        c = self.client
         com, principal = self.frames.com, self.frames.principal
+        parts = [rotate(principal.inv(), np.asarray(h.vertices) - com) for h in obj.hulls]
+        if len(parts) > _MAX_SHAPE_ARRAY:
+            raise ValueError(
+                f"the object {obj.source} has {len(parts)} convex parts; PyBullet simulates "
+                f"at most {_MAX_SHAPE_ARRAY} in one rigid body. Give a coarser decomposition "
+                "(object.hulls) or simplify the mesh"
+            )
         with tempfile.TemporaryDirectory(prefix="placeit-hulls-") as tmp:
-            files = []
-            for i, hull in enumerate(obj.hulls):
-                body_vertices = rotate(principal.inv(), np.asarray(hull.vertices) - com)
-                path = Path(tmp) / f"hull_{i}.obj"
-                trimesh.Trimesh(body_vertices, np.asarray(hull.faces), process=False).export(path)
-                files.append(str(path))
+            files = _write_parts(Path(tmp), parts, obj)
             shape = pybullet.createCollisionShapeArray(
                 shapeTypes=[pybullet.GEOM_MESH] * len(files),
                 fileNames=files,
-                physicsClientId=c,
+                physicsClientId=self.client,
             )
         if shape < 0:
             raise RuntimeError(f"PyBullet rejected the object's convex hulls ({obj.source})")
@@ -242,8 +261,45 @@ class Simulation:
             baseMass=self.mass_properties.mass,
             baseCollisionShapeIndex=shape,
             basePosition=_FAR_AWAY,
-            physicsClientId=c,
+            physicsClientId=self.client,
         )
+
+    def _static_compound(
+        self,
+        parts: list[np.ndarray],
+        body: BodyGeometry,
+        position: list[float],
+        orientation: list[float],
+    ) -> tuple[int, ...]:
+        """Static bodies whose union is the union of convex ``parts`` (support frame).
+
+        PyBullet's ``createCollisionShapeArray`` keeps only its first 16 shapes
+        (``MAX_COMPOUND_COLLISION_SHAPES``) without a word, so the parts go 16 at a time
+        into separate static bodies at the same pose. (Not links of one multibody:
+        ``changeDynamics`` cannot zero a link collider's 1 mm collision margin, which
+        would lift everything resting on it by 1 mm.)
+        """
+        c = self.client
+        bodies = []
+        with tempfile.TemporaryDirectory(prefix="placeit-hulls-") as tmp:
+            files = _write_parts(Path(tmp), parts, body)
+            for i in range(0, len(files), _MAX_SHAPE_ARRAY):
+                group = files[i : i + _MAX_SHAPE_ARRAY]
+                shape = pybullet.createCollisionShapeArray(
+                    shapeTypes=[pybullet.GEOM_MESH] * len(group), fileNames=group, physicsClientId=c
+                )
+                if shape < 0:
+                    raise RuntimeError(f"PyBullet rejected the convex parts of {body.source}")
+                bodies.append(
+                    pybullet.createMultiBody(
+                        baseMass=0.0,
+                        baseCollisionShapeIndex=shape,
+                        basePosition=position,
+                        baseOrientation=orientation,
+                        physicsClientId=c,
+                    )
+                )
+        return tuple(bodies)
 
     # -- frame conversion ---------------------------------------------------------
 
@@ -306,11 +362,12 @@ class Simulation:
         inside a concave support touches none of its triangles).
         """
         c = self.client
-        points = pybullet.getClosestPoints(
-            self.object_id, self.support_id, distance=0.0, physicsClientId=c
-        )
-        if any(p[8] < -self.sim.overlap_tolerance for p in points):
-            return True
+        for support in self.support_ids:
+            points = pybullet.getClosestPoints(
+                self.object_id, support, distance=0.0, physicsClientId=c
+            )
+            if any(p[8] < -self.sim.overlap_tolerance for p in points):
+                return True
         if self._support_convex:
             return False
         com_world, _ = pybullet.getBasePositionAndOrientation(self.object_id, physicsClientId=c)
@@ -326,8 +383,9 @@ class Simulation:
 
     def touching_support(self) -> bool:
         """Whether the last step produced a contact between object and support."""
-        return bool(
-            pybullet.getContactPoints(self.object_id, self.support_id, physicsClientId=self.client)
+        return any(
+            pybullet.getContactPoints(self.object_id, support, physicsClientId=self.client)
+            for support in self.support_ids
         )
 
     def close(self) -> None:
@@ -357,3 +415,13 @@ def _object_mass_properties(obj: BodyGeometry, mass: float) -> MassProperties:
     if obj.mesh.is_watertight and obj.mesh.is_volume:
         return mass_properties(obj.mesh, mass)
     return mass_properties(union_of_hulls(list(obj.hulls)), mass)
+
+
+def _write_parts(folder: Path, parts: list[np.ndarray], body: BodyGeometry) -> list[str]:
+    """Write convex parts (vertices (k, 3) with ``body.hulls``' faces) as OBJ files."""
+    files = []
+    for i, (vertices, hull) in enumerate(zip(parts, body.hulls, strict=True)):
+        path = folder / f"hull_{i}.obj"
+        trimesh.Trimesh(vertices, np.asarray(hull.faces), process=False).export(path)
+        files.append(str(path))
+    return files

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.drops import pose_variance
@@ -157,3 +158,30 @@ def test_measures_are_in_range_and_status_codes_are_known(cube_on_plane: Evaluat
     assert set(res.status_names()) <= {s.value for s in Status}
     np.testing.assert_allclose(np.linalg.norm(res.final_quat, axis=1), 1.0, atol=1e-12)
     assert np.all(res.final_quat[:, 3] >= 0)
+
+
+@pytest.mark.parametrize("collision", ["hulls", "trimesh"])
+def test_a_concave_support_keeps_its_holes_in_both_collision_modes(
+    tmp_path: Path, primitive_dir: Path, collision: str
+) -> None:
+    # The screwdriver rack: 0.12 m high, through-holes of inscribed radius 4.5 mm at
+    # x = 0 and x = ±0.0533 m. A 4 mm cube falls through a hole; beside one it rests
+    # on the top face.
+    trimesh.creation.box((0.004,) * 3).export(tmp_path / "tiny_cube.stl")
+    spec = analytic_spec(tmp_path, "tiny_cube.stl", support=str(primitive_dir / "plane.stl"))
+    spec = spec.model_copy(
+        update={
+            "support": spec.support.model_copy(
+                update={"mesh": builtin_mesh("screwdriver_support")}
+            ),
+            "sim": spec.sim.model_copy(update={"support_collision": collision}),
+        }
+    )
+    with Evaluator.from_spec(spec) as ev:
+        assert not ev.scenario.support.is_convex
+        res = ev.evaluate_poses(
+            np.array([[0.0, 0.0, 0.13], [-0.027, 0.0, 0.13]]), np.array([[0.0, 0, 0, 1]] * 2)
+        )
+    assert res.status[0] == status_code(Status.FELL)
+    assert res.status[1] == status_code(Status.SUCCESS)
+    np.testing.assert_allclose(res.final_pos[1], [-0.027, 0.0, 0.122], atol=5e-4)

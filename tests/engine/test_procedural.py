@@ -119,7 +119,7 @@ def test_generate_passes_parameters() -> None:
     direct = procedural.peg(radius=0.01, length=0.05)
     assert via_generate.mesh.vertices.tobytes() == direct.mesh.vertices.tobytes()
     # Integral floats are accepted for counts (generate's params are floats).
-    assert len(generate("screwdriver_support", n_holes=2.0).hulls) == 2 + 3
+    assert len(generate("screwdriver_support", n_holes=2.0, sections=16).hulls) == 2 * 16
 
 
 def test_unknown_name_lists_valid_names() -> None:
@@ -223,7 +223,7 @@ def test_hole_block_volume(defaults: dict[str, ProceduralMesh]) -> None:
     assert mesh.volume == pytest.approx(
         0.1 * 0.1 * 0.05 - math.pi * hole_radius**2 * depth, rel=0.01
     )
-    assert len(defaults["hole_block"].hulls) == 5
+    assert len(defaults["hole_block"].hulls) == 1 + 64  # floor slab + a prism per side
 
 
 def test_peg_fits_hole_block(defaults: dict[str, ProceduralMesh]) -> None:
@@ -398,3 +398,24 @@ def test_non_numeric_parameter_raises() -> None:
         procedural.table(size_x="0.6")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="radius"):
         procedural.peg(radius=True)  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {"name": "hole_block"},
+        {"name": "hole_block", "sections": 8, "clearance": 0.004},
+        {"name": "screwdriver_support"},
+        {"name": "screwdriver_support", "n_holes": 2, "sections": 12},
+    ],
+)
+def test_hulls_of_holed_blocks_are_an_exact_decomposition(kwargs: dict) -> None:
+    # Simulated as their hulls by default: the hulls must be the solid, holes included.
+    shape = getattr(procedural, kwargs.pop("name"))(**kwargs)
+    assert all(h.is_watertight and h.is_convex for h in shape.hulls)
+    # Inside the solid (nothing fills a hole) ...
+    for hull in shape.hulls:
+        points = np.vstack([hull.sample(200, seed=0), hull.centroid])
+        assert trimesh.proximity.signed_distance(shape.mesh, points).min() > -1e-9
+    # ... and as much volume as the solid (no gap), so their union is the solid.
+    assert sum(h.volume for h in shape.hulls) == pytest.approx(shape.mesh.volume, rel=1e-9)
