@@ -218,7 +218,35 @@ def _write_outputs(runs: list[dict], results: Path) -> dict:
         writer.writerows(rows)
     summary = _summarise(runs)
     _figure(runs, results / "coverage.png")
+    (results / "summary.md").write_text(_markdown(summary), encoding="utf-8")
     return summary
+
+
+def _markdown(summary: dict) -> str:
+    """Mean coverage at the budget, method × scenario (seeds in brackets), as Markdown."""
+    from placeit.schemas.search import MethodName
+
+    scenarios = sorted(summary)
+    labels = sorted(
+        {m for s in scenarios for m in summary[s]["coverage_at_budget"]},
+        key=lambda m: ([x.value for x in MethodName].index(m.split("@")[0]), m),
+    )
+    lines = ["| method | " + " | ".join(scenarios) + " |", "|---" * (len(scenarios) + 1) + "|"]
+    for label in labels:
+        cells = []
+        for s in scenarios:
+            value = summary[s]["coverage_at_budget"].get(label)
+            best = summary[s]["best_qd"] == label
+            cell = "" if value is None else f"{value:.4f} ({summary[s]['seeds'][label]})"
+            cells.append(f"**{cell}**" if best and cell else cell)
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    ratios = [summary[s]["best_qd_over_rand"] for s in scenarios]
+    lines.append(
+        "| best QD / rand_sample | "
+        + " | ".join("" if r is None else f"{r:.2f}×" for r in ratios)
+        + " |"
+    )
+    return "\n".join(lines) + "\n"
 
 
 def _summarise(runs: list[dict]) -> dict:
@@ -230,7 +258,7 @@ def _summarise(runs: list[dict]) -> dict:
     for scenario, methods in sorted(final.items()):
         means = {m: float(np.mean(v)) for m, v in methods.items()}
         seeds = {m: len(v) for m, v in methods.items()}
-        qd = {m: v for m, v in means.items() if m.split("@")[0] in QD}
+        qd = {m: v for m, v in means.items() if m in QD}  # default parameters only
         best = max(qd, key=qd.get) if qd else None
         rand = means.get("rand_sample")
         out[scenario] = {
