@@ -297,16 +297,21 @@ def _figure(runs: list[dict], path: Path) -> None:
             x = np.asarray(members[0]["evaluations"][:n])
             y = np.array([m["coverage"][:n] for m in members])
             style = "-" if label.split("@")[0] in QD else "--"
-            ax.plot(x, y.mean(axis=0), style, color=colours(k), label=f"{label} ({len(members)})")
+            ax.plot(x, y.mean(axis=0), style, color=colours(k), label=label)
             ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=colours(k), alpha=0.15)
-        ax.set_title(scenario)
+        seeds = {len(m) for (sc, _), m in groups.items() if sc == scenario}
+        ax.set_title(f"{scenario} ({'/'.join(map(str, sorted(seeds)))} seeds)")
         ax.set_xlabel("evaluations")
         ax.set_ylabel("coverage cvg(Φˢ)")
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(scenarios) :]:
         ax.axis("off")
-    handles, names = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, names, loc="lower center", ncol=6, fontsize=8)
+    legend: dict[str, object] = {}  # every method of any panel, once
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(name, handle)
+    names = sorted(legend, key=labels.index)
+    fig.legend([legend[n] for n in names], names, loc="lower center", ncol=6, fontsize=8)
     fig.tight_layout(rect=(0, 0.06, 1, 1))
     fig.savefig(path, dpi=110)
     plt.close(fig)
