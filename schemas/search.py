@@ -225,8 +225,8 @@ class SearchParams(BaseModel):
             "CMA-MAE: archive learning rate α (GridArchive learning_rate). Default: "
             "paper appendix A (0.2); the pyribs CMA-MAE tutorial and the authors' earlier "
             "code use 0.01. Benchmarked (RESULTS.md §3b): at 20 000 evaluations the two "
-            "give the same coverage within the seed-to-seed spread, 0.2 ahead or equal "
-            "on five of six scenarios, so the paper's value stays."
+            "give the same coverage within the seed-to-seed spread (0.2 ahead or equal "
+            "on six of nine scenarios, mean ratio 0.99), so the paper's value stays."
         ),
     )
     f_min: float = Field(
