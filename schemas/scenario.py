@@ -42,8 +42,9 @@ class MeshRef(_Frozen):
     )
     hulls: tuple[str, ...] | None = Field(
         default=None,
-        description="Optional convex decomposition files for a dynamic object (paths); "
-        "computed with CoACD and cached when absent.",
+        description="Optional convex decomposition files (paths): what Bullet simulates "
+        "for an object (at most 16) and for a concave support with support_collision "
+        "'hulls'; computed with CoACD and cached when absent.",
     )
 
     @model_validator(mode="after")

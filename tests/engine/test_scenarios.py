@@ -102,3 +102,29 @@ def test_mass_is_required_for_a_mesh_file(tmp_path: Path) -> None:
     )
     with pytest.raises(MeshError, match="mass"):
         Evaluator.from_spec(spec)
+
+
+def test_an_object_with_more_hulls_than_pybullet_simulates_is_refused(tmp_path: Path) -> None:
+    from placeit.engine.meshes import MeshError
+
+    # A bar of 17 cubes given as 17 hulls: PyBullet would silently drop the 17th.
+    cubes = []
+    for i in range(17):
+        cube = trimesh.creation.box((0.01,) * 3)
+        cube.apply_translation((0.01 * i, 0.0, 0.0))
+        cube.export(tmp_path / f"hull_{i}.stl")
+        cubes.append(cube)
+    trimesh.util.concatenate(cubes).convex_hull.export(tmp_path / "bar.stl")
+    spec = ScenarioSpec.model_validate(
+        {
+            "name": "bar",
+            "object": {
+                "mesh": str(tmp_path / "bar.stl"),
+                "hulls": [str(tmp_path / f"hull_{i}.stl") for i in range(17)],
+                "mass": 0.1,
+            },
+            "support": {"builtin": "table"},
+        }
+    )
+    with pytest.raises(MeshError, match="at most 16"):
+        Evaluator.from_spec(spec)
