@@ -38,21 +38,30 @@ CACHE_VERSION = 3
 
 def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, str]) -> dict:
     """A run's identity: only what changes its outcome (the optimiser's own parameters)."""
-    from placeit.engine.scenarios import builtin_scenario
     from placeit.schemas.search import SearchParams, method_parts, params_for
 
     params = SearchParams(**variant) if variant else SearchParams()
-    spec = builtin_scenario(scenario)
     return {
         "scenario": scenario,
         "method": method,
         "seed": seed,
         "budget": budget,
         "search": params_for(method_parts(method)[0], params),
+        **_scenario_identity(scenario),
+        "cache_version": CACHE_VERSION,
+    }
+
+
+@functools.cache
+def _scenario_identity(scenario: str) -> dict:
+    """Today's definition of ``scenario`` as far as a run's outcome goes."""
+    from placeit.engine.scenarios import builtin_scenario
+
+    spec = builtin_scenario(scenario)
+    return {
         "sim": _sim_identity(scenario, spec.sim.model_dump(mode="json")),
         "resolution": list(spec.measure_resolution),
         "release_height": spec.release_height,
-        "cache_version": CACHE_VERSION,
     }
 
 
@@ -110,14 +119,8 @@ def _is_current(config: dict) -> bool:
     Runs of an older scenario definition stay in the cache (they are evidence of the
     change) but are left out of the curves and the figure.
     """
-    from placeit.engine.scenarios import builtin_scenario
-
-    spec = builtin_scenario(config["scenario"])
-    return (
-        config["sim"] == _sim_identity(config["scenario"], spec.sim.model_dump(mode="json"))
-        and config["resolution"] == list(spec.measure_resolution)
-        and config["release_height"] == spec.release_height
-    )
+    identity = _scenario_identity(config["scenario"])
+    return all(config[k] == v for k, v in identity.items())
 
 
 def _key(config: dict) -> str:

@@ -450,7 +450,7 @@ class JobQueue:
         """
         if not worker_id:
             raise ValueError("worker_id must be a non-empty string")
-        if job_ids is not None and isinstance(job_ids, str):
+        if isinstance(job_ids, str):
             raise TypeError("job_ids must be a collection of job ids, not one string")
         now = self._now()
         values = {
