@@ -18,9 +18,8 @@ and the same contract:
 
 Three executors:
 
-* :class:`LocalExecutor` (``local``) — the engine in this process (or a process pool),
-  the pipeline of :func:`placeit.workers.local.run_job_locally` stepped batch by batch so
-  that it can checkpoint and cancel. Same seed, same dataset as ``run_job_locally``.
+* :class:`LocalExecutor` (``local``) — :func:`placeit.workers.local.run_job_locally`
+  (the engine in this process or a process pool) with its checkpoints and cancel.
 * :class:`RayExecutor` (``ray``) — the distributed driver of
   ``placeit.workers.ray_runtime`` (evaluator actors + archive actor).
 * :class:`RayTaskExecutor` (``ray-task``) — the local executor inside one Ray task
@@ -35,36 +34,20 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import hashlib
 import importlib
 import importlib.util
-import json
 import logging
 import os
-import pickle
 import threading
 import time
-import uuid
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
 from typing import Any, Protocol
 
-import numpy as np
-
-from placeit.engine.drops import MEASURE_DIM
-from placeit.engine.qd import MeasurementArchive, make_optimizer
-from placeit.engine.scene import resolve_scenario
-from placeit.engine.search import Search
-from placeit.schemas.search import method_parts
-from placeit.workers.local import (
-    JobRequest,
-    JobSummary,
-    _stability,
-    open_evaluation,
-    publish_outcome,
-)
+from placeit.workers.checkpoints import CHECKPOINT_FORMAT, DEFAULT_CHECKPOINT_EVERY
+from placeit.workers.local import JobCancelled, JobRequest, JobSummary, StageFn, run_job_locally
 from placeit.workers.pool import default_processes
 
 logger = logging.getLogger(__name__)
@@ -73,16 +56,8 @@ ProgressFn = Callable[[Any], None]
 """Receives a :class:`~placeit.engine.search.SearchProgress` (or a mapping) per batch."""
 CancelFn = Callable[[], bool]
 
-DEFAULT_CHECKPOINT_EVERY = 2000
-"""Evaluations between two checkpoints of the local executor."""
-
-CHECKPOINT_FORMAT = "placeit.local-search/1"
 RAY_RUNTIME_MODULE = "placeit.workers.ray_runtime"
 EXECUTOR_NAMES = ("auto", "local", "ray", "ray-task")
-
-
-class JobCancelled(Exception):  # noqa: N818 - the public name is the contract
-    """The executor stopped because ``should_cancel()`` returned True; no result."""
 
 
 class Executor(Protocol):
@@ -112,80 +87,6 @@ class Executor(Protocol):
         ...
 
 
-def request_fingerprint(request: JobRequest) -> str:
-    """A sha256 over everything that determines a job's result (not where it runs)."""
-    payload = {
-        "scenario": request.scenario.model_dump(mode="json"),
-        "method": str(request.method),
-        "budget": request.budget,
-        "seed": request.seed,
-        "search": request.search.model_dump(mode="json"),
-        "dr": request.dr,
-        "all_successes": bool(getattr(request, "all_successes", False)),
-    }
-    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()
-
-
-def write_bytes_atomic(path: Path, data: bytes) -> None:
-    """Writes ``data`` to ``path``: temporary name, fsync, rename (no partial file).
-
-    Raises:
-        OSError: The folder is not writable or the disk is full; nothing is left behind.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
-def save_search_checkpoint(path: Path, search: Search, fingerprint: str) -> None:
-    """Writes a local-executor checkpoint of ``search`` (between batches)."""
-    blob = pickle.dumps(
-        {
-            "format": CHECKPOINT_FORMAT,
-            "fingerprint": fingerprint,
-            "evaluations": search.evaluations,
-            "search": search.state(),
-        },
-        protocol=pickle.HIGHEST_PROTOCOL,
-    )
-    write_bytes_atomic(path, blob)
-
-
-def load_search_checkpoint(path: Path, fingerprint: str) -> Search | None:
-    """The search saved at ``path`` if it is a checkpoint of the same request.
-
-    A missing file gives ``None``; an unreadable one, another format (e.g. the Ray
-    runtime's) or another request's checkpoint is logged and ignored (``None``): the
-    job then starts over, which is slower but correct. Only load checkpoints from the
-    job's own data folder (pickle).
-    """
-    path = Path(path)
-    if not path.is_file():
-        return None
-    try:
-        data = pickle.loads(path.read_bytes())
-        if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError("not a local-executor checkpoint")
-        if data.get("fingerprint") != fingerprint:
-            raise ValueError("the checkpoint belongs to a different job request")
-        return Search.from_state(data["search"])
-    except Exception as exc:  # a bad checkpoint must never fail the job
-        logger.warning(
-            "checkpoint ignored",
-            extra={"action": "checkpoint_ignored", "path": str(path), "reason": str(exc)},
-        )
-        return None
-
-
 @dataclass(frozen=True)
 class LocalExecutor:
     """The engine on this machine, checkpointed and cancellable.
@@ -210,154 +111,28 @@ class LocalExecutor:
         should_cancel: CancelFn | None = None,
     ) -> JobSummary:
         """Runs the job; see :class:`Executor`."""
-        return run_job_checkpointed(
+        return run_job_locally(
             request,
             out_dir,
-            checkpoint_path=checkpoint_path,
             on_progress=on_progress,
-            should_cancel=should_cancel,
+            on_stage=stage_reporter(on_progress),
             processes=self.processes or default_processes(),
+            should_cancel=should_cancel,
+            checkpoint_path=checkpoint_path,
             checkpoint_every=self.checkpoint_every,
         )
 
 
-def run_job_checkpointed(
-    request: JobRequest,
-    out_dir: Path,
-    *,
-    checkpoint_path: Path,
-    on_progress: ProgressFn | None = None,
-    should_cancel: CancelFn | None = None,
-    processes: int = 1,
-    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
-) -> JobSummary:
-    """:func:`~placeit.workers.local.run_job_locally` with checkpoints and cancel.
+def stage_reporter(on_progress: ProgressFn | None) -> StageFn | None:
+    """DR-stage callbacks as progress mappings (``stage``, ``stage_done``, ``stage_total``)."""
+    if on_progress is None:
+        return None
+    report = on_progress
 
-    Seeds derive from the job seed exactly as in ``run_job_locally`` ([0] optimiser,
-    [1] DR perturbations) and evaluation is pure given the genome, so a job resumed
-    from a checkpoint — or run in one go — writes the same dataset.
+    def on_stage(stage: str, done: int, total: int) -> None:
+        report({"stage": stage, "stage_done": done, "stage_total": total})
 
-    Args:
-        request: The job.
-        out_dir: Dataset folder (created; each file appears only when complete).
-        checkpoint_path: Resume from here if it holds this request's checkpoint; saved
-            every ``checkpoint_every`` evaluations and when cancelled.
-        on_progress: Called after every batch with a ``SearchProgress``.
-        should_cancel: Polled before every batch and DR chunk.
-        processes: Evaluation processes (1: in this process).
-        checkpoint_every: Evaluations between checkpoints (>= 1).
-
-    Raises:
-        JobCancelled: ``should_cancel()`` returned True.
-        MeshError: A mesh cannot be used.
-        OSError: A file could not be written.
-    """
-    if checkpoint_every < 1:
-        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
-    cancelled = should_cancel or (lambda: False)
-    fingerprint = request_fingerprint(request)
-    optimizer_name, space_name = method_parts(request.method)
-    seeds = np.random.SeedSequence(request.seed).spawn(2)
-    resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
-    spec = resolved.spec
-    with contextlib.ExitStack() as stack:
-        evaluator, space, evaluate, tester = open_evaluation(
-            stack, resolved, space_name, processes, request.mesh_dir
-        )
-        search = load_search_checkpoint(checkpoint_path, fingerprint)
-        if search is None:
-            optimizer = make_optimizer(
-                optimizer_name,
-                space.genome_dim,
-                MEASURE_DIM,
-                spec.measure_resolution,
-                request.search,
-                seeds[0],
-            )
-            archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
-            search = Search(optimizer, archive, request.budget)
-        else:
-            logger.info(
-                "resumed from checkpoint",
-                extra={
-                    "action": "resume",
-                    "path": str(checkpoint_path),
-                    "evaluations": search.evaluations,
-                    "budget": request.budget,
-                },
-            )
-            if on_progress is not None:
-                on_progress(search.progress())
-        start_evaluations = search.evaluations
-        saved_at = search.evaluations
-        t0 = time.perf_counter()
-        while not search.done:
-            if cancelled():
-                save_search_checkpoint(checkpoint_path, search, fingerprint)
-                raise JobCancelled(f"cancelled after {search.evaluations} evaluations")
-            snapshot = search.tell(evaluate(search.ask()))
-            if on_progress is not None:
-                on_progress(snapshot)
-            if search.evaluations - saved_at >= checkpoint_every and not search.done:
-                save_search_checkpoint(checkpoint_path, search, fingerprint)
-                saved_at = search.evaluations
-                logger.info(
-                    "checkpoint written",
-                    extra={
-                        "action": "checkpoint_write",
-                        "path": str(checkpoint_path),
-                        "evaluations": search.evaluations,
-                    },
-                )
-        search_s = time.perf_counter() - t0
-        outcome = search.outcome()
-        placements = (
-            np.flatnonzero(outcome.log.drops.success)
-            if getattr(request, "all_successes", False)
-            else outcome.optimizer_elites
-        )
-
-        def on_stage(stage: str, done: int, total: int) -> None:
-            if on_progress is not None:
-                on_progress({"stage": stage, "stage_done": done, "stage_total": total})
-            if cancelled():
-                raise JobCancelled(f"cancelled during {stage} ({done}/{total})")
-
-        t0 = time.perf_counter()
-        if cancelled():
-            raise JobCancelled("cancelled before the DR filter")
-        stability = (
-            _stability(
-                tester,
-                spec.dr.trials,
-                outcome,
-                placements,
-                np.random.default_rng(seeds[1]),
-                on_stage,
-            )
-            if request.dr
-            else None
-        )
-        dr_s = time.perf_counter() - t0
-        measure_box = evaluator.box
-        object_com = evaluator.simulation.frames.com
-    if cancelled():
-        raise JobCancelled("cancelled before writing the dataset")
-    return JobSummary(
-        **publish_outcome(
-            request,
-            resolved,
-            out_dir,
-            outcome,
-            placements,
-            stability,
-            measure_box=measure_box,
-            object_com=object_com,
-            search_seconds=search_s,
-            dr_seconds=dr_s,
-            evaluations_here=len(outcome.log) - start_evaluations,
-        )
-    )
+    return on_stage
 
 
 # ----------------------------------------------------------------------------- Ray
@@ -465,12 +240,8 @@ class RayExecutor:
         extra: dict[str, Any] = {}
         if self.checkpoint_every is not None:
             extra["checkpoint_every"] = self.checkpoint_every
-        if on_progress is not None:
-            report = on_progress
-
-            def on_stage(stage: str, done: int, total: int) -> None:
-                report({"stage": stage, "stage_done": done, "stage_total": total})
-
+        on_stage = stage_reporter(on_progress)
+        if on_stage is not None:
             extra["on_stage"] = on_stage
         try:
             summary: JobSummary = runtime.run_job_on_ray(
@@ -504,13 +275,13 @@ def _run_in_task(
         return bool(ray.get(control.cancelled.remote()))
 
     try:
-        return run_job_checkpointed(
+        return run_job_locally(
             request,
             Path(out_dir),
-            checkpoint_path=Path(checkpoint_path),
             on_progress=on_progress,
+            on_stage=stage_reporter(on_progress),
             should_cancel=should_cancel,
-            processes=1,
+            checkpoint_path=Path(checkpoint_path),
             checkpoint_every=checkpoint_every,
         )
     except JobCancelled:

@@ -24,12 +24,18 @@ from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
-from placeit.engine.search import SearchOutcome, SearchProgress, run_search
+from placeit.engine.search import Search, SearchOutcome, SearchProgress
 from placeit.engine.search_spaces import SearchSpace, make_search_space, space_geometry
 from placeit.engine.stability import Perturbations, StabilityResults, draw_perturbations
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams, SearchSpaceName, method_parts
+from placeit.workers.checkpoints import (
+    DEFAULT_CHECKPOINT_EVERY,
+    load_search_checkpoint,
+    request_fingerprint,
+    save_search_checkpoint,
+)
 from placeit.workers.pool import PoolEvaluator
 
 logger = logging.getLogger(__name__)
@@ -118,6 +124,10 @@ def open_evaluation(
     )
 
 
+class JobCancelled(Exception):  # noqa: N818 - the public name is the contract
+    """The job stopped because ``should_cancel()`` returned True; no result."""
+
+
 def run_job_locally(
     request: JobRequest,
     out_dir: Path,
@@ -125,16 +135,36 @@ def run_job_locally(
     on_progress: Callable[[SearchProgress], None] | None = None,
     on_stage: StageFn | None = None,
     processes: int = 1,
+    should_cancel: Callable[[], bool] | None = None,
+    checkpoint_path: Path | None = None,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
 ) -> JobSummary:
     """Run a job on this machine and write its dataset to ``out_dir``.
 
+    Evaluation is pure given the genome, so a job resumed from a checkpoint — or run in
+    one go, in one process or a pool — writes the same dataset.
+
     Args:
-        request: the job.
-        out_dir: dataset folder (created; files appear only when complete).
-        on_progress: called after every search batch.
-        on_stage: called as ``(stage, done, total)`` during DR.
-        processes: evaluation processes (1: evaluate in this process).
+        request: The job.
+        out_dir: Dataset folder (created; each file appears only when complete).
+        on_progress: Called after every search batch.
+        on_stage: Called as ``(stage, done, total)`` during DR.
+        processes: Evaluation processes (1: evaluate in this process).
+        should_cancel: Polled before every batch and DR chunk.
+        checkpoint_path: Resume from here if it holds this request's checkpoint; saved
+            every ``checkpoint_every`` evaluations and when cancelled (``None``: no
+            checkpoints).
+        checkpoint_every: Evaluations between checkpoints (>= 1).
+
+    Raises:
+        JobCancelled: ``should_cancel()`` returned True.
+        MeshError: A mesh cannot be used.
+        OSError: A file could not be written.
     """
+    if checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
+    cancelled = should_cancel or (lambda: False)
+    fingerprint = request_fingerprint(request)
     optimizer_name, space_name = method_parts(request.method)
     seeds = np.random.SeedSequence(request.seed).spawn(2)
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
@@ -143,29 +173,76 @@ def run_job_locally(
         evaluator, space, evaluate, tester = open_evaluation(
             stack, resolved, space_name, processes, request.mesh_dir
         )
-        optimizer = make_optimizer(
-            optimizer_name,
-            space.genome_dim,
-            MEASURE_DIM,
-            spec.measure_resolution,
-            request.search,
-            seeds[0],
+        search = (
+            load_search_checkpoint(checkpoint_path, fingerprint)
+            if checkpoint_path is not None
+            else None
         )
-        archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
+        if search is None:
+            optimizer = make_optimizer(
+                optimizer_name,
+                space.genome_dim,
+                MEASURE_DIM,
+                spec.measure_resolution,
+                request.search,
+                seeds[0],
+            )
+            archive = MeasurementArchive(spec.measure_resolution, MEASURE_DIM)
+            search = Search(optimizer, archive, request.budget)
+        else:
+            logger.info(
+                "resumed from checkpoint",
+                extra={
+                    "action": "resume",
+                    "path": str(checkpoint_path),
+                    "evaluations": search.evaluations,
+                    "budget": request.budget,
+                },
+            )
+            if on_progress is not None:
+                on_progress(search.progress())
+        start_evaluations = search.evaluations
+        saved_at = search.evaluations
         t0 = time.perf_counter()
-        outcome = run_search(
-            optimizer,
-            evaluate,
-            archive,
-            request.budget,
-            progress=on_progress,
-        )
+        while not search.done:
+            if cancelled():
+                if checkpoint_path is not None:
+                    save_search_checkpoint(checkpoint_path, search, fingerprint)
+                raise JobCancelled(f"cancelled after {search.evaluations} evaluations")
+            snapshot = search.tell(evaluate(search.ask()))
+            if on_progress is not None:
+                on_progress(snapshot)
+            if (
+                checkpoint_path is not None
+                and search.evaluations - saved_at >= checkpoint_every
+                and not search.done
+            ):
+                save_search_checkpoint(checkpoint_path, search, fingerprint)
+                saved_at = search.evaluations
+                logger.info(
+                    "checkpoint written",
+                    extra={
+                        "action": "checkpoint_write",
+                        "path": str(checkpoint_path),
+                        "evaluations": search.evaluations,
+                    },
+                )
         search_s = time.perf_counter() - t0
+        outcome = search.outcome()
         placements = (
             np.flatnonzero(outcome.log.drops.success)
             if request.all_successes
             else outcome.optimizer_elites
         )
+
+        def stage_and_poll(stage: str, done: int, total: int) -> None:
+            if on_stage is not None:
+                on_stage(stage, done, total)
+            if cancelled():
+                raise JobCancelled(f"cancelled during {stage} ({done}/{total})")
+
+        if cancelled():
+            raise JobCancelled("cancelled before the DR filter")
         t0 = time.perf_counter()
         stability = (
             _stability(
@@ -174,7 +251,7 @@ def run_job_locally(
                 outcome,
                 placements,
                 np.random.default_rng(seeds[1]),
-                on_stage,
+                stage_and_poll,
             )
             if request.dr
             else None
@@ -182,6 +259,8 @@ def run_job_locally(
         dr_s = time.perf_counter() - t0
         measure_box = evaluator.box
         object_com = evaluator.simulation.frames.com
+    if cancelled():
+        raise JobCancelled("cancelled before writing the dataset")
     return JobSummary(
         **publish_outcome(
             request,
@@ -194,7 +273,7 @@ def run_job_locally(
             object_com=object_com,
             search_seconds=search_s,
             dr_seconds=dr_s,
-            evaluations_here=len(outcome.log),
+            evaluations_here=len(outcome.log) - start_evaluations,
         )
     )
 

@@ -164,7 +164,7 @@ def test_shutdown_requeues_the_job_and_the_next_attempt_resumes(
     assert layout.checkpoint(job_id).is_file()
     assert visible_files(layout.datasets) == []
 
-    with caplog.at_level("INFO", logger="placeit.workers.executors"):
+    with caplog.at_level("INFO", logger="placeit.workers.local"):
         outcome = Worker(catalogue.queue, LocalExecutor(), layout, QUIET).run_once()
     assert outcome is not None and outcome.status == "succeeded"
     assert [r.evaluations for r in caplog.records if getattr(r, "action", "") == "resume"] == [100]

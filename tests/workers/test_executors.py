@@ -9,13 +9,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.schemas.jobs import JobSpec
-from placeit.workers.executors import (
-    JobCancelled,
-    LocalExecutor,
-    load_search_checkpoint,
-    make_executor,
-    request_fingerprint,
-)
+from placeit.workers.checkpoints import load_search_checkpoint, request_fingerprint
+from placeit.workers.executors import JobCancelled, LocalExecutor, make_executor
 from placeit.workers.jobs import DataLayout, job_request, resolve_job_spec
 from placeit.workers.local import JobRequest, run_job_locally
 from tests.workers.jobs_testing import job_spec, visible_files
@@ -78,7 +73,7 @@ def test_cancel_then_resume_gives_the_undisturbed_dataset(
     restored = load_search_checkpoint(checkpoint, request_fingerprint(request_200))
     assert restored is not None and restored.evaluations == 100
 
-    with caplog.at_level(logging.INFO, logger="placeit.workers.executors"):
+    with caplog.at_level(logging.INFO, logger="placeit.workers.local"):
         summary = LocalExecutor(checkpoint_every=1000)(
             request_200, tmp_path / "out", checkpoint_path=checkpoint
         )
@@ -109,6 +104,20 @@ def test_a_checkpoint_of_another_request_is_ignored(
     assert load_search_checkpoint(checkpoint, request_fingerprint(other)) is None
     checkpoint.write_bytes(b"not a pickle")
     assert load_search_checkpoint(checkpoint, request_fingerprint(request_200)) is None
+
+
+def test_cancel_without_a_checkpoint_path_writes_nothing(
+    request_200: JobRequest, tmp_path: Path
+) -> None:
+    polls: list[int] = []
+
+    def should_cancel() -> bool:
+        polls.append(1)
+        return len(polls) > 3
+
+    with pytest.raises(JobCancelled, match="after 150 evaluations"):
+        run_job_locally(request_200, tmp_path / "out", should_cancel=should_cancel)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_unknown_executor_is_refused() -> None:
