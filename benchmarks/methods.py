@@ -243,32 +243,78 @@ def _markdown(summary: dict) -> str:
             cell = "" if value is None else f"{value:.4f} ({summary[s]['seeds'][label]})"
             cells.append(f"**{cell}**" if best and cell else cell)
         lines.append(f"| {label} | " + " | ".join(cells) + " |")
-    ratios = [summary[s]["best_qd_over_rand"] for s in scenarios]
-    lines.append(
-        "| best QD / rand_sample | "
-        + " | ".join("" if r is None else f"{r:.2f}×" for r in ratios)
-        + " |"
-    )
+    for title, key in (
+        ("best QD / rand_sample", "best_qd_over_rand"),
+        ("best QD worst seed / rand_sample best seed", "best_qd_worst_seed_over_rand_best_seed"),
+    ):
+        ratios = [summary[s][key] for s in scenarios]
+        lines.append(
+            f"| {title} | " + " | ".join("" if r is None else f"{r:.2f}×" for r in ratios) + " |"
+        )
+    variant_labels = sorted({v for s in scenarios for v in summary[s]["variants"]})
+    if variant_labels:
+        lines += [
+            "",
+            "Variants against their default-parameter method (mean ratio over "
+            "the seeds both have; seeds in brackets):",
+            "",
+        ]
+        lines.append("| variant | " + " | ".join(scenarios) + " |")
+        lines.append("|---" * (len(scenarios) + 1) + "|")
+        for label in variant_labels:
+            cells = []
+            for s in scenarios:
+                v = summary[s]["variants"].get(label)
+                cells.append(
+                    "" if v is None else f"{v['mean_ratio_to_default']:.3f} ({len(v['seeds'])})"
+                )
+            lines.append(f"| {label} / {label.split('@')[0]} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
 def _summarise(runs: list[dict]) -> dict:
-    final: dict[str, dict[str, list[float]]] = {}
+    """Per scenario: coverage at the budget by method (mean, spread, seeds), best QD
+    method and its ratio to ``rand_sample`` (of the means, and conservatively: its worst
+    seed over random's best), and each variant against its default-parameter method on
+    the seeds both have."""
+    final: dict[str, dict[str, dict[int, float]]] = {}
     for run in runs:
         c = run["config"]
-        final.setdefault(c["scenario"], {}).setdefault(_label(c), []).append(run["coverage"][-1])
+        by_seed = final.setdefault(c["scenario"], {}).setdefault(_label(c), {})
+        by_seed[c["seed"]] = run["coverage"][-1]
     out: dict[str, dict] = {}
     for scenario, methods in sorted(final.items()):
-        means = {m: float(np.mean(v)) for m, v in methods.items()}
-        seeds = {m: len(v) for m, v in methods.items()}
+        means = {m: float(np.mean(list(v.values()))) for m, v in methods.items()}
         qd = {m: v for m, v in means.items() if m in QD}  # default parameters only
         best = max(qd, key=qd.get) if qd else None
-        rand = means.get("rand_sample")
+        rand = methods.get("rand_sample")
+        variants = {}
+        for label, by_seed in sorted(methods.items()):
+            base = methods.get(label.split("@")[0]) if "@" in label else None
+            common = sorted(set(by_seed) & set(base or {}))
+            if base and common:
+                ratios = [by_seed[k] / base[k] for k in common if base[k] > 0]
+                variants[label] = {
+                    "seeds": common,
+                    "mean_ratio_to_default": round(float(np.mean(ratios)), 3),
+                }
         out[scenario] = {
             "coverage_at_budget": {m: round(v, 5) for m, v in sorted(means.items())},
-            "seeds": seeds,
+            "coverage_min_max": {
+                m: [round(min(v.values()), 5), round(max(v.values()), 5)]
+                for m, v in sorted(methods.items())
+            },
+            "seeds": {m: len(v) for m, v in methods.items()},
             "best_qd": best,
-            "best_qd_over_rand": round(qd[best] / rand, 3) if best and rand else None,
+            "best_qd_over_rand": round(qd[best] / means["rand_sample"], 3)
+            if best and rand
+            else None,
+            "best_qd_worst_seed_over_rand_best_seed": round(
+                min(methods[best].values()) / max(rand.values()), 3
+            )
+            if best and rand
+            else None,
+            "variants": variants,
         }
     return out
 
