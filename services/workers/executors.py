@@ -49,6 +49,7 @@ from typing import Any, Protocol
 from placeit.workers.checkpoints import CHECKPOINT_FORMAT, DEFAULT_CHECKPOINT_EVERY
 from placeit.workers.local import JobCancelled, JobRequest, JobSummary, StageFn, run_job_locally
 from placeit.workers.pool import default_processes
+from placeit.workers.signals import signal_handlers_kept
 
 logger = logging.getLogger(__name__)
 
@@ -185,7 +186,8 @@ def connect_ray(address: str | None) -> None:
     if runtime is not None:
         runtime.connect(target)
     else:
-        ray.init(address=target, log_to_driver=False, configure_logging=False)
+        with signal_handlers_kept():
+            ray.init(address=target, log_to_driver=False, configure_logging=False)
     logger.info("connected to ray", extra={"action": "ray_connect", "address": target or "local"})
 
 

@@ -61,6 +61,7 @@ from placeit.workers.ray_actors import (
     job_seeds,
     put_scene,
 )
+from placeit.workers.signals import signal_handlers_kept
 
 __all__ = [
     "ActorStartError",
@@ -180,6 +181,8 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> bool:
             with ``ray start`` is used only when asked for, e.g. ``RAY_ADDRESS=auto``).
         num_cpus: CPUs of the embedded local Ray (default: this machine's).
 
+    The caller's SIGTERM/SIGINT handlers survive (see :mod:`placeit.workers.signals`).
+
     Returns:
         True if this call initialised Ray, False if it already was.
     """
@@ -187,17 +190,19 @@ def connect(address: str | None = None, *, num_cpus: int | None = None) -> bool:
         return False
     target = address or os.environ.get("RAY_ADDRESS") or None
     if target:
-        ray.init(address=target, ignore_reinit_error=True)
+        with signal_handlers_kept():
+            ray.init(address=target, ignore_reinit_error=True)
         logger.info("connected to Ray at %s", target, extra={"action": "ray_connect"})
     else:
         cpus = num_cpus or default_processes()
-        ray.init(
-            address="local",
-            num_cpus=cpus,
-            include_dashboard=False,
-            log_to_driver=False,
-            ignore_reinit_error=True,
-        )
+        with signal_handlers_kept():
+            ray.init(
+                address="local",
+                num_cpus=cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                ignore_reinit_error=True,
+            )
         logger.info(
             "started an embedded Ray with %d CPUs", cpus, extra={"action": "ray_local_start"}
         )

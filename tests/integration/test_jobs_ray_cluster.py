@@ -34,8 +34,21 @@ from pathlib import Path
 import pyarrow.parquet as pq
 import pytest
 
+from placeit.catalog import JobStatus
 from placeit.datasets.catalogue import verify_dataset
-from tests.workers.jobs_testing import TINY_SEARCH, Catalogue, cli_env, last_json, write_yaml
+from placeit.workers.jobs import DataLayout
+from tests.workers.jobs_testing import (
+    TINY_SEARCH,
+    Catalogue,
+    cli_env,
+    job_spec,
+    last_json,
+    run_placeit,
+    start_worker,
+    stop_process,
+    wait_for,
+    write_yaml,
+)
 
 pytestmark = [pytest.mark.ray, pytest.mark.slow]
 
@@ -239,5 +252,34 @@ def test_a_batch_runs_on_a_two_node_cluster(cluster: LocalCluster, tmp_path: Pat
         summary = last_json(out)
         assert summary["executor"] == "ray-task" and summary["counts"] == {"succeeded": 2}
         _check_datasets(cat, summary)
+    finally:
+        cat.close()
+
+
+def test_sigterm_stops_a_ray_worker_after_checkpointing_its_job(
+    cluster: LocalCluster, tmp_path: Path
+) -> None:
+    """``ray.init`` takes SIGTERM over (a stack dump, then exit) unless the worker keeps
+    its handler: a deploy stopping a Ray-executor worker must requeue the job."""
+    data = tmp_path / "data"
+    env = {**cli_env(data), **cluster.auth_env, "RAY_ADDRESS": cluster.address}
+    spec = write_yaml(tmp_path / "job.yaml", job_spec(budget=50_000))
+    job_id = str(last_json(run_placeit(["submit", str(spec), "--json"], env).stdout)["id"])
+    cat = Catalogue.sqlite(data)
+    try:
+        worker = start_worker(env, "--executor", "ray", "--checkpoint-every", "100")
+        try:
+            wait_for(lambda: cat.job(job_id).evaluations > 0, timeout=240, interval=0.2)
+            worker.send_signal(signal.SIGTERM)
+            worker.wait(timeout=120)
+        finally:
+            _, err = stop_process(worker)
+        assert worker.returncode == 0, err[-6000:]
+        assert "SIGTERM received" not in err, err[-6000:]
+        assert 'action="signal"' in err and 'action="exit"' in err
+        job = cat.job(job_id)
+        assert job.status == JobStatus.QUEUED and job.attempts == 1
+        assert "stopped (shutdown requested)" in (job.last_error or "")
+        assert DataLayout(data).checkpoint(job_id).is_file()
     finally:
         cat.close()
