@@ -98,6 +98,11 @@ class DropResults:
         """Status values as strings."""
         return [STATUS_CODES[int(s)].value for s in self.status]
 
+    def rows(self, index: slice | np.ndarray) -> DropResults:
+        """The outcomes at ``index`` (a slice or integer/boolean array), in that order."""
+        fields = DropResults.__dataclass_fields__
+        return DropResults(**{k: getattr(self, k)[index] for k in fields})
+
     @staticmethod
     def concatenate(parts: list[DropResults]) -> DropResults:
         """Join batches in order."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import logging
 import pickle
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -193,27 +193,13 @@ class Search:
         )
 
     def state(self) -> bytes:
-        """A checkpoint of everything (between batches only).
+        """A checkpoint of everything in one blob: :meth:`head_state` and the whole log.
 
         Raises:
             RuntimeError: a batch is being evaluated (asked, not told).
         """
-        if self._pending is not None:
-            raise RuntimeError("checkpoint between batches: tell() the pending batch first")
-        self._compact()
         return pickle.dumps(
-            {
-                "version": 1,
-                "optimizer": self.optimizer.state(),
-                "optimizer_class": type(self.optimizer).__name__,
-                "archive": self.archive.state(),
-                "budget": self.budget,
-                "evaluations": self.evaluations,
-                "curve": self.curve.to_dict(),
-                "genomes": self._genomes,
-                "drops": self._drops,
-                "cells": self._cells,
-            },
+            {"version": 2, "head": self.head_state(), "log": [self.log_rows(0)]},
             protocol=pickle.HIGHEST_PROTOCOL,
         )
 
@@ -221,6 +207,71 @@ class Search:
     def from_state(cls, blob: bytes) -> Search:
         """Restore a checkpoint written by :meth:`state` (trusted input only: pickle)."""
         data = pickle.loads(blob)
+        if data.get("version") == 1:  # one dict with the log inside (before 2026-12-12)
+            log = {"start": 0, **{k: data.pop(k) for k in ("genomes", "drops", "cells")}}
+            blobs = (pickle.dumps(data), pickle.dumps(log))
+            return cls.from_parts(blobs[0], [blobs[1]])
+        return cls.from_parts(data["head"], data["log"])
+
+    def head_state(self) -> bytes:
+        """Everything but the evaluation log (between batches only).
+
+        The optimiser, measurement archive, curve and counters: a size that does not
+        grow with the evaluations (the curve grows by one row per batch).
+
+        Raises:
+            RuntimeError: a batch is being evaluated (asked, not told).
+        """
+        if self._pending is not None:
+            raise RuntimeError("checkpoint between batches: tell() the pending batch first")
+        return pickle.dumps(
+            {
+                "version": 2,
+                "optimizer": self.optimizer.state(),
+                "optimizer_class": type(self.optimizer).__name__,
+                "archive": self.archive.state(),
+                "budget": self.budget,
+                "evaluations": self.evaluations,
+                "curve": self.curve.to_dict(),
+            },
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
+
+    def log_rows(self, start: int) -> bytes:
+        """The log's rows ``[start, evaluations)`` (genomes, outcomes, cells), pickled.
+
+        A checkpoint writes its log incrementally: each one only the rows since the
+        previous, so checkpoints cost O(new rows), not O(all rows).
+
+        Raises:
+            ValueError: ``start`` is not in ``[0, evaluations]``.
+        """
+        if not 0 <= start <= self.evaluations:
+            raise ValueError(f"log rows start at 0..{self.evaluations}, got {start}")
+        genomes, drops, cells, offset = [], [], [], 0
+        for g, d, c in zip(self._genomes, self._drops, self._cells, strict=True):
+            lo = max(0, start - offset)
+            if lo < len(c):
+                genomes.append(g[lo:])
+                drops.append(d if lo == 0 else d.rows(slice(lo, None)))
+                cells.append(c[lo:])
+            offset += len(c)
+        return pickle.dumps(
+            {"start": start, "genomes": genomes, "drops": drops, "cells": cells},
+            protocol=pickle.HIGHEST_PROTOCOL,
+        )
+
+    @classmethod
+    def from_parts(cls, head: bytes, log: Sequence[bytes]) -> Search:
+        """Restore a search from :meth:`head_state` and its log rows in order.
+
+        ``log`` holds :meth:`log_rows` blobs that cover ``[0, evaluations)`` end to
+        end (trusted input only: pickle).
+
+        Raises:
+            ValueError: the log parts do not cover the head's evaluations end to end.
+        """
+        data = pickle.loads(head)
         search = cls(
             optimizer_from_state(data["optimizer"]),
             MeasurementArchive.from_state(data["archive"]),
@@ -228,11 +279,17 @@ class Search:
         )
         search.evaluations = data["evaluations"]
         search.curve = MeasurementCurve.from_dict(data["curve"])
-        search._genomes, search._drops, search._cells = (
-            data["genomes"],
-            data["drops"],
-            data["cells"],
-        )
+        rows = 0
+        for blob in log:
+            part = pickle.loads(blob)
+            if part["start"] != rows:
+                raise ValueError(f"log part starts at row {part['start']}, expected {rows}")
+            search._genomes += part["genomes"]
+            search._drops += part["drops"]
+            search._cells += part["cells"]
+            rows += sum(len(c) for c in part["cells"])
+        if rows != search.evaluations:
+            raise ValueError(f"the log has {rows} rows for {search.evaluations} evaluations")
         return search
 
 

@@ -57,6 +57,7 @@ from placeit.catalog.records import new_id
 from placeit.datasets.catalogue import dataset_record, publish_folder, remove_tree
 from placeit.datasets.files import read_metadata
 from placeit.engine.meshes import MeshError
+from placeit.workers.checkpoints import remove_checkpoint
 from placeit.workers.executors import Executor, JobCancelled, progress_dict
 from placeit.workers.jobs import (
     DataLayout,
@@ -583,7 +584,7 @@ class Worker:
                     "expected": fmt,
                 },
             )
-            remove_tree(checkpoint)
+            remove_checkpoint(checkpoint)
         if previous != fmt:
             try:
                 checkpoint.parent.mkdir(parents=True, exist_ok=True)
@@ -646,7 +647,7 @@ class Worker:
             return self._resolve_uncertain_complete(job, dataset_id, final, exc)
         remove_tree(self.layout.job_dir(job.id))
         if checkpoint.parent != self.layout.job_dir(job.id):
-            remove_tree(checkpoint)
+            remove_checkpoint(checkpoint)
         logger.info(
             "dataset published",
             extra={

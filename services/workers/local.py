@@ -32,9 +32,8 @@ from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams, SearchSpaceName, method_parts
 from placeit.workers.checkpoints import (
     DEFAULT_CHECKPOINT_EVERY,
-    load_search_checkpoint,
+    LocalCheckpoint,
     request_fingerprint,
-    save_search_checkpoint,
 )
 from placeit.workers.pool import PoolEvaluator
 
@@ -164,7 +163,11 @@ def run_job_locally(
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every must be >= 1, got {checkpoint_every}")
     cancelled = should_cancel or (lambda: False)
-    fingerprint = request_fingerprint(request)
+    checkpoint = (
+        LocalCheckpoint(checkpoint_path, request_fingerprint(request))
+        if checkpoint_path is not None
+        else None
+    )
     optimizer_name, space_name = method_parts(request.method)
     seeds = np.random.SeedSequence(request.seed).spawn(2)
     resolved = resolve_scenario(request.scenario, mesh_dir=request.mesh_dir)
@@ -173,11 +176,7 @@ def run_job_locally(
         evaluator, space, evaluate, tester = open_evaluation(
             stack, resolved, space_name, processes, request.mesh_dir
         )
-        search = (
-            load_search_checkpoint(checkpoint_path, fingerprint)
-            if checkpoint_path is not None
-            else None
-        )
+        search = checkpoint.load() if checkpoint is not None else None
         if search is None:
             optimizer = make_optimizer(
                 optimizer_name,
@@ -206,18 +205,18 @@ def run_job_locally(
         t0 = time.perf_counter()
         while not search.done:
             if cancelled():
-                if checkpoint_path is not None:
-                    save_search_checkpoint(checkpoint_path, search, fingerprint)
+                if checkpoint is not None:
+                    checkpoint.save(search)
                 raise JobCancelled(f"cancelled after {search.evaluations} evaluations")
             snapshot = search.tell(evaluate(search.ask()))
             if on_progress is not None:
                 on_progress(snapshot)
             if (
-                checkpoint_path is not None
+                checkpoint is not None
                 and search.evaluations - saved_at >= checkpoint_every
                 and not search.done
             ):
-                save_search_checkpoint(checkpoint_path, search, fingerprint)
+                written = checkpoint.save(search)
                 saved_at = search.evaluations
                 logger.info(
                     "checkpoint written",
@@ -225,6 +224,7 @@ def run_job_locally(
                         "action": "checkpoint_write",
                         "path": str(checkpoint_path),
                         "evaluations": search.evaluations,
+                        "bytes": written,
                     },
                 )
         search_s = time.perf_counter() - t0

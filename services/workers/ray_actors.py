@@ -22,9 +22,9 @@ import os
 import pickle
 import threading
 import time
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import ray
@@ -38,6 +38,14 @@ from placeit.engine.search_spaces import SearchSpace, make_search_space, space_g
 from placeit.engine.stability import Perturbations, StabilityResults
 from placeit.schemas.enums import Status, status_code
 from placeit.schemas.search import OptimizerName, SearchParams, SearchSpaceName
+from placeit.workers.checkpoints import (
+    CheckpointError,
+    LogSegment,
+    PreparedCheckpoint,
+    prepare_checkpoint,
+    read_checkpoint,
+    read_checkpoint_header,
+)
 
 __all__ = [
     "CHECKPOINT_FORMAT",
@@ -68,8 +76,8 @@ would be disk-bound; this caps their rate. On one machine 2000 evaluations take 
 than this and the rule changes nothing."""
 
 CHECKPOINT_FORMAT = "placeit.archive-checkpoint"
-_CHECKPOINT_VERSION = 1
-_MAGIC = b"PLACEIT-CKPT\n"
+_CHECKPOINT_VERSION = 2
+"""2: head file + log segments (:mod:`placeit.workers.checkpoints`); 1: one file, still read."""
 
 
 def job_seeds(seed: int) -> tuple[np.random.SeedSequence, np.random.SeedSequence]:
@@ -293,9 +301,10 @@ class CheckpointedSearch:
     After a tell, once ``checkpoint_every`` evaluations have passed since the last
     checkpoint (and at least ``checkpoint_min_interval_s`` since it started), the
     search's state is serialised (in the caller's thread: the state between two
-    batches) and written by a background thread while the search goes on: temporary
-    name, fsync, rename over the old file, fsync of the folder, so the file is always
-    one complete checkpoint. While a write is in progress no other starts (the next
+    batches) and written by a background thread while the search goes on: each file
+    to a temporary name, fsync, rename, fsync of the folder, the new log segment before
+    the head file that lists it, so the files on disk always form one complete
+    checkpoint. While a write is in progress no other starts (the next
     tell tries again), so checkpoints never queue up behind a slow disk; the work lost
     with the process is at most ``checkpoint_every`` evaluations, or the minimum
     interval's worth, plus those told during one write. The last checkpoint (budget
@@ -303,9 +312,9 @@ class CheckpointedSearch:
     raised by the next tell, before that tell records anything. A resumed search asks
     the lost batches again, identically.
 
-    File layout: ``MAGIC``, the length of the header (8 bytes, little-endian), the
-    header (a pickled dict: format, version, job identity, evaluations, state length),
-    then :meth:`Search.state` as is (no copy of the state into the header).
+    Files: the head file at the checkpoint path and its log folder beside it, as
+    :mod:`placeit.workers.checkpoints` writes them (header: format, version, job
+    identity); each checkpoint writes only the log rows since the previous one.
 
     Args:
         spec: the job's search and its checkpoint path.
@@ -320,6 +329,7 @@ class CheckpointedSearch:
         self._path = Path(spec.checkpoint_path).absolute()
         self._lock = threading.Lock()
         self._writer: threading.Thread | None = None
+        self._segments: tuple[LogSegment, ...] = ()  # the log files of the last checkpoint
         self._write_error: BaseException | None = None
         self._checkpointed_at: int | None = None  # last checkpoint on disk
         self._scheduled_at: int | None = None  # last checkpoint serialised
@@ -354,24 +364,22 @@ class CheckpointedSearch:
         return Search(optimizer, archive, spec.budget)
 
     def _load(self) -> Search:
-        data = self._path.read_bytes()
-        header: object = None
-        if data.startswith(_MAGIC) and len(data) >= len(_MAGIC) + 8:
-            size = int.from_bytes(data[len(_MAGIC) : len(_MAGIC) + 8], "little")
-            start = len(_MAGIC) + 8
-            try:
-                header = pickle.loads(data[start : start + size])
-            except (pickle.UnpicklingError, EOFError, AttributeError, ValueError):
-                header = None
-        if not isinstance(header, dict) or header.get("format") != CHECKPOINT_FORMAT:
+        try:
+            header = read_checkpoint_header(self._path)
+        except CheckpointError as exc:
+            raise CheckpointMismatchError(
+                f"{self._path} is not an archive checkpoint; delete it or choose another "
+                "checkpoint_path"
+            ) from exc
+        if header.get("format") != CHECKPOINT_FORMAT:
             raise CheckpointMismatchError(
                 f"{self._path} is not an archive checkpoint; delete it or choose another "
                 "checkpoint_path"
             )
-        if header.get("version") != _CHECKPOINT_VERSION:
+        if header.get("version") not in (1, _CHECKPOINT_VERSION):
             raise CheckpointMismatchError(
                 f"{self._path} has checkpoint version {header.get('version')}, this version "
-                f"reads {_CHECKPOINT_VERSION}; delete it to restart the search"
+                f"reads 1 and {_CHECKPOINT_VERSION}; delete it to restart the search"
             )
         expected = self.spec.identity()
         if header.get("job") != expected:
@@ -379,13 +387,25 @@ class CheckpointedSearch:
                 f"{self._path} is the checkpoint of another job ({header.get('job')}), not "
                 f"of {expected}; delete it or give this job its own checkpoint_path"
             )
-        state = memoryview(data)[start + size :]
+        if header["version"] == 1:
+            return self._load_v1(header)
+        try:
+            _, search, self._segments = read_checkpoint(self._path)
+        except CheckpointError as exc:
+            raise CheckpointMismatchError(f"{exc}; delete it to restart the search") from exc
+        return search
+
+    def _load_v1(self, header: dict[str, Any]) -> Search:
+        """Version 1: the header, then :meth:`Search.state` of the whole search."""
+        state = self._path.read_bytes()
+        state = state[len(state) - int(header.get("state_bytes", -1)) :]
         if len(state) != header.get("state_bytes"):
             raise CheckpointMismatchError(
                 f"{self._path} is truncated ({len(state)} of {header.get('state_bytes')} "
                 "state bytes); delete it to restart the search"
             )
-        return Search.from_state(bytes(state))
+        self._segments = ()  # the next checkpoint writes the whole log as one segment
+        return Search.from_state(state)
 
     @property
     def evaluations(self) -> int:
@@ -454,38 +474,32 @@ class CheckpointedSearch:
         self._join_writer()
         self._raise_write_error()
         t0 = time.perf_counter()
-        at = self._search.evaluations
-        state = self._search.state()
-        header = pickle.dumps(
-            {
-                "format": CHECKPOINT_FORMAT,
-                "version": _CHECKPOINT_VERSION,
-                "job": self.spec.identity(),
-                "evaluations": at,
-                "state_bytes": len(state),
-            },
-            protocol=pickle.HIGHEST_PROTOCOL,
-        )
-        parts = (_MAGIC, len(header).to_bytes(8, "little"), header, state)
-        self._scheduled_at, self._started = at, time.monotonic()
+        header = {
+            "format": CHECKPOINT_FORMAT,
+            "version": _CHECKPOINT_VERSION,
+            "job": self.spec.identity(),
+        }
+        prepared = prepare_checkpoint(self._search, header, self._segments)
+        self._scheduled_at, self._started = prepared.evaluations, time.monotonic()
         self._writer = threading.Thread(
-            target=self._write, args=(parts, at, t0), name="checkpoint-writer", daemon=True
+            target=self._write, args=(prepared, t0), name="checkpoint-writer", daemon=True
         )
         self._writer.start()
 
     def _writing(self) -> bool:
         return self._writer is not None and self._writer.is_alive()
 
-    def _write(self, parts: tuple[bytes, ...], at: int, t0: float) -> None:
-        size = sum(len(p) for p in parts)
+    def _write(self, prepared: PreparedCheckpoint, t0: float) -> None:
         try:
-            _write_atomic(self._path, parts)
+            size = prepared.write(self._path)
         except BaseException as exc:  # raised in the actor's thread by the next call
             with self._lock:
                 self._write_error = exc
             return
+        at = prepared.evaluations
         with self._lock:
             self._checkpointed_at = at
+            self._segments = prepared.segments
         logger.info(
             "checkpoint at %d evaluations (%d bytes, %.3f s)",
             at,
@@ -549,28 +563,6 @@ def _null_drops(n: int) -> DropResults:
         measures=np.zeros((n, MEASURE_DIM)),
         steps=np.zeros(n, dtype=np.int32),
     )
-
-
-def _write_atomic(path: Path, parts: tuple[bytes, ...]) -> None:
-    """Write ``parts`` in order to ``path``: temporary name, fsync, rename, fsync folder."""
-    path = path.absolute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            for part in parts:
-                fh.write(part)
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 ArchiveActor = ray.remote(num_cpus=0, max_restarts=0)(CheckpointedSearch)

@@ -63,6 +63,38 @@ def test_checkpoint_and_resume_gives_the_same_run(evaluator: Evaluator) -> None:
     assert a.archive.coverage == b.archive.coverage
 
 
+def test_an_incremental_log_restores_the_same_run(evaluator: Evaluator) -> None:
+    """Head state + log rows written in pieces (as checkpoints do) = the whole search."""
+    straight = _search(OptimizerName.CMA_MAE, budget=160, seed=4)
+    while not straight.done:
+        straight.tell(evaluator.evaluate(straight.ask()))
+
+    first = _search(OptimizerName.CMA_MAE, budget=160, seed=4)
+    parts, saved = [], 0
+    for _ in range(3):
+        first.tell(evaluator.evaluate(first.ask()))
+        if first.evaluations == 80:
+            first.log()  # a compacted log is split the same way
+        parts.append(first.log_rows(saved))
+        saved = first.evaluations
+    head = first.head_state()
+    resumed = Search.from_parts(head, parts)
+    while not resumed.done:
+        resumed.tell(evaluator.evaluate(resumed.ask()))
+
+    a, b = straight.outcome(), resumed.outcome()
+    np.testing.assert_array_equal(a.log.genomes, b.log.genomes)
+    np.testing.assert_array_equal(a.log.drops.final_pos, b.log.drops.final_pos)
+    np.testing.assert_array_equal(a.log.cells, b.log.cells)
+    np.testing.assert_array_equal(a.optimizer_elites, b.optimizer_elites)
+    with pytest.raises(ValueError, match="starts at row"):
+        Search.from_parts(head, [parts[0], parts[2]])
+    with pytest.raises(ValueError, match="rows for"):
+        Search.from_parts(head, parts[:2])
+    with pytest.raises(ValueError, match="log rows start"):
+        first.log_rows(first.evaluations + 1)
+
+
 def test_misuse_is_refused(evaluator: Evaluator) -> None:
     search = _search(OptimizerName.RANDOM, budget=100)
     genomes = search.ask()

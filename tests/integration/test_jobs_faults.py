@@ -11,7 +11,6 @@
 from __future__ import annotations
 
 import os
-import pickle
 import resource
 import shutil
 import signal
@@ -25,6 +24,7 @@ import pytest
 from placeit.catalog import JobStatus
 from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.scene import resolve_scenario
+from placeit.workers.checkpoints import checkpoint_evaluations
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import DataLayout, job_request, stored_job_spec
 from tests.catalog.catalog_testing import fresh_postgres_database
@@ -69,7 +69,7 @@ def test_a_killed_worker_is_replaced_and_the_job_resumes_from_its_checkpoint(
             first.wait(timeout=30)
         finally:
             stop_process(first)
-        saved = pickle.loads(checkpoint.read_bytes())["evaluations"]
+        saved = checkpoint_evaluations(checkpoint)
         assert 100 <= saved < 500
         job = cat.job(job_id)
         assert job.status == JobStatus.RUNNING and job.attempts == 1  # orphaned lease
@@ -227,7 +227,7 @@ def test_sigterm_checkpoints_and_requeues_the_running_job(tmp_path: Path) -> Non
         job = cat.job(job_id)
         assert job.status == JobStatus.QUEUED and job.attempts == 1  # back in line at once
         assert "stopped (shutdown requested)" in (job.last_error or "")
-        saved = pickle.loads(layout.checkpoint(job_id).read_bytes())["evaluations"]
+        saved = checkpoint_evaluations(layout.checkpoint(job_id))
         assert 0 < saved < 50_000
         assert visible_files(layout.datasets) == []
     finally:

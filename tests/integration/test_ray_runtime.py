@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import pickle
 import threading
 import time
 from collections.abc import Iterator
@@ -25,6 +26,7 @@ from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.schemas.datasets import EVALUATIONS_FILE, METADATA_KEY, PLACEMENTS_FILE
 from placeit.schemas.search import MethodName, OptimizerName, SearchParams
 from placeit.workers import ray_actors, ray_driver
+from placeit.workers.checkpoints import log_folder
 from placeit.workers.local import JobRequest, run_job_locally
 from placeit.workers.ray_runtime import (
     ActorStartError,
@@ -386,6 +388,63 @@ def test_an_unwritable_checkpoint_fails_loudly(evaluator: Evaluator, tmp_path: P
     with pytest.raises(OSError):
         search.checkpoint()  # …but no checkpoint gets written
     assert sorted(p.name for p in tmp_path.iterdir()) == ["not-a-folder"]
+
+
+def test_archive_checkpoints_append_their_log(evaluator: Evaluator, tmp_path: Path) -> None:
+    """Each checkpoint writes the rows since the last one; a damaged log is refused."""
+    path = tmp_path / "job.ckpt"
+    spec = _archive_spec(path, checkpoint_every=40, checkpoint_min_interval_s=0.0)
+    search = CheckpointedSearch(spec)
+    for _ in range(3):
+        search.tell(evaluator.evaluate(search.ask()))
+        search._join_writer()
+    segments = sorted(p.name for p in log_folder(path).iterdir())
+    assert segments == [f"{a:012d}-{a + 40:012d}.pkl" for a in (0, 40, 80)]
+    segment = log_folder(path) / segments[1]
+    segment.write_bytes(segment.read_bytes()[:-1])
+    with pytest.raises(CheckpointMismatchError, match="does not match"):
+        CheckpointedSearch(spec)
+
+
+def test_a_version_1_archive_checkpoint_is_resumed(evaluator: Evaluator, tmp_path: Path) -> None:
+    """The one-file format written before 2026-12-12 (a job requeued across an upgrade)."""
+    straight = CheckpointedSearch(_archive_spec(tmp_path / "a.ckpt", checkpoint_every=10_000))
+    while not straight.status().done:
+        straight.tell(evaluator.evaluate(straight.ask()))
+
+    first = CheckpointedSearch(_archive_spec(tmp_path / "b.ckpt", checkpoint_every=10_000))
+    first.tell(evaluator.evaluate(first.ask()))
+    log = first._search.log()
+    state = pickle.dumps(
+        {
+            **pickle.loads(first._search.head_state()),
+            "version": 1,
+            "genomes": [log.genomes],
+            "drops": [log.drops],
+            "cells": [log.cells],
+        }
+    )
+    spec = _archive_spec(tmp_path / "v1.ckpt")
+    header = pickle.dumps(
+        {
+            "format": ray_actors.CHECKPOINT_FORMAT,
+            "version": 1,
+            "job": spec.identity(),
+            "evaluations": 40,
+            "state_bytes": len(state),
+        }
+    )
+    (tmp_path / "v1.ckpt").write_bytes(
+        b"PLACEIT-CKPT\n" + len(header).to_bytes(8, "little") + header + state
+    )
+    resumed = CheckpointedSearch(spec)
+    assert resumed.resumed_from == 40
+    while not resumed.status().done:
+        resumed.tell(evaluator.evaluate(resumed.ask()))
+    a, b = straight.outcome(), resumed.outcome()
+    np.testing.assert_array_equal(a.log.genomes, b.log.genomes)
+    np.testing.assert_array_equal(a.optimizer_elites, b.optimizer_elites)
+    assert CheckpointedSearch(spec).resumed_from == 200  # rewritten in version 2
 
 
 @pytest.mark.parametrize(("min_interval", "written"), [(0.0, [40, 80, 120]), (3600.0, [40])])

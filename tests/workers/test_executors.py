@@ -9,7 +9,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.schemas.jobs import JobSpec
-from placeit.workers.checkpoints import load_search_checkpoint, request_fingerprint
+from placeit.workers.checkpoints import LocalCheckpoint, request_fingerprint
 from placeit.workers.executors import JobCancelled, LocalExecutor, make_executor
 from placeit.workers.jobs import DataLayout, job_request, resolve_job_spec
 from placeit.workers.local import JobRequest, run_job_locally
@@ -70,7 +70,7 @@ def test_cancel_then_resume_gives_the_undisturbed_dataset(
         )
     assert seen == [50, 100]
     assert not (tmp_path / "out").exists()  # nothing written on cancel
-    restored = load_search_checkpoint(checkpoint, request_fingerprint(request_200))
+    restored = LocalCheckpoint(checkpoint, request_fingerprint(request_200)).load()
     assert restored is not None and restored.evaluations == 100
 
     with caplog.at_level(logging.INFO, logger="placeit.workers.local"):
@@ -100,10 +100,10 @@ def test_a_checkpoint_of_another_request_is_ignored(
         search=request_200.search,
         dr=request_200.dr,
     )
-    assert load_search_checkpoint(checkpoint, request_fingerprint(request_200)) is not None
-    assert load_search_checkpoint(checkpoint, request_fingerprint(other)) is None
+    assert LocalCheckpoint(checkpoint, request_fingerprint(request_200)).load() is not None
+    assert LocalCheckpoint(checkpoint, request_fingerprint(other)).load() is None
     checkpoint.write_bytes(b"not a pickle")
-    assert load_search_checkpoint(checkpoint, request_fingerprint(request_200)) is None
+    assert LocalCheckpoint(checkpoint, request_fingerprint(request_200)).load() is None
 
 
 def test_cancel_without_a_checkpoint_path_writes_nothing(
