@@ -10,7 +10,8 @@ The data folder (``PLACEIT_DATA_DIR``, default ``./placeit-data``)::
     catalog.sqlite                     the embedded catalogue (when no database URL)
     datasets/<dataset_id>/             published datasets (catalogued, complete)
     datasets/.partial-<job>-<attempt>-<dataset_id>/   being written (never catalogued)
-    jobs/<job_id>/checkpoint.pkl       the search checkpoint of a running job
+    jobs/<job_id>/checkpoint.pkl       the search checkpoint of a running job (head file)
+    jobs/<job_id>/checkpoint.pkl.log/  its log: one segment of new rows per checkpoint
     meshes/<sha256>.<ext>              uploaded meshes (``mesh_id`` references)
 """
 
