@@ -43,11 +43,10 @@ logger = logging.getLogger(__name__)
 DEFAULT_CHECKPOINT_EVERY = 2000
 """Evaluations between two checkpoints of a local job."""
 
-CHECKPOINT_FORMAT = "placeit.local-search/2"
-"""Format of the local executor's checkpoints."""
-
-LEGACY_CHECKPOINT_FORMAT = "placeit.local-search/1"
-"""The earlier format (one pickle with the whole search), still read."""
+CHECKPOINT_FORMAT = "placeit.local-search/1"
+"""The local executor's checkpoints (also the daemon's ``.format`` marker, so a job
+requeued across an upgrade keeps its checkpoint). Head file + log since 2026-12-12,
+told from the earlier one-pickle file by ``MAGIC``; both are read."""
 
 MAGIC = b"PLACEIT-CKPT\n"
 
@@ -308,9 +307,9 @@ class LocalCheckpoint:
     def _read_v1(self) -> Search:
         """A ``placeit.local-search/1`` checkpoint: one pickle with the whole search."""
         data = pickle.loads(self.path.read_bytes())
-        if not isinstance(data, dict) or data.get("format") != LEGACY_CHECKPOINT_FORMAT:
+        if not isinstance(data, dict):
             raise CheckpointError("not a local-executor checkpoint")
-        self._check({**data, "format": CHECKPOINT_FORMAT})
+        self._check(data)
         self._segments = ()  # the next save writes the whole log as one segment
         return Search.from_state(data["search"])
 

@@ -14,7 +14,7 @@ from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.search import Search
 from placeit.schemas.search import SearchParams
 from placeit.workers.checkpoints import (
-    LEGACY_CHECKPOINT_FORMAT,
+    CHECKPOINT_FORMAT,
     CheckpointError,
     LocalCheckpoint,
     checkpoint_evaluations,
@@ -174,7 +174,7 @@ def test_a_checkpoint_of_the_earlier_one_file_format_is_read(tmp_path: Path) -> 
     path.write_bytes(
         pickle.dumps(
             {
-                "format": LEGACY_CHECKPOINT_FORMAT,
+                "format": CHECKPOINT_FORMAT,
                 "fingerprint": "fp",
                 "evaluations": 300,
                 "search": pickle.dumps(v1_state),
