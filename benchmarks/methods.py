@@ -251,6 +251,12 @@ def _markdown(summary: dict) -> str:
         lines.append(
             f"| {title} | " + " | ".join("" if r is None else f"{r:.2f}×" for r in ratios) + " |"
         )
+    reach = [summary[s]["best_qd_evaluations_to_rand_at_budget"] for s in scenarios]
+    lines.append(
+        "| evaluations the best QD method needs for rand_sample's coverage at the budget | "
+        + " | ".join("—" if r is None else f"{r:,}" for r in reach)
+        + " |"
+    )
     variant_labels = sorted({v for s in scenarios for v in summary[s]["variants"]})
     if variant_labels:
         lines += [
@@ -278,10 +284,12 @@ def _summarise(runs: list[dict]) -> dict:
     seed over random's best), and each variant against its default-parameter method on
     the seeds both have."""
     final: dict[str, dict[str, dict[int, float]]] = {}
+    curves: dict[tuple[str, str], list[dict]] = {}
     for run in runs:
         c = run["config"]
         by_seed = final.setdefault(c["scenario"], {}).setdefault(_label(c), {})
         by_seed[c["seed"]] = run["coverage"][-1]
+        curves.setdefault((c["scenario"], _label(c)), []).append(run)
     out: dict[str, dict] = {}
     for scenario, methods in sorted(final.items()):
         means = {m: float(np.mean(list(v.values()))) for m, v in methods.items()}
@@ -314,9 +322,23 @@ def _summarise(runs: list[dict]) -> dict:
             )
             if best and rand
             else None,
+            "best_qd_evaluations_to_rand_at_budget": _evaluations_to_reach(
+                curves[(scenario, best)], means["rand_sample"]
+            )
+            if best and rand
+            else None,
             "variants": variants,
         }
     return out
+
+
+def _evaluations_to_reach(members: list[dict], coverage: float) -> int | None:
+    """First evaluation count (a multiple of CURVE_STEP) at which the seed-mean
+    coverage curve of ``members`` reaches ``coverage``; None if it never does."""
+    n = min(len(m["coverage"]) for m in members)
+    mean = np.mean([m["coverage"][:n] for m in members], axis=0)
+    reached = np.flatnonzero(mean >= coverage)
+    return int(members[0]["evaluations"][reached[0]]) if len(reached) else None
 
 
 def _figure(runs: list[dict], path: Path) -> None:
