@@ -281,15 +281,15 @@ def _markdown(summary: dict) -> str:
 def _summarise(runs: list[dict]) -> dict:
     """Per scenario: coverage at the budget by method (mean, spread, seeds), best QD
     method and its ratio to ``rand_sample`` (of the means, and conservatively: its worst
-    seed over random's best), and each variant against its default-parameter method on
-    the seeds both have."""
+    seed over random's best; and the evaluations its seed-mean curve needs to reach
+    random's coverage at the budget), and each variant against its default-parameter
+    method on the seeds both have."""
+    groups = _group_runs(runs)
     final: dict[str, dict[str, dict[int, float]]] = {}
-    curves: dict[tuple[str, str], list[dict]] = {}
-    for run in runs:
-        c = run["config"]
-        by_seed = final.setdefault(c["scenario"], {}).setdefault(_label(c), {})
-        by_seed[c["seed"]] = run["coverage"][-1]
-        curves.setdefault((c["scenario"], _label(c)), []).append(run)
+    for (scenario, label), members in groups.items():
+        final.setdefault(scenario, {})[label] = {
+            m["config"]["seed"]: m["coverage"][-1] for m in members
+        }
     out: dict[str, dict] = {}
     for scenario, methods in sorted(final.items()):
         means = {m: float(np.mean(list(v.values()))) for m, v in methods.items()}
@@ -323,7 +323,7 @@ def _summarise(runs: list[dict]) -> dict:
             if best and rand
             else None,
             "best_qd_evaluations_to_rand_at_budget": _evaluations_to_reach(
-                curves[(scenario, best)], means["rand_sample"]
+                groups[(scenario, best)], means["rand_sample"]
             )
             if best and rand
             else None,
@@ -335,10 +335,25 @@ def _summarise(runs: list[dict]) -> dict:
 def _evaluations_to_reach(members: list[dict], coverage: float) -> int | None:
     """First evaluation count (a multiple of CURVE_STEP) at which the seed-mean
     coverage curve of ``members`` reaches ``coverage``; None if it never does."""
+    x, y = _coverage_curves(members)
+    reached = np.flatnonzero(y.mean(axis=0) >= coverage)
+    return int(x[reached[0]]) if len(reached) else None
+
+
+def _group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
+    """The runs by (scenario, method label), one member per seed."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for run in runs:
+        c = run["config"]
+        groups.setdefault((c["scenario"], _label(c)), []).append(run)
+    return groups
+
+
+def _coverage_curves(members: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) evaluation counts and (seeds, n) coverages, cut to the shortest curve."""
     n = min(len(m["coverage"]) for m in members)
-    mean = np.mean([m["coverage"][:n] for m in members], axis=0)
-    reached = np.flatnonzero(mean >= coverage)
-    return int(members[0]["evaluations"][reached[0]]) if len(reached) else None
+    x = np.asarray(members[0]["evaluations"][:n])
+    return x, np.array([m["coverage"][:n] for m in members])
 
 
 def _figure(runs: list[dict], path: Path) -> None:
@@ -353,10 +368,7 @@ def _figure(runs: list[dict], path: Path) -> None:
     cols = 3
     rows = (len(scenarios) + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
-    groups: dict[tuple[str, str], list[dict]] = {}
-    for r in runs:
-        c = r["config"]
-        groups.setdefault((c["scenario"], _label(c)), []).append(r)
+    groups = _group_runs(runs)
     colours = plt.get_cmap("tab20")
     labels = sorted({m for _, m in groups})
     for ax, scenario in zip(axes.flat, scenarios, strict=False):
@@ -364,9 +376,7 @@ def _figure(runs: list[dict], path: Path) -> None:
             members = groups.get((scenario, label))
             if not members:
                 continue
-            n = min(len(m["coverage"]) for m in members)
-            x = np.asarray(members[0]["evaluations"][:n])
-            y = np.array([m["coverage"][:n] for m in members])
+            x, y = _coverage_curves(members)
             style = "-" if label.split("@")[0] in QD else "--"
             ax.plot(x, y.mean(axis=0), style, color=colours(k), label=label)
             ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=colours(k), alpha=0.15)
