@@ -410,6 +410,12 @@ def main() -> None:
     parser.add_argument("--variant", nargs="*", default=[], help="search overrides, k=v")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--max-seconds", type=float, default=float("inf"))
+    parser.add_argument(
+        "--reverse",
+        action="store_true",
+        help="work the to-do list from its end, so that a second invocation "
+        "over the same runs meets the first in the middle",
+    )
     parser.add_argument("--cache", type=Path, default=CACHE)
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
@@ -425,6 +431,8 @@ def main() -> None:
                 config = _config(scenario, method, seed, args.budget, variant)
                 if not (cache / f"{_key(config)}.json").exists():
                     todo.append(config)
+    if args.reverse:
+        todo.reverse()
     print(f"{len(todo)} runs to do", flush=True)
     start = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
@@ -436,6 +444,8 @@ def main() -> None:
                     queue.clear()
                     break
                 config = queue.pop(0)
+                if (cache / f"{_key(config)}.json").exists():
+                    continue  # another invocation finished it meanwhile
                 pending[pool.submit(run_one, config)] = config
             if not pending:
                 break
