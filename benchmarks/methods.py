@@ -419,6 +419,11 @@ def main() -> None:
     parser.add_argument("--cache", type=Path, default=CACHE)
     parser.add_argument("--results", type=Path, default=RESULTS)
     args = parser.parse_args()
+    if args.budget < CURVE_STEP or args.budget % CURVE_STEP:
+        parser.error(
+            f"--budget must be a positive multiple of {CURVE_STEP} (the curves are "
+            f"sampled every {CURVE_STEP} evaluations), got {args.budget}"
+        )
     cache, results = args.cache, args.results
     variant = dict(item.split("=", 1) for item in args.variant)
 
