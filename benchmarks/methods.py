@@ -123,8 +123,10 @@ def _is_current(config: dict) -> bool:
     return all(config[k] == v for k, v in identity.items())
 
 
-def _key(config: dict) -> str:
-    return hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:20]
+def _cache_file(cache: Path, config: dict) -> Path:
+    """Where the run of this config is cached: named by a hash of the config."""
+    key = hashlib.sha256(json.dumps(config, sort_keys=True).encode()).hexdigest()[:20]
+    return cache / f"{key}.json"
 
 
 def _label(config: dict) -> str:
@@ -178,7 +180,7 @@ def _load_cached(cache: Path) -> list[dict]:
     for path in sorted(cache.glob("*.json")):
         run = json.loads(path.read_text())
         config = _upgraded(run["config"])
-        target = cache / f"{_key(config)}.json"
+        target = _cache_file(cache, config)
         if config is not run["config"] or target != path:
             run["config"] = config
             _write_atomically(target, run)
@@ -434,7 +436,7 @@ def main() -> None:
         for method in args.methods:
             for scenario in args.scenarios:
                 config = _config(scenario, method, seed, args.budget, variant)
-                if not (cache / f"{_key(config)}.json").exists():
+                if not _cache_file(cache, config).exists():
                     todo.append(config)
     if args.reverse:
         todo.reverse()
@@ -449,7 +451,7 @@ def main() -> None:
                     queue.clear()
                     break
                 config = queue.pop(0)
-                if (cache / f"{_key(config)}.json").exists():
+                if _cache_file(cache, config).exists():
                     continue  # another invocation finished it meanwhile
                 pending[pool.submit(run_one, config)] = config
             if not pending:
@@ -457,7 +459,7 @@ def main() -> None:
             done = next(as_completed(pending))
             config = pending.pop(done)
             result = done.result()
-            _write_atomically(cache / f"{_key(config)}.json", result)
+            _write_atomically(_cache_file(cache, config), result)
             print(
                 f"{config['scenario']} {_label(config)} "
                 f"seed {config['seed']}: coverage {result['coverage'][-1]:.5f} "
