@@ -42,7 +42,7 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
-    field_serializer,
+    PlainSerializer,
     field_validator,
     model_validator,
 )
@@ -102,6 +102,28 @@ def _json_integer(value: Any) -> Any:
 JsonInt = Annotated[int, BeforeValidator(_json_integer)]
 """An ``int`` field that refuses strings and booleans (see :func:`_json_integer`)."""
 
+
+def _qdgp_options(value: Any) -> Any:
+    """``false`` / null → no QDGP; ``true`` → every default; a mapping → its options."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return QdgpOptions()
+    if isinstance(value, int | float | str):
+        raise ValueError(f"qdgp must be true, false or a mapping of QDGP options, got {value!r}")
+    return value
+
+
+def _qdgp_dump(value: QdgpOptions | None) -> Any:
+    """No QDGP is stored as ``false`` (the spec's own spelling; job identities keep)."""
+    return False if value is None else value.model_dump(mode="json")
+
+
+QdgpChoice = Annotated[
+    QdgpOptions | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
+]
+"""The ``qdgp`` field: ``false`` (none), ``true`` (defaults) or QDGP options."""
+
 PlacementChoice = Literal["elites", "successes"]
 """Which evaluations become the dataset's placements: the optimiser's final archive
 elites (one per cell, ``placeit run``) or every successful evaluation (``placeit sample``)."""
@@ -157,7 +179,7 @@ class JobOptions(_Strict):
     dr: DROptions = Field(
         default_factory=DROptions, description="DR filter: false, or {trials: M}."
     )
-    qdgp: QdgpOptions | None = Field(default=None, description=_QDGP_DESCRIPTION)
+    qdgp: QdgpChoice = Field(default=None, description=_QDGP_DESCRIPTION)
     search: SearchParams = Field(
         default_factory=SearchParams,
         description="Optimiser hyper-parameters; give only the fields to override.",
@@ -183,25 +205,6 @@ class JobOptions(_Strict):
         le=MAX_ATTEMPTS,
         description="Claims the job gets (crashes, lost leases, errors) before it fails.",
     )
-
-    @field_validator("qdgp", mode="before")
-    @classmethod
-    def _qdgp_from_bool(cls, value: Any) -> Any:
-        """``false`` / null → no QDGP; ``true`` → every default; a mapping → its options."""
-        if value is None or value is False:
-            return None
-        if value is True:
-            return QdgpOptions()
-        if isinstance(value, int | float | str):
-            raise ValueError(
-                f"qdgp must be true, false or a mapping of QDGP options, got {value!r}"
-            )
-        return value
-
-    @field_serializer("qdgp")
-    def _qdgp_dump(self, value: QdgpOptions | None) -> Any:
-        """No QDGP is stored as ``false`` (the spec's own spelling; job identities keep)."""
-        return False if value is None else value.model_dump(mode="json")
 
     def options(self) -> dict[str, Any]:
         """The :class:`JobOptions` fields of this model (to build another model from)."""
@@ -304,6 +307,7 @@ class ExperimentSpec(_Strict):
         seeds: [0, 1, 2]
         budgets: [20000]
         dr: {trials: 10}
+        qdgp: true              # optional: grasp–place pairs for every job
         search: {alpha: 0.01}
         concurrency: 4          # optional: jobs run at once (default: from the cluster)
     """
@@ -319,6 +323,7 @@ class ExperimentSpec(_Strict):
     seeds: tuple[JsonInt, ...] = Field(default=(0,), min_length=1)
     budgets: tuple[JsonInt, ...] = Field(min_length=1)
     dr: DROptions = Field(default_factory=DROptions)
+    qdgp: QdgpChoice = Field(default=None, description=_QDGP_DESCRIPTION)
     search: SearchParams = Field(default_factory=SearchParams)
     crosscheck: bool = Field(default=True, description="Every job's MuJoCo cross-check.")
     report: bool = Field(default=True, description="Every job's analysis stage (report/).")
@@ -357,6 +362,7 @@ class ExperimentSpec(_Strict):
                 budget=budget,
                 seed=seed,
                 dr=self.dr,
+                qdgp=self.qdgp,
                 search=self.search,
                 crosscheck=self.crosscheck,
                 report=self.report,

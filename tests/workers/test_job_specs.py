@@ -185,3 +185,13 @@ def test_qdgp_is_false_true_or_a_mapping_and_false_is_stored_as_false() -> None:
     assert custom.qdgp is not None and custom.qdgp.grasp_budget == 50
     again = JobSpec.model_validate(custom.model_dump(mode="json"))
     assert again.qdgp == custom.qdgp
+
+
+def test_an_experiment_gives_every_job_its_qdgp_options() -> None:
+    grid = {"name": "x", "scenarios": ["mug-on-table"], "methods": ["me_rand"], "budgets": [10]}
+    assert all(s.qdgp is None for s in ExperimentSpec.model_validate(grid).job_specs())
+    on = ExperimentSpec.model_validate({**grid, "seeds": [0, 1], "qdgp": {"grasp_budget": 50}})
+    assert [s.qdgp.grasp_budget for s in on.job_specs() if s.qdgp] == [50, 50]
+    assert on.model_dump(mode="json")["qdgp"]["grasp_budget"] == 50
+    with pytest.raises(ValidationError, match="qdgp must be true, false or a mapping"):
+        ExperimentSpec.model_validate({**grid, "qdgp": "yes"})
