@@ -407,6 +407,14 @@ class PairParams(_Frozen):
         default=0.05, ge=0.0, le=5.0, description="s held with gravity before opening."
     )
     retract_time: float = Field(default=0.5, gt=0.0, le=10.0, description="s to retract.")
+    release_clearance: float = Field(
+        default=0.01,
+        ge=0.0,
+        le=0.2,
+        description="Once the retracting hand is this far from the object (m), it is "
+        "taken out of the scene and only the object settles; 0 keeps it to the end of "
+        "the retract.",
+    )
     settle_time: float = Field(
         default=1.0, ge=0.0, le=20.0, description="s at most for the object to come to rest."
     )

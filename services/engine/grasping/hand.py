@@ -345,6 +345,30 @@ class Hand:
         self.drive(position, quat)
         self.command_opening(2.0 * q)
 
+    def base_from_hand(self, position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, list]:
+        """The base frame PyBullet places, (3,) position and quaternion, for a hand pose."""
+        base, orn = self._base_from_hand(position, quat)
+        return np.asarray(base), orn
+
+    def set_base(self, base: np.ndarray, orn: list, opening: float) -> None:
+        """Put the hand's base frame (:meth:`base_from_hand`) at a world pose, for queries.
+
+        Geometric queries only (``getClosestPoints`` reads the pose as set): no contact
+        memory is dropped and the arm constraint and finger motors keep their targets,
+        so call :meth:`reset` before simulating. The fingers are set to ``opening`` (m).
+        """
+        pybullet.resetBasePositionAndOrientation(
+            self.body, np.asarray(base).tolist(), orn, physicsClientId=self.client
+        )
+        self.set_opening(opening)
+
+    def set_pose(self, position: np.ndarray, quat: np.ndarray, opening: float) -> None:
+        """The hand frame at a world pose, fingers at ``opening`` (m), for queries only.
+
+        See :meth:`set_base`.
+        """
+        self.set_base(*self.base_from_hand(position, quat), opening)
+
     def park(self) -> None:
         """Move the hand far away (between uses)."""
         self.reset(FAR_AWAY, np.array([0.0, 0.0, 0.0, 1.0]), self.spec.max_opening)
@@ -453,7 +477,10 @@ class Hand:
         return False
 
     def distance_to(self, body: int, max_distance: float) -> float:
-        """Smallest distance from the hand to ``body``, m (``max_distance`` when farther)."""
+        """Smallest distance from the hand to ``body``, m (``max_distance`` when farther).
+
+        Signed: negative is the depth of the deepest overlap.
+        """
         c = self.client
         best = max_distance
         for link in (-1, _LEFT, _RIGHT):

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -75,6 +76,10 @@ _REST_LINEAR_SPEED = 0.005  # m/s
 _REST_ANGULAR_SPEED = 0.05  # rad/s
 _REST_STEPS = 30
 _CHECK_EVERY = 5
+# Path checks measure clearances up to this range (m) and skip the poses they prove
+# free, less this margin (m) for the error of Bullet's distances.
+_CLEARANCE_RANGE = 0.05
+_CLEARANCE_MARGIN = 5e-4
 
 
 # -- frames -------------------------------------------------------------------------
@@ -366,7 +371,7 @@ class PairValidator:
         nan2 = (float("nan"), float("nan"))
         # 1. The hand at the placement, fingers at the grasp's opening.
         hand_w = self.scene.world_from_support(hand_pos, hand_quat)
-        hand.reset(hand_w.position[0], hand_w.quat()[0], width)
+        hand.set_pose(hand_w.position[0], hand_w.quat()[0], width)
         if hand.penetrates(self._support, prm.collision_tolerance):
             return _HAND_COLLISION, 0, nan2
         # 2. The approach path: carrying in (hand closed + object), retracting (hand open).
@@ -388,10 +393,53 @@ class PairValidator:
                 return True
         return False
 
+    def _object_clearance(self) -> float:
+        """Signed distance of the object from the support, m (capped at the query range)."""
+        sim = self.scene.simulation
+        best = _CLEARANCE_RANGE
+        for support in self._support:
+            for p in pybullet.getClosestPoints(
+                sim.object_id, support, distance=_CLEARANCE_RANGE, physicsClientId=sim.client
+            ):
+                best = min(best, p[8])
+        return best
+
+    def _hand_clearance(self) -> float:
+        """Signed distance of the hand from the support, m (capped at the query range)."""
+        hand = self.scene.hand
+        return min(hand.distance_to(support, _CLEARANCE_RANGE) for support in self._support)
+
     def _place_object(self, position: np.ndarray, quat: np.ndarray) -> None:
         sim = self.scene.simulation
         body = sim.body_world_from_object(position, quat)
         sim.place_body(body.position[0], body.quat()[0])
+
+    def _sweep_free(self, clearance_at: Callable[[float], float], first: int = 0) -> bool:
+        """Whether a body translated along the path stays out of the support.
+
+        Exactly the check of every path pose ``self._path[first:]`` (blocked where the
+        body penetrates deeper than ``collision_tolerance``), with fewer queries by
+        conservative advancement: a translation by δ changes the body's distance to
+        the support by at most δ, so every pose within the measured clearance (plus
+        the tolerance, less a margin for Bullet's distance error) of a checked one is
+        free and is not queried.
+
+        Args:
+            clearance_at: puts the body at path distance t (m) and returns its signed
+                distance from the support, m.
+            first: index of the first path pose to check.
+        """
+        tol = self.params.collision_tolerance
+        path = self._path
+        k = first
+        while k < len(path):
+            t = float(path[k])
+            clearance = clearance_at(t)
+            if clearance < -tol:
+                return False
+            reach = t + clearance + tol - _CLEARANCE_MARGIN
+            k = max(k + 1, int(np.searchsorted(path, reach, side="right")))
+        return True
 
     def _path_free(
         self,
@@ -403,26 +451,44 @@ class PairValidator:
         width: float,
     ) -> bool:
         prm, hand, scene = self.params, self.scene.hand, self.scene
-        tol = prm.collision_tolerance
-        q_world = scene.world_from_support(hand_pos, hand_quat).quat()[0]
+        sim, c = scene.simulation, scene.simulation.client
         open_width = self.release_width(width)
         carry = axis if prm.carry_axis == "hand" else -scene.up
-        for t in self._path:
-            # Carrying in: the closed hand and the object, back along the carry axis.
-            shift = -t * carry
-            self._place_object(place_pos + shift, place_quat)
-            if t > 0.0 and self._object_penetrates(tol):
-                return False
-            hand_w = scene.world_from_support(hand_pos + shift, hand_quat)
-            hand.reset(hand_w.position[0], q_world, width)
-            if hand.penetrates(self._support, tol):
-                return False
-            # Retracting: the opened hand, back along its own -z.
-            hand_w = scene.world_from_support(hand_pos - t * axis, hand_quat)
-            hand.reset(hand_w.position[0], q_world, open_width)
-            if hand.penetrates(self._support, tol):
-                return False
-        return True
+        # Every path pose is a translation of the pose at the placement: world bases
+        # once, then moved along the world directions of the carry and approach axes.
+        at_place = scene.world_from_support(hand_pos, hand_quat)
+        hand_base, hand_orn = hand.base_from_hand(at_place.position[0], at_place.quat()[0])
+        carry_w = (
+            at_place.position[0] - scene.world_from_support(hand_pos + carry, hand_quat).position[0]
+        )
+        back_w = (
+            at_place.position[0] - scene.world_from_support(hand_pos + axis, hand_quat).position[0]
+        )
+        body = sim.body_world_from_object(place_pos, place_quat)
+        body_pos, body_orn = body.position[0], body.quat()[0].tolist()
+
+        def carried_object(t: float) -> float:
+            pybullet.resetBasePositionAndOrientation(
+                sim.object_id, (body_pos + t * carry_w).tolist(), body_orn, physicsClientId=c
+            )
+            return self._object_clearance()
+
+        def carrying_hand(t: float) -> float:
+            # The closed hand that carries the object in, back along the carry axis.
+            hand.set_base(hand_base + t * carry_w, hand_orn, width)
+            return self._hand_clearance()
+
+        def retracting_hand(t: float) -> float:
+            # The opened hand, back along its own -z after the release.
+            hand.set_base(hand_base + t * back_w, hand_orn, open_width)
+            return self._hand_clearance()
+
+        # The object at the placement touches the support by definition: from t > 0 on.
+        return (
+            self._sweep_free(carrying_hand)
+            and self._sweep_free(retracting_hand)
+            and self._sweep_free(carried_object, first=1)
+        )
 
     def _release(
         self,
@@ -461,6 +527,14 @@ class PairValidator:
             hand.drive(start_pos - s * prm.retract_distance * axis, start_quat)
             hand.step()
             steps += 1
+            # Clear of the object and moving away: the rest of the retract cannot touch it.
+            if (
+                prm.release_clearance > 0.0
+                and k % _CHECK_EVERY == 0
+                and hand.distance_to(obj, prm.release_clearance) >= prm.release_clearance
+            ):
+                hand.park()
+                break
         rest = 0
         for k in range(self._settle_steps):
             hand.step()

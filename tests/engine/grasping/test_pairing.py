@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.evaluation import GraspEvaluator
 from placeit.engine.grasping.hand import HandGeometry
 from placeit.engine.grasping.pairing import (
@@ -23,7 +24,7 @@ from placeit.engine.grasping.pairing import (
     validate_ranked,
 )
 from placeit.engine.scene import ResolvedScenario
-from placeit.schemas.grasping import PairParams
+from placeit.schemas.grasping import PAIR_STATUS_CODES, PairParams
 from tests.engine.grasping.conftest import CUBE_REST, DOWN, TCP, hand_pose
 
 SIDE_X = Rotation.from_euler("y", np.pi / 2)  # approach along +x (the hand comes from -x)
@@ -228,3 +229,70 @@ def test_carrying_in_vertically(
     assert res.status_names() == ["valid"]
     # The pre-place pose is the hand 10 cm above, not 10 cm back along its -z (-x here).
     assert np.allclose(res.preplace_pos[0] - res.hand_pos[0], [0.0, 0.0, 0.1], atol=1e-12)
+
+
+def _dense_path_free(
+    v: PairValidator, place: np.ndarray, hand_pos: np.ndarray, hand_quat: np.ndarray, width: float
+) -> bool:
+    """The path check by brute force: every path pose queried for penetration."""
+    prm, scene, hand, sim = v.params, v.scene, v.scene.hand, v.scene.simulation
+    tol, support = prm.collision_tolerance, sim.support_ids
+    axis = Rotation.from_quat(hand_quat).apply([0.0, 0.0, 1.0])
+    path = np.append(np.arange(0.0, prm.retract_distance, prm.path_step), prm.retract_distance)
+    quat_w = scene.world_from_support(hand_pos[None, :], hand_quat[None, :]).quat()[0]
+    for t in path:
+        body = sim.body_world_from_object(place[None, :] - t * axis, np.array([[0.0, 0, 0, 1]]))
+        sim.place_body(body.position[0], body.quat()[0])
+        if t > 0.0 and any(
+            p[8] < -tol
+            for s in support
+            for p in pybullet.getClosestPoints(sim.object_id, s, 0.0, physicsClientId=sim.client)
+        ):
+            return False
+        for w in (width, v.release_width(width)):
+            world = scene.world_from_support(hand_pos[None, :] - t * axis, hand_quat[None, :])
+            hand.reset(world.position[0], quat_w, w)
+            if hand.penetrates(support, tol):
+                return False
+    return True
+
+
+def test_the_path_check_equals_checking_every_path_pose(
+    walled_plate_scenario: ResolvedScenario, panda: HandGeometry, held: dict
+) -> None:
+    # The side grasp at placements 1 mm apart: its 10 cm retract along -x reaches the
+    # wall from the nearer ones and not from the farther, the boundary between path poses.
+    xs = np.linspace(0.06, 0.11, 51)
+    places = np.column_stack([xs, np.full_like(xs, 0.02), np.full_like(xs, CUBE_REST[2])])
+    with PairValidator(walled_plate_scenario, panda, PairParams()) as v:
+        geometry = np.concatenate(
+            [
+                v.validate(*_pairs(held, ["side_high"], place), run_release=False).status
+                for place in places
+            ]
+        )
+        dense = [
+            _dense_path_free(
+                v,
+                place,
+                *(a[0] for a in _pairs(held, ["side_high"], place)[2:4]),
+                held["side_high"][2],
+            )
+            for place in places
+        ]
+    names = [PAIR_STATUS_CODES[int(s)].value for s in geometry]
+    assert "approach_blocked" in names and "not_tried" in names
+    assert [n == "not_tried" for n in names] == dense
+
+
+def test_the_hand_leaves_once_clear_of_the_released_object(
+    cube_scenario: ResolvedScenario, panda: HandGeometry, held: dict
+) -> None:
+    args = _pairs(held, ["down", "side_high"], CUBE_REST)
+    with PairValidator(cube_scenario, panda, PairParams(release_clearance=0.0)) as v:
+        full = v.validate(*args)
+    with PairValidator(cube_scenario, panda, PairParams()) as v:
+        early = v.validate(*args)
+    assert full.status_names() == early.status_names() == ["valid", "valid"]
+    assert np.allclose(early.release_pos_error, full.release_pos_error, atol=5e-4)
+    assert (early.steps < full.steps).all()
