@@ -28,7 +28,6 @@ from placeit.schemas.datasets import GRASP_PLACE_PAIRS_SCHEMA, GRASPS_SCHEMA
 __all__ = [
     "GraspSet",
     "QdgpTables",
-    "empty_pair_results",
     "grasps_table",
     "pairs_table",
     "valid_grasps_counts",
@@ -77,27 +76,6 @@ class GraspSet:
             measures=np.asarray(results.measures[idx], dtype=np.float64).reshape(-1, 5),
             cells=np.asarray(cells[idx], dtype=np.int64),
         )
-
-
-def empty_pair_results() -> PairResults:
-    """The results of zero pairs."""
-    floats = np.zeros(0, dtype=np.float64)
-    flags = np.zeros(0, dtype=bool)
-    return PairResults(
-        hand_pos=np.zeros((0, 3)),
-        hand_quat=np.zeros((0, 4)),
-        preplace_pos=np.zeros((0, 3)),
-        preplace_quat=np.zeros((0, 4)),
-        finger_width=floats,
-        collision_free=flags,
-        approach_free=flags.copy(),
-        release_ok=flags.copy(),
-        release_pos_error=floats.copy(),
-        release_rot_error=floats.copy(),
-        valid=flags.copy(),
-        status=np.zeros(0, dtype=np.int8),
-        steps=np.zeros(0, dtype=np.int32),
-    )
 
 
 @dataclass(frozen=True)

@@ -41,7 +41,6 @@ from pathlib import Path
 
 import numpy as np
 
-from placeit.datasets.qdgp import empty_pair_results
 from placeit.engine.grasping import (
     GraspEvaluator,
     GraspResults,
@@ -209,7 +208,7 @@ class PlacementPairs:
             placements=placements,
             place_row=np.zeros(0, dtype=np.int64),
             grasp_index=np.zeros(0, dtype=np.int64),
-            results=empty_pair_results(),
+            results=PairResults.empty(),
         )
 
     @staticmethod

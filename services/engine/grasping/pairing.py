@@ -240,6 +240,26 @@ class PairResults(RowRecords):
         """Status values as strings."""
         return [PAIR_STATUS_CODES[int(s)].value for s in self.status]
 
+    @classmethod
+    def empty(cls) -> PairResults:
+        """The results of zero pairs."""
+        floats, flags = np.zeros(0, dtype=np.float64), np.zeros(0, dtype=bool)
+        return cls(
+            hand_pos=np.zeros((0, 3)),
+            hand_quat=np.zeros((0, 4)),
+            preplace_pos=np.zeros((0, 3)),
+            preplace_quat=np.zeros((0, 4)),
+            finger_width=floats,
+            collision_free=flags,
+            approach_free=flags.copy(),
+            release_ok=flags.copy(),
+            release_pos_error=floats.copy(),
+            release_rot_error=floats.copy(),
+            valid=flags.copy(),
+            status=np.zeros(0, dtype=np.int8),
+            steps=np.zeros(0, dtype=np.int32),
+        )
+
 
 class PairValidator:
     """Validates (placement, grasp) pairs in one scenario's placement scene with the hand.
@@ -618,7 +638,7 @@ def validate_ranked(
         robustness, gq, pq, validator.up, min(checks, len(gp)), approach_weight=approach_weight
     )
     if len(p_idx) == 0:
-        return p_idx, g_idx, _empty_results()
+        return p_idx, g_idx, PairResults.empty()
     hand_pos, hand_quat = hand_in_support(pp[p_idx], pq[p_idx], gp[g_idx], gq[g_idx])
     keep = np.zeros(len(p_idx), dtype=bool)
     passed_geometry = np.zeros(len(p_idx), dtype=bool)
@@ -647,7 +667,7 @@ def validate_ranked(
         start = stop
     checked = np.flatnonzero(keep)
     if not geometry:
-        return p_idx[checked], g_idx[checked], _empty_results()
+        return p_idx[checked], g_idx[checked], PairResults.empty()
     results = PairResults.concatenate(geometry)
     fields = PairResults.__dataclass_fields__
     merged = {k: getattr(results, k).copy() for k in fields}
@@ -664,27 +684,6 @@ def validate_ranked(
         for k in fields:
             merged[k][sim] = getattr(released, k)
     return p_idx[checked], g_idx[checked], PairResults(**merged)
-
-
-def _empty_results() -> PairResults:
-    """Results of zero pairs."""
-    fields = PairResults.__dataclass_fields__
-    shapes = {
-        "hand_pos": (0, 3),
-        "hand_quat": (0, 4),
-        "preplace_pos": (0, 3),
-        "preplace_quat": (0, 4),
-    }
-    dtypes = {"status": np.int8, "steps": np.int32}
-    bools = {"collision_free", "approach_free", "release_ok", "valid"}
-    return PairResults(
-        **{
-            k: np.zeros(
-                shapes.get(k, (0,)), dtype=bool if k in bools else dtypes.get(k, np.float64)
-            )
-            for k in fields
-        }
-    )
 
 
 def replay_pairs(
