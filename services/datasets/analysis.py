@@ -654,6 +654,38 @@ def _transform(vertices: np.ndarray, rotation: Rotation, position: np.ndarray) -
     )
 
 
+class _SampleVoxels:
+    """Which voxels of side ``size`` (m) hold a sample, and their neighbours: a filter.
+
+    A point within ``size`` of a sample lies in the sample's voxel or in one of its 26
+    neighbours, so a point whose voxel is in none of those is farther than ``size``
+    from every sample: the exact nearest-sample query is needed for the others only.
+    """
+
+    def __init__(self, samples: np.ndarray, size: float) -> None:
+        self.size = float(size)
+        cells = np.floor(samples / self.size).astype(np.int64)
+        self.origin = cells.min(axis=0) - 1
+        self.shape = cells.max(axis=0) - self.origin + 2
+        offsets = np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3)
+        grown = np.unique(self._key(cells[:, None, :] + offsets[None, :, :]).ravel())
+        self.keys = grown
+
+    def _key(self, cells: np.ndarray) -> np.ndarray:
+        c = cells - self.origin
+        return (c[..., 0] * self.shape[1] + c[..., 1]) * self.shape[2] + c[..., 2]
+
+    def may_hold(self, points: np.ndarray, distance: float) -> np.ndarray:
+        """(n,) bool: the points that may lie within ``distance`` (≤ size) of a sample."""
+        if distance > self.size:
+            return np.ones(len(points), dtype=bool)
+        cells = np.floor(points / self.size).astype(np.int64)
+        inside = np.all((cells >= self.origin) & (cells < self.origin + self.shape), axis=1)
+        out = np.zeros(len(points), dtype=bool)
+        out[inside] = np.isin(self._key(cells[inside]), self.keys)
+        return out
+
+
 def _support_samples(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray, float]:
     """Deterministic dense points on a support's surface: vertices of its subdivision."""
     area = float(mesh.area)
@@ -733,11 +765,15 @@ def contact_heatmap(
         "support_spacing": None,
     }
     tree: cKDTree | None = None
+    voxels: _SampleVoxels | None = None
     if criterion == "distance":
         smallest_band = height_fraction * float(np.min(np.ptp(vertices, axis=0)))
         samples, spacing = _support_samples(scene.support_mesh, smallest_band / 3.0)
         tree = cKDTree(samples)
         params["support_spacing"] = spacing
+        voxels = _SampleVoxels(
+            samples, height_fraction * float(np.linalg.norm(np.ptp(vertices, axis=0)))
+        )
         lo, hi = samples.min(axis=0), samples.max(axis=0)
     rotation = placements.rotation
     per_chunk = max(1, _POINTS_PER_CHUNK // max(1, len(vertices)))
@@ -759,8 +795,11 @@ def contact_heatmap(
             flat = pts.reshape(-1, 3)
             grown = float(np.max(band))
             near = np.flatnonzero(np.all((flat >= lo - grown) & (flat <= hi + grown), axis=1))
+            if len(near) and voxels is not None:
+                # Only points in a voxel next to a sample's can be within a band of it.
+                near = near[voxels.may_hold(flat[near], grown)]
             if len(near) and tree is not None:
-                dist = tree.query(flat[near], distance_upper_bound=grown)[0]
+                dist = tree.query(flat[near], distance_upper_bound=grown, workers=-1)[0]
                 hit = dist <= np.repeat(band, h.shape[1])[near]
                 hits[near[hit]] = True
         chunk = hits.reshape(h.shape)

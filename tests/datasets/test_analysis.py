@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from placeit.datasets import analysis
@@ -282,6 +283,19 @@ def test_concave_support_uses_the_distance_to_its_surface() -> None:
     by_height = analysis.contact_heatmap(placements, scene, criterion="height")
     assert np.all(by_height.score[v[:, 2] < 0.03] == 0.0)
     assert by_height.score.max() == 1.0  # only the band around the block's top level
+
+
+def test_the_voxel_filter_keeps_every_point_near_a_sample() -> None:
+    rng = np.random.default_rng(0)
+    samples = rng.uniform(-0.1, 0.1, size=(3000, 3)) * [1.0, 1.0, 0.1]  # a thin slab
+    points = rng.uniform(-0.15, 0.15, size=(20000, 3))
+    voxels = analysis._SampleVoxels(samples, 0.01)
+    for distance in (0.004, 0.01):
+        near = cKDTree(samples).query(points, distance_upper_bound=distance)[0] <= distance
+        kept = voxels.may_hold(points, distance)
+        assert near.any() and np.all(kept[near])  # never drops a point within reach
+        assert kept.mean() < 0.5  # and drops most of the far ones
+    assert voxels.may_hold(points, 0.02).all()  # beyond its voxel size it cannot tell
 
 
 def test_edge_poses(cube_on_plate: analysis.SceneGeometry) -> None:
