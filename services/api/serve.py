@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import ctypes
 import functools
 import gc
 import logging
@@ -52,20 +51,20 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from placeit.workers.signals import set_parent_death_signal
+
 logger = logging.getLogger(__name__)
 
 WORKER_STOP_GRACE_S = 60.0
 WORKER_RESTART_DELAY_S = 5.0
 SHUTDOWN_GRACE_S = 5.0
-PR_SET_PDEATHSIG = 1
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 EXIT_FORCED = 1
 
 
 def _child_setup(nice: int) -> None:  # pragma: no cover - runs in the child before exec
     """In the worker before exec: die with serve, own process group, lower priority."""
-    with contextlib.suppress(Exception):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    set_parent_death_signal(signal.SIGTERM)
     # Its own process group (same session, hence same autogroup): a signal sent to
     # serve's group (Ctrl-C, `kill -TERM -<pgid>`) reaches the worker only via serve.
     with contextlib.suppress(OSError):

@@ -8,6 +8,9 @@ The two local :class:`~placeit.workers.pipeline.EvaluationBackend` implementatio
 * :class:`PoolBackend` — one Evaluator per worker process (built once, in the pool's
   initializer, from the resolved scenario: meshes are not loaded or decomposed
   again); a batch is split into chunks across the processes and reassembled in order.
+  The processes die with the one that started them
+  (:func:`~placeit.workers.signals.die_with_parent`): a killed ``placeit run`` leaves
+  no worker computing on.
 
 The engine's results are bit-identical for any split of a batch, so both give the
 same dataset (and the same as the Ray evaluators). The QDGP stages' grasp evaluations
@@ -34,6 +37,7 @@ from placeit.engine.search_spaces import SearchSpace, make_search_space, space_g
 from placeit.engine.stability import Perturbations, StabilityResults
 from placeit.schemas.search import SearchParams, SearchSpaceName
 from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs, QdgpBench
+from placeit.workers.signals import die_with_parent
 
 if TYPE_CHECKING:  # MuJoCo is imported only where a cross-check runs
     from placeit.engine.mujoco_eval import CrossCheckResults, MujocoEvaluator
@@ -138,7 +142,8 @@ class _WorkerState:
     backend: InProcessBackend | None = None
 
 
-def _init_worker(resolved_blob: bytes, space: str, params_json: str) -> None:
+def _init_worker(parent_pid: int, resolved_blob: bytes, space: str, params_json: str) -> None:
+    die_with_parent(parent_pid)  # no orphans computing on when the program is killed
     resolved: ResolvedScenario = pickle.loads(resolved_blob)
     params = SearchParams.model_validate_json(params_json)
     _WorkerState.backend = InProcessBackend(resolved, SearchSpaceName(space), params)
@@ -204,6 +209,7 @@ class PoolBackend:
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
             initargs=(
+                os.getpid(),
                 pickle.dumps(resolved, protocol=pickle.HIGHEST_PROTOCOL),
                 SearchSpaceName(space).value,
                 params.model_dump_json(),
