@@ -210,7 +210,17 @@ def _progress() -> Progress:
 
 
 class _StageBars:
-    """Progress of a job's stages: rich bars on a terminal, one line per stage otherwise."""
+    """Progress of a job's stages: rich bars on a terminal, plain lines otherwise.
+
+    Without a terminal (a log, ``nohup``, CI) each stage gets a line when it starts and
+    then, while it runs, a line with its count, elapsed time and estimate at most every
+    ``every_s`` seconds: a 20-minute stage is not silent in a log.
+
+    Args:
+        bar: the rich progress display, or None for plain lines.
+        every_s: seconds between two plain progress lines of one stage.
+        clock: monotonic seconds (a parameter so that tests can drive it).
+    """
 
     _LABELS: ClassVar[dict[str, str]] = {
         "prepare": "preparing meshes",
@@ -221,28 +231,54 @@ class _StageBars:
         "dataset": "writing the dataset",
         "analysis": "report",
     }
+    _COUNTED: ClassVar[tuple[str, ...]] = ("search", "dr", "grasps", "pairs", "analysis")
 
-    def __init__(self, bar: Progress | None) -> None:
+    def __init__(
+        self,
+        bar: Progress | None,
+        *,
+        every_s: float = 30.0,
+        clock: Callable[[], float] = time.perf_counter,
+    ) -> None:
         self._bar = bar
+        self._every_s = every_s
+        self._clock = clock
         self._tasks: dict[str, Any] = {}
         self._stage: str | None = None
-        self._start = time.perf_counter()
+        self._start = clock()
+        self._last_line = self._start
+
+    def _info(self, p: Any, elapsed: float) -> str:
+        if p.stage != "search":
+            return ""
+        rate = p.stage_done / max(elapsed, 1e-9)
+        return (
+            f"cvg {p.coverage:.4f} · {p.filled} cells · {p.successes} successes · "
+            f"{rate:.0f} evals/s"
+        )
 
     def __call__(self, p: Any) -> None:
+        now = self._clock()
         if p.stage != self._stage:
             self._stage = p.stage
-            self._start = time.perf_counter()
+            self._start = self._last_line = now
             if self._bar is None:
                 console.print(f"{self._LABELS.get(p.stage, p.stage)} …", highlight=False)
-        if self._bar is None or p.stage not in ("search", "dr", "grasps", "pairs", "analysis"):
+        if p.stage not in self._COUNTED:
             return
-        info = ""
-        if p.stage == "search":
-            rate = p.stage_done / max(time.perf_counter() - self._start, 1e-9)
-            info = (
-                f"cvg {p.coverage:.4f} · {p.filled} cells · {p.successes} successes · "
-                f"{rate:.0f} evals/s"
-            )
+        info = self._info(p, now - self._start)
+        if self._bar is None:
+            if now - self._last_line >= self._every_s and p.stage_total:
+                self._last_line = now
+                eta = "" if p.eta_seconds is None else f", about {p.eta_seconds:.0f} s left"
+                console.print(
+                    f"  {self._LABELS[p.stage]}: {p.stage_done}/{p.stage_total} "
+                    f"({100 * p.stage_done / p.stage_total:.0f} %) after {now - self._start:.0f} s"
+                    f"{eta}" + (f" · {info}" if info else ""),
+                    highlight=False,
+                    soft_wrap=True,  # one line per report in a log, however long
+                )
+            return
         if p.stage not in self._tasks:
             self._tasks[p.stage] = self._bar.add_task(
                 self._LABELS[p.stage], total=p.stage_total or None, info=info

@@ -208,6 +208,35 @@ def test_mesh_warnings_are_printed_for_user_meshes_only(capsys: pytest.CaptureFi
     assert "warning: torus: mesh is not watertight" in capsys.readouterr().err.replace("\n", " ")
 
 
+def test_without_a_terminal_a_long_stage_prints_a_line_every_30_s(
+    capsys: pytest.CaptureFixture,
+) -> None:
+    from placeit.cli import _StageBars
+    from placeit.workers.pipeline import JobProgress
+
+    now = [0.0]
+    bars = _StageBars(None, every_s=30.0, clock=lambda: now[0])
+    for t, done in ((0.0, 0), (10.0, 100), (31.0, 300), (45.0, 450), (62.0, 620)):
+        now[0] = t
+        bars(JobProgress("pairs", stage_done=done, stage_total=1000, eta_seconds=60.0))
+    now[0] = 70.0
+    bars(JobProgress("dataset"))
+    now[0] = 200.0
+    bars(JobProgress("search", 0, 20000, stage_done=0, stage_total=20000))
+    now[0] = 240.0
+    bars(JobProgress("search", 8000, 20000, 0.0123, 576, 900, 8000, 20000, eta_seconds=60.0))
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == [
+        "grasp–place pairs (QDGP) …",
+        "  grasp–place pairs (QDGP): 300/1000 (30 %) after 31 s, about 60 s left",
+        "  grasp–place pairs (QDGP): 620/1000 (62 %) after 62 s, about 60 s left",
+        "writing the dataset …",
+        "search …",
+        "  search: 8000/20000 (40 %) after 40 s, about 60 s left · cvg 0.0123 · 576 cells · "
+        "900 successes · 200 evals/s",
+    ]
+
+
 def test_run_with_qdgp_writes_the_pair_files_and_caches_grasps_beside_out(
     tmp_path: Path,
 ) -> None:

@@ -4,9 +4,9 @@
 Python SIGTERM handler with Ray's, which exits the process, and Ray's C++ core puts
 abseil's failure-signal handler in front of it, which prints a stack dump and arms a
 3-second abort alarm (ray-project/ray#64830). A worker daemon that stops gracefully on
-SIGTERM — finish the batch, checkpoint, requeue the job — would instead exit mid-job. Re-installing the
-program's handlers after ``ray.init`` replaces both (``signal.signal`` sets the
-process's handler, so abseil's is gone too).
+SIGTERM — finish the batch, checkpoint, requeue the job — would instead exit mid-job.
+Re-installing the program's handlers after ``ray.init`` replaces both
+(``signal.signal`` sets the process's handler, so abseil's is gone too).
 
 :func:`die_with_parent`. A helper process (a pool worker of ``placeit run``, the
 worker daemon of ``placeit serve``) asks Linux for a signal when the thread that
