@@ -10,7 +10,12 @@ than a QD method had at 20 000, random sampling has not caught up with that meth
 QD method with 20k runs (every seed in ``curves.csv``, written by ``benchmarks/methods.py``):
 the method's cells at 20k (min and max over its seeds), each ``rand_sample`` 100k seed's
 cells at 100k, and the evaluations that seed needed to reach the method's worst and best
-20k seed (null: not by 100 000). The last line printed is one JSON object.
+20k seed (null: not by 100 000).
+
+Where the QD method has 100k runs of its own, the direct comparison too: its cells at
+100k per seed, the ratio of its mean cells to ``rand_sample``'s mean along the curve
+(every 20 000 evaluations; means over the seeds each has at 100k), and whether random's
+best seed at 100k reaches the method's worst. The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -23,11 +28,36 @@ from pathlib import Path
 
 SCENARIOS = ("stack-bowl", "peg-in-hole", "mug-on-table")
 QD_METHODS = ("cma_mae", "me_scs", "face_alignment")
+HORIZON = 100_000
+RATIO_EVERY = 20_000
 
 
 def _first_reaching(curve: list[tuple[int, int]], cells: int) -> int | None:
     """The first evaluation count at which a curve has at least ``cells`` filled cells."""
     return next((evaluations for evaluations, filled in curve if filled >= cells), None)
+
+
+def _mean_cells_at(curves: list[list[tuple[int, int]]], evaluations: int) -> float:
+    """The mean over curves of the filled cells at ``evaluations`` (each curve's point)."""
+    cells = [dict(c)[evaluations] for c in curves]
+    return sum(cells) / len(cells)
+
+
+def _direct(rand: dict[int, list[tuple[int, int]]], qd: dict[int, list[tuple[int, int]]]) -> dict:
+    """Both methods at 100k: the method's cells, its ratio to random, whether random catches up."""
+    steps = range(RATIO_EVERY, HORIZON + 1, RATIO_EVERY)
+    return {
+        "qd_cells_at_100k": {seed: c[-1][1] for seed, c in sorted(qd.items())},
+        "qd_seeds_at_100k": len(qd),
+        "ratio_to_rand_mean": {
+            e: round(
+                _mean_cells_at(list(qd.values()), e) / _mean_cells_at(list(rand.values()), e), 3
+            )
+            for e in steps
+        },
+        "rand_best_reaches_qd_worst_at_100k": max(c[-1][1] for c in rand.values())
+        >= min(c[-1][1] for c in qd.values()),
+    }
 
 
 def long_horizon(curves_csv: Path) -> dict[str, object]:
@@ -44,7 +74,7 @@ def long_horizon(curves_csv: Path) -> dict[str, object]:
         rand = {
             seed: points
             for (s, m, seed, budget), points in curves.items()
-            if s == scenario and m == "rand_sample" and budget == 100_000
+            if s == scenario and m == "rand_sample" and budget == HORIZON
         }
         for method in QD_METHODS:
             at_20k = [
@@ -67,6 +97,13 @@ def long_horizon(curves_csv: Path) -> dict[str, object]:
                 },
                 "rand_below_qd_at_100k_on_every_seed": all(c[-1][1] < worst for c in rand.values()),
             }
+            qd = {
+                seed: points
+                for (s, m, seed, budget), points in curves.items()
+                if s == scenario and m == method and budget == HORIZON
+            }
+            if qd:
+                out[f"{scenario} {method}"].update(_direct(rand, qd))
     return out
 
 
