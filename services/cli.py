@@ -307,6 +307,44 @@ def _print_mesh_event(event: Any) -> None:
         console.print(f"  done: {escape(event.message)}", soft_wrap=True)
 
 
+EXIT_INTERRUPTED = 130
+"""Exit code of a ``run``/``sample`` stopped by Ctrl-C or SIGTERM (128 + SIGINT)."""
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM ends ``run``/``sample`` the way Ctrl-C does: helpers stopped, nothing written.
+
+    SIGTERM's default action would end the program before its clean-up, leaving the
+    half-written staging folder beside OUT. The handler first ends this process's
+    worker processes (the pool's: the clean-up then does not wait for their chunks),
+    then raises KeyboardInterrupt in the main thread, which unwinds like Ctrl-C. The
+    previous handler is restored on exit; outside the main thread nothing is changed.
+    """
+    import multiprocessing
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: object) -> None:
+        logging.getLogger("placeit.cli").warning(
+            "signal received; stopping, nothing is written",
+            extra={"action": "signal", "signal": signal.Signals(signum).name},
+        )
+        for child in multiprocessing.active_children():
+            child.terminate()
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def _run(
     scenario: str,
     method: MethodName,
@@ -365,7 +403,10 @@ def _run(
     except FileExistsError as exc:
         raise _fail(str(exc)) from exc
     interactive = console.is_terminal
-    with _progress() if interactive else contextlib.nullcontext() as bar:
+    with (
+        _sigterm_as_interrupt(),
+        _progress() if interactive else contextlib.nullcontext() as bar,
+    ):
         try:
             with replace_folder(out, overwrite=overwrite) as staging:
                 summary = LocalExecutor(processes=processes).run(
@@ -382,6 +423,9 @@ def _run(
             raise _fail(str(exc)) from exc
         except OSError as exc:
             raise _fail(f"could not write the dataset to {out}: {exc}") from exc
+        except KeyboardInterrupt:
+            console.print(f"stopped: nothing was written to {out}", highlight=False)
+            raise typer.Exit(code=EXIT_INTERRUPTED) from None
     summary = dataclasses.replace(summary, files=relocated(summary.files, out))
     d = summary.to_dict()
     console.print(
