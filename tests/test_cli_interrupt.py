@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from placeit.cli import EXIT_INTERRUPTED
+from tests.process_testing import process_running
 
 
 def _pool_workers(pid: int) -> list[int]:
@@ -29,14 +30,6 @@ def _pool_workers(pid: int) -> list[int]:
         if b"spawn_main" in cmdline:
             workers.append(child)
     return workers
-
-
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, IndexError):
-        return False
-    return state not in ("Z", "X")
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -79,4 +72,4 @@ def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
     assert f"stopped: nothing was written to {out}" in err.replace("\n", "")
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []  # no staging folder left behind
-    assert not [pid for pid in workers if _alive(pid)]
+    assert not [pid for pid in workers if process_running(pid)]

@@ -18,10 +18,11 @@ from pathlib import Path
 
 import pytest
 
+from tests.process_testing import process_running
+
 PROGRAM = textwrap.dedent(
     """
     import multiprocessing
-    import sys
     import time
 
     from placeit.engine.scenarios import builtin_scenario
@@ -43,15 +44,6 @@ PROGRAM = textwrap.dedent(
 )
 
 
-def _alive(pid: int) -> bool:
-    """Whether ``pid`` runs (a zombie awaiting its reaper counts as gone)."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except (FileNotFoundError, ProcessLookupError, IndexError):
-        return False
-    return state not in ("Z", "X")
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="prctl is Linux-only")
 def test_pool_workers_die_with_a_killed_program(tmp_path: Path) -> None:
     program = subprocess.Popen(
@@ -63,13 +55,13 @@ def test_pool_workers_die_with_a_killed_program(tmp_path: Path) -> None:
         line = program.stdout.readline() if program.stdout else ""
         workers = [int(p) for p in line.split()]
         assert len(workers) == 2, f"the program did not start its pool: {line!r}"
-        assert all(_alive(pid) for pid in workers)
+        assert all(process_running(pid) for pid in workers)
         os.kill(program.pid, signal.SIGKILL)
         program.wait(timeout=30)
         deadline = time.monotonic() + 60  # a limit for a hung test, not a speed figure
-        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        while any(process_running(pid) for pid in workers) and time.monotonic() < deadline:
             time.sleep(0.1)
-        left = [pid for pid in workers if _alive(pid)]
+        left = [pid for pid in workers if process_running(pid)]
         for pid in left:  # do not leave them behind if the test fails
             os.kill(pid, signal.SIGKILL)
         assert not left, f"pool workers {left} outlived the killed program"
