@@ -37,7 +37,7 @@ PROGRAM = textwrap.dedent(
     busy = [backend._pool.submit(time.sleep, 3600) for _ in range(2)]
     while len(multiprocessing.active_children()) < 2:
         time.sleep(0.05)
-    time.sleep(0.5)  # both initializers have run (each took its task)
+    # Killed now, a worker still in its initializer finds itself re-parented and exits.
     print(" ".join(str(p.pid) for p in multiprocessing.active_children()), flush=True)
     time.sleep(3600)
     """
