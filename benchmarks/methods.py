@@ -673,8 +673,9 @@ def _write_outputs(selection: dict, results: Path) -> dict:
         name = "coverage.png" if budget == FIGURE_BUDGET else f"coverage-{budget // 1000}k.png"
         if budget == FIGURE_BUDGET:
             _figure(members, results / name, unions)
-        else:
-            _figure(members, results / name, unions, ratio_row=True)
+        else:  # with the 20k runs of the methods still missing at this budget
+            short = [r for r in runs if r["config"]["budget"] == FIGURE_BUDGET]
+            _figure(members, results / name, unions, ratio_row=True, floors=short)
     reach = {s: {k: v for k, v in u.items() if k != "set"} for s, u in unions.items()}
     second = _second_runs(selection)
     (results / "summary.md").write_text(_document(by_budget, reach, second), encoding="utf-8")
@@ -1131,12 +1132,22 @@ def _coverage_curves(members: list[dict]) -> tuple[np.ndarray, np.ndarray]:
     return x, np.array([m["coverage"][:n] for m in members])
 
 
-def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = False) -> None:
+def _figure(
+    runs: list[dict],
+    path: Path,
+    unions: dict,
+    *,
+    ratio_row: bool = False,
+    floors: list[dict] | None = None,
+) -> None:
     """Coverage over evaluations, one panel per scenario: seed mean and min–max band.
 
     With a reachable-set estimate for the scenario, the right axis reads the same
     curves as a share of it. ``ratio_row``: under each panel, every method's seed-mean
-    coverage over rand_sample's.
+    coverage over rand_sample's. ``floors``: shorter runs (the 20k comparison's) of the
+    figure's methods; where a method has no run at the figure's budget on a scenario,
+    its short seed-mean curve is drawn thin, then its final level dotted to the budget
+    — a floor, since coverage never decreases.
     """
     import matplotlib
 
@@ -1164,10 +1175,20 @@ def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = Fal
     groups = _group_runs(runs)
     labels = sorted({m for _, m in groups})
     colours = plt.get_cmap("tab20" if len(labels) > 10 else "tab10")
+    short = {
+        key: members
+        for key, members in _group_runs(floors or []).items()
+        if key[1] in labels and key not in groups
+    }
     for i, scenario in enumerate(scenarios):
         ax = axes[i // cols, i % cols]
         for k, label in enumerate(labels):
             members = groups.get((scenario, label))
+            if not members and (scenario, label) in short:
+                x, y = _coverage_curves(short[(scenario, label)])
+                level = y.mean(axis=0)
+                ax.plot(x, level, "-", color=colours(k), lw=0.8, alpha=0.6, label="_floor")
+                ax.plot([x[-1], budget], [level[-1]] * 2, ":", color=colours(k), label="_floor")
             if not members:
                 continue
             x, y = _coverage_curves(members)
@@ -1176,6 +1197,8 @@ def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = Fal
             ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=colours(k), alpha=0.15)
         seeds = {len(m) for (sc, _), m in groups.items() if sc == scenario}
         noun = "seed" if seeds == {1} else "seeds"
+        if any(sc == scenario for sc, _ in short):
+            noun += "; thin + dotted: 20k runs only"
         ax.set_title(f"{scenario} ({'/'.join(map(str, sorted(seeds)))} {noun})")
         ax.set_xlabel("evaluations")
         ax.set_ylabel("coverage cvg(Φˢ)")
@@ -1190,7 +1213,7 @@ def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = Fal
         panels = [ax]
         if ratio_row:
             panels.append(axes[rows + i // cols, i % cols])
-            _ratio_panel(panels[-1], groups, scenario, labels, colours)
+            _ratio_panel(panels[-1], groups, scenario, labels, colours, short)
         for a in panels:  # 5k, 10k, …: full numbers run into each other
             a.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
             if budget > FIGURE_BUDGET:  # where the 20k comparison stops
@@ -1204,7 +1227,7 @@ def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = Fal
     legend: dict[str, object] = {}  # every method of any panel, once
     for ax in axes.flat:
         for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
-            if name != "_ratio":
+            if not name.startswith("_"):
                 legend.setdefault(name, handle)
     names = sorted(legend, key=labels.index)
     bottom = 0.4 / (sum(height) + 0.4) if ratio_row else 0.06
@@ -1216,13 +1239,24 @@ def _figure(runs: list[dict], path: Path, unions: dict, *, ratio_row: bool = Fal
     plt.close(fig)
 
 
-def _ratio_panel(ax, groups: dict, scenario: str, labels: list[str], colours) -> None:
-    """Every method's seed-mean coverage over rand_sample's, against evaluations."""
+def _ratio_panel(
+    ax, groups: dict, scenario: str, labels: list[str], colours, short: dict | None = None
+) -> None:
+    """Every method's seed-mean coverage over rand_sample's, against evaluations.
+
+    ``short``: runs that stop before rand_sample's (keyed like ``groups``): their ratio
+    along their curve, then their final level over rand_sample's dotted (a floor).
+    """
     from matplotlib.ticker import FuncFormatter
 
+    short = short or {}
     rand = groups.get((scenario, "rand_sample"))
     ax.axhline(1.0, color="0.3", lw=0.8)
-    others = [lab for lab in labels if lab != "rand_sample" and groups.get((scenario, lab))]
+    others = [
+        lab
+        for lab in labels
+        if lab != "rand_sample" and (groups.get((scenario, lab)) or (scenario, lab) in short)
+    ]
     if not rand or not others:
         ax.set_title(f"{scenario}: against rand_sample", fontsize=9)
         ax.text(
@@ -1235,7 +1269,7 @@ def _ratio_panel(ax, groups: dict, scenario: str, labels: list[str], colours) ->
     if rand:
         xr, yr = _coverage_curves(rand)
         for k, label in enumerate(labels):
-            members = groups.get((scenario, label))
+            members = groups.get((scenario, label)) or short.get((scenario, label))
             if not members or label == "rand_sample":
                 continue
             x, y = _coverage_curves(members)
@@ -1243,8 +1277,15 @@ def _ratio_panel(ax, groups: dict, scenario: str, labels: list[str], colours) ->
             base = yr[:, :n].mean(axis=0)
             mean = y[:, :n].mean(axis=0)
             ok = (base > 0) & (mean > 0)
+            floor = (scenario, label) in short and not groups.get((scenario, label))
             style = "-" if label.split("@")[0] in QD else "--"
-            ax.plot(x[:n][ok], mean[ok] / base[ok], style, color=colours(k), label="_ratio")
+            ax.plot(
+                x[:n][ok], mean[ok] / base[ok], style, color=colours(k), label="_ratio",
+                **({"lw": 0.8, "alpha": 0.6} if floor else {}),
+            )  # fmt: skip
+            if floor and len(xr) > n:
+                later = yr[:, n - 1 :].mean(axis=0)
+                ax.plot(xr[n - 1 :], mean[n - 1] / later, ":", color=colours(k), label="_ratio")
     ax.set_yscale("log", base=2)
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
     ax.set_xlabel("evaluations")
