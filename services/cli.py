@@ -228,6 +228,7 @@ class _StageBars:
         "dr": "DR filter",
         "grasps": "grasp search (QDGP)",
         "pairs": "grasp–place pairs (QDGP)",
+        "crosscheck": "cross-check in MuJoCo",
         "dataset": "writing the dataset",
         "analysis": "report",
     }
@@ -262,7 +263,7 @@ class _StageBars:
         if p.stage != self._stage:
             self._stage = p.stage
             self._start = self._last_line = now
-            if self._bar is None:
+            if self._bar is None and p.stage != "done":  # the summary line follows
                 console.print(f"{self._LABELS.get(p.stage, p.stage)} …", highlight=False)
         if p.stage not in self._COUNTED:
             return
@@ -437,9 +438,12 @@ def _run(
             f", {d['robust']} robust (DR {d['dr_seconds']:.1f} s)"
             if d["robust"] is not None
             else ""
-        )
+        ),
+        soft_wrap=True,
     )
-    console.print("statuses: " + ", ".join(f"{k} {v}" for k, v in d["statuses"].items()))
+    console.print(
+        "statuses: " + ", ".join(f"{k} {v}" for k, v in d["statuses"].items()), soft_wrap=True
+    )
     if summary.qdgp is not None:
         q = summary.qdgp
         share = "n/a" if q["valid_share"] is None else f"{q['valid_share']:.3f}"
@@ -449,7 +453,8 @@ def _run(
             + (", from the cache" if q["grasps_from_cache"] else "")
             + f") · {q['pairs_checked']} pairs checked at {q['placements_paired']} placements, "
             f"{q['valid_pairs']} valid (share {share} of {q['releases_simulated']} releases) · "
-            f"{q['placements_with_a_valid_pair']} placements with a valid pair"
+            f"{q['placements_with_a_valid_pair']} placements with a valid pair",
+            soft_wrap=True,
         )
     for f in summary.files:
         console.print(f"wrote {f.path} ({f.rows} rows)")

@@ -225,6 +225,7 @@ def test_without_a_terminal_a_long_stage_prints_a_line_every_30_s(
     bars(JobProgress("search", 0, 20000, stage_done=0, stage_total=20000))
     now[0] = 240.0
     bars(JobProgress("search", 8000, 20000, 0.0123, 576, 900, 8000, 20000, eta_seconds=60.0))
+    bars(JobProgress("done"))  # the summary line follows: no "done …"
     lines = capsys.readouterr().err.splitlines()
     assert lines == [
         "grasp–place pairs (QDGP) …",
