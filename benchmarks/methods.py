@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import contextlib
 import csv
 import functools
 import hashlib
@@ -48,6 +49,7 @@ import os
 import pickle
 import time
 import zlib
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import fields
 from pathlib import Path
@@ -56,8 +58,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 if TYPE_CHECKING:
-    from placeit.engine.evaluator import Evaluator
     from placeit.engine.search import SearchOutcome
+    from placeit.engine.stability import Perturbations, StabilityResults
     from placeit.schemas.scenario import DRParams
 
 HERE = Path(__file__).resolve().parent
@@ -322,6 +324,7 @@ def run_one(
     deadline: float = math.inf,
     checkpoint_every: int = 10_000,
     dr_max: int | None = None,
+    processes: int = 1,
 ) -> dict:
     """One search and its DR test, resumable from ``checkpoint``.
 
@@ -332,6 +335,8 @@ def run_one(
         deadline: ``time.time()`` after which the search checkpoints and stops.
         checkpoint_every: evaluations between checkpoints.
         dr_max: DR-test at most this many elites (a random subset); None: all, 0: no DR.
+        processes: evaluation processes (> 1: the engine's process pool, which splits
+            each batch bit-exactly: the same run, on more cores).
 
     Returns:
         ``{"status": "done", "run": record}`` (the cache entry) or
@@ -341,9 +346,11 @@ def run_one(
     from placeit.engine.evaluator import Evaluator
     from placeit.engine.qd import MeasurementArchive, make_optimizer
     from placeit.engine.scenarios import builtin_scenario
+    from placeit.engine.scene import resolve_scenario
     from placeit.engine.search import Search
     from placeit.engine.search_spaces import make_search_space, space_geometry
     from placeit.schemas.search import MethodName, SearchParams, method_parts
+    from placeit.workers.local import PoolBackend
 
     spec = builtin_scenario(config["scenario"])
     optimizer_name, space_name = method_parts(MethodName(config["method"]))
@@ -367,8 +374,16 @@ def run_one(
         tmp.replace(checkpoint)
 
     params = SearchParams(**config["search"], **config.get("space", {}))
-    with Evaluator.from_spec(spec) as ev:
+    resolved = resolve_scenario(spec)
+    with contextlib.ExitStack() as stack:
+        ev = stack.enter_context(Evaluator(resolved))
         space = make_search_space(space_name, space_geometry(ev), params=params)
+        evaluate = functools.partial(ev.evaluate, space=space)
+        stability = ev.stability_test
+        if processes > 1:
+            backend = PoolBackend(resolved, space_name, params, processes=processes)
+            stack.callback(backend.close)
+            evaluate, stability = backend.evaluate, backend.stability
         if search is None:
             optimizer = make_optimizer(
                 optimizer_name,
@@ -389,7 +404,7 @@ def run_one(
                     "evaluations": search.evaluations,
                     "seconds": before + time.perf_counter() - t0,
                 }
-            search.tell(ev.evaluate(search.ask(), space))
+            search.tell(evaluate(search.ask()))
             if (
                 checkpoint is not None
                 and search.evaluations - saved_at >= checkpoint_every
@@ -399,7 +414,7 @@ def run_one(
                 saved_at = search.evaluations
         outcome = search.outcome()
         seconds = before + time.perf_counter() - t0
-        dr = None if dr_max == 0 else _dr_test(ev, spec.dr, outcome, config["seed"], dr_max)
+        dr = None if dr_max == 0 else _dr_test(stability, spec.dr, outcome, config["seed"], dr_max)
     at = np.arange(CURVE_STEP, config["budget"] + 1, CURVE_STEP)
     points = outcome.curve.at(at)
     cells = outcome.archive.data()["cell"]
@@ -414,15 +429,23 @@ def run_one(
         record["dr"] = dr
     if segments > 1:
         record["segments"] = segments
+    if processes > 1:
+        record["processes"] = processes  # seconds are wall seconds on this many cores
     if checkpoint is not None:
         checkpoint.unlink(missing_ok=True)
     return {"status": "done", "run": record}
 
 
 def _dr_test(
-    ev: Evaluator, dr_params: DRParams, outcome: SearchOutcome, seed: int, dr_max: int | None
+    stability: Callable[[np.ndarray, np.ndarray, Perturbations], StabilityResults],
+    dr_params: DRParams,
+    outcome: SearchOutcome,
+    seed: int,
+    dr_max: int | None,
 ) -> dict:
     """DR survival of the optimiser's successful elites (the dataset's placements).
+
+    ``stability`` runs the DR tests of poses (an evaluator's, or a process pool's).
 
     The perturbations are drawn for all elites from the DR seed child, as the service
     does, so a tested elite gets the label the service would give it; with ``dr_max``
@@ -448,7 +471,7 @@ def _dr_test(
             **{f.name: getattr(perturbations, f.name)[chosen] for f in fields(perturbations)}
         )
         drops = outcome.log.drops
-        robust = ev.stability_test(drops.final_pos[index], drops.final_quat[index], subset).robust
+        robust = stability(drops.final_pos[index], drops.final_quat[index], subset).robust
     return {
         "params": dr_params.model_dump(mode="json"),
         "elites": len(elites),
@@ -1303,8 +1326,8 @@ def _estimate_seconds(config: dict, runs: list[dict]) -> float:
     scenarios; else every run's."""
     label, scenario = _label(config), config["scenario"]
 
-    def rate(members: list[dict]) -> float | None:
-        rates = [r["seconds"] / r["config"]["budget"] for r in members]
+    def rate(members: list[dict]) -> float | None:  # core-seconds per evaluation
+        rates = [r["seconds"] * r.get("processes", 1) / r["config"]["budget"] for r in members]
         return float(np.mean(rates)) if rates else None
 
     for members in (
@@ -1398,6 +1421,14 @@ def main() -> None:
         help="DR-test at most this many elites per run (a random subset; default: all; "
         "0: no DR test)",
     )
+    parser.add_argument(
+        "--processes",
+        type=int,
+        default=1,
+        help="evaluation processes per run (the same results for any number: batches are "
+        "split bit-exactly); with --jobs 1, one long run on every core, so that it ends "
+        "within one sitting",
+    )
     parser.add_argument("--checkpoint-every", type=int, default=10_000)
     parser.add_argument(
         "--dry-run", action="store_true", help="list the runs to make with their cost; run none"
@@ -1459,6 +1490,7 @@ def main() -> None:
                     deadline=deadline,
                     checkpoint_every=args.checkpoint_every,
                     dr_max=args.dr_max,
+                    processes=args.processes,
                 )
                 pending[future] = (config, role, target, name)
             if not pending:
