@@ -1207,7 +1207,7 @@ def _figure(
         ax = axes[i // cols, i % cols]
         for k, label in enumerate(labels):
             members = groups.get((scenario, label))
-            if not members and (scenario, label) in short:
+            if (scenario, label) in short:  # never also in groups
                 x, y = _coverage_curves(short[(scenario, label)])
                 level = y.mean(axis=0)
                 ax.plot(x, level, "-", color=colours(k), lw=0.8, alpha=0.6, label="_floor")
@@ -1278,7 +1278,7 @@ def _ratio_panel(
     others = [
         lab
         for lab in labels
-        if lab != "rand_sample" and (groups.get((scenario, lab)) or (scenario, lab) in short)
+        if lab != "rand_sample" and ((scenario, lab) in groups or (scenario, lab) in short)
     ]
     if not rand or not others:
         ax.set_title(f"{scenario}: against rand_sample", fontsize=9)
@@ -1300,7 +1300,7 @@ def _ratio_panel(
             base = yr[:, :n].mean(axis=0)
             mean = y[:, :n].mean(axis=0)
             ok = (base > 0) & (mean > 0)
-            floor = (scenario, label) in short and not groups.get((scenario, label))
+            floor = (scenario, label) in short
             style = "-" if label.split("@")[0] in QD else "--"
             ax.plot(
                 x[:n][ok], mean[ok] / base[ok], style, color=colours(k), label="_ratio",
