@@ -4,7 +4,8 @@
 budgets (:class:`~placeit.schemas.jobs.ExperimentSpec`) into jobs, submits them to the
 catalogue (idempotently: re-running the experiment reuses its jobs), then works the
 queue with ``concurrency`` in-process :class:`~placeit.workers.daemon.Worker` threads
-until every job of the batch is finished. Each thread holds one job's lease and drives
+until every job of the batch is finished (none is started when an earlier run has
+finished them all). Each thread holds one job's lease and drives
 its executor; with a Ray executor the computation runs on the cluster:
 
 * ``ray`` — the distributed runtime; each job gets ``cluster CPUs / concurrency``
@@ -158,12 +159,14 @@ class BatchResult:
         plan: How it ran.
         jobs: One entry per grid point: id, scenario, method, seed, budget, status,
             dataset_id, evaluations, attempts, error.
+        workers: Worker threads started (0 when an earlier run had finished every job).
         seconds: Wall time.
     """
 
     experiment: str
     plan: BatchPlan
     jobs: list[dict[str, Any]] = field(default_factory=list)
+    workers: int = 0
     seconds: float = 0.0
 
     @property
@@ -192,6 +195,7 @@ class BatchResult:
             "cluster_cpus": self.plan.cluster_cpus,
             "cluster_nodes": self.plan.cluster_nodes,
             "ray_address": self.plan.ray_address,
+            "workers": self.workers,
             "seconds": round(self.seconds, 3),
             "jobs": self.jobs,
         }
@@ -247,24 +251,63 @@ def run_batch(
     stop = stop_event or threading.Event()
     jobs = submit_batch(queue, experiment, specs)
     ids = [j.id for j in jobs]
+    # An earlier run's finished jobs need no worker: starting one would only prepare
+    # its executor (Ray evaluator actors: tens of seconds) to find nothing to claim.
+    to_run = sum(not j.status.is_terminal for j in jobs)
+    n_workers = min(plan.concurrency, to_run)
     logger.info(
         "batch submitted",
         extra={
             "action": "batch_submit",
             "experiment": experiment.name,
             "jobs": len(ids),
+            "to_run": to_run,
             "executor": plan.executor_name,
             "concurrency": plan.concurrency,
         },
     )
-    if executor is None:
-        kwargs: dict[str, Any] = {"ray_address": plan.ray_address}
-        if checkpoint_every is not None:
-            kwargs["checkpoint_every"] = checkpoint_every
-        if plan.num_evaluators is not None:
-            kwargs["num_evaluators"] = plan.num_evaluators
-        executor = make_executor(plan.executor_name, **kwargs)
-    base = worker_config or WorkerConfig()
+    if n_workers > 0:
+        _work_queue(
+            queue,
+            executor or _batch_executor(plan, checkpoint_every),
+            layout,
+            ids,
+            n_workers,
+            worker_config or WorkerConfig(),
+            stop,
+            on_update,
+        )
+    result = BatchResult(
+        experiment.name, plan, [_job_entry(queue.get(i)) for i in ids], workers=n_workers
+    )
+    result.seconds = time.perf_counter() - t0
+    logger.info(
+        "batch finished",
+        extra={"action": "batch_done", "experiment": experiment.name, "counts": result.counts},
+    )
+    return result
+
+
+def _batch_executor(plan: BatchPlan, checkpoint_every: int | None) -> Executor:
+    kwargs: dict[str, Any] = {"ray_address": plan.ray_address}
+    if checkpoint_every is not None:
+        kwargs["checkpoint_every"] = checkpoint_every
+    if plan.num_evaluators is not None:
+        kwargs["num_evaluators"] = plan.num_evaluators
+    return make_executor(plan.executor_name, **kwargs)
+
+
+def _work_queue(
+    queue: JobQueue,
+    executor: Executor,
+    layout: DataLayout,
+    ids: list[str],
+    n_workers: int,
+    base: WorkerConfig,
+    stop: threading.Event,
+    on_update: Callable[[list[Job]], None] | None,
+) -> None:
+    """Runs ``n_workers`` worker threads on the batch's jobs until all are finished."""
 
     def finished() -> bool:
         return all(queue.get(i).status.is_terminal for i in ids)
@@ -276,7 +319,7 @@ def run_batch(
 
     threads = [
         threading.Thread(target=work, args=(i,), name=f"batch-{i}", daemon=True)
-        for i in range(plan.concurrency)
+        for i in range(n_workers)
     ]
     for t in threads:
         t.start()
@@ -285,10 +328,3 @@ def run_batch(
             t.join(timeout=base.poll_interval)
         if on_update is not None:
             on_update([queue.get(i) for i in ids])
-    result = BatchResult(experiment.name, plan, [_job_entry(queue.get(i)) for i in ids])
-    result.seconds = time.perf_counter() - t0
-    logger.info(
-        "batch finished",
-        extra={"action": "batch_done", "experiment": experiment.name, "counts": result.counts},
-    )
-    return result

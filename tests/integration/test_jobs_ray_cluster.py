@@ -233,6 +233,7 @@ def test_a_batch_runs_on_a_two_node_cluster(cluster: LocalCluster, tmp_path: Pat
     assert summary["cluster_nodes"] == 2 and summary["cluster_cpus"] == 2
     assert summary["concurrency"] == 2  # both jobs at once, one CPU each
     assert summary["executor"] == "ray"  # the distributed runtime is the default
+    assert summary["workers"] == 2
     cat = Catalogue.sqlite(data)
     try:
         _check_datasets(cat, summary)
@@ -243,6 +244,7 @@ def test_a_batch_runs_on_a_two_node_cluster(cluster: LocalCluster, tmp_path: Pat
         assert code == 0, err[-4000:]
         again = last_json(out)
         assert [j["id"] for j in again["jobs"]] == [j["id"] for j in summary["jobs"]]
+        assert again["workers"] == 0  # no evaluator actors started for finished jobs
         assert len(cat.repo.list_datasets()) == 2
 
         # One Ray task per job (the local engine in each), sharing the same CPUs.

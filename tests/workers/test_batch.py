@@ -32,6 +32,7 @@ def test_a_local_batch_records_every_job_and_dataset(tmp_path: Path) -> None:
     summary = last_json(result.stdout)
     assert summary["ok"] and summary["counts"] == {"succeeded": 2}
     assert summary["executor"] == "local" and summary["concurrency"] == 1
+    assert summary["workers"] == 1
     assert [(j["method"], j["budget"]) for j in summary["jobs"]] == [
         ("rand_sample", 100),
         ("me_rand", 100),
@@ -48,7 +49,9 @@ def test_a_local_batch_records_every_job_and_dataset(tmp_path: Path) -> None:
 
     again = runner.invoke(app, ["batch", str(exp), "--executor", "local", "-q"], env=env)
     assert again.exit_code == 0, again.output
-    assert [j["id"] for j in last_json(again.stdout)["jobs"]] == [j["id"] for j in summary["jobs"]]
+    rerun = last_json(again.stdout)
+    assert [j["id"] for j in rerun["jobs"]] == [j["id"] for j in summary["jobs"]]
+    assert rerun["ok"] and rerun["workers"] == 0  # finished jobs start no worker
 
 
 def test_a_batch_runs_only_its_own_jobs(tmp_path: Path) -> None:
