@@ -367,7 +367,7 @@ def _run(
 
     from placeit.schemas.jobs import MAX_BUDGET, JobSpec
     from placeit.workers.executors import LocalExecutor
-    from placeit.workers.local import default_processes
+    from placeit.workers.local import EvaluationProcessError, default_processes
 
     if not 1 <= budget <= MAX_BUDGET:
         raise _fail(
@@ -424,6 +424,8 @@ def _run(
             raise _fail(str(exc)) from exc
         except OSError as exc:
             raise _fail(f"could not write the dataset to {out}: {exc}") from exc
+        except EvaluationProcessError as exc:
+            raise _fail(f"{exc} Nothing was written to {out}.") from exc
         except KeyboardInterrupt:
             console.print(f"stopped: nothing was written to {out}", highlight=False)
             raise typer.Exit(code=EXIT_INTERRUPTED) from None

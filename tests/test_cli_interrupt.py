@@ -1,4 +1,5 @@
-"""SIGTERM to ``placeit run`` mid-search: it stops its workers, writes nothing, says so."""
+"""``placeit run`` stopped mid-search — by SIGTERM, or by a pool process killed under it:
+it stops its workers, writes nothing, and says what happened."""
 
 from __future__ import annotations
 
@@ -12,31 +13,11 @@ from pathlib import Path
 import pytest
 
 from placeit.cli import EXIT_INTERRUPTED
-from tests.process_testing import process_running
+from tests.process_testing import pool_workers, process_running
 
 
-def _pool_workers(pid: int) -> list[int]:
-    """The multiprocessing-spawned children of ``pid`` (not its resource tracker)."""
-    children: list[int] = []
-    for task in Path(f"/proc/{pid}/task").iterdir():
-        text = (task / "children").read_text().split()
-        children += [int(c) for c in text]
-    workers = []
-    for child in children:
-        try:
-            cmdline = Path(f"/proc/{child}/cmdline").read_bytes()
-        except FileNotFoundError:
-            continue
-        if b"spawn_main" in cmdline:
-            workers.append(child)
-    return workers
-
-
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
-    tmp_path: Path,
-) -> None:
-    out = tmp_path / "out"
+def _start_a_long_run(out: Path) -> tuple[subprocess.Popen[str], list[int]]:
+    """A ``placeit run`` on 2 processes into ``out``, once its search has started."""
     env = {k: v for k, v in os.environ.items() if not k.startswith("PLACEIT_")}
     command = [
         sys.executable, "-m", "placeit.cli", "run", "mug-on-table",
@@ -58,9 +39,23 @@ def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
                 break
         assert any(line.startswith("search") for line in lines), "".join(lines)
         deadline = time.monotonic() + 120  # a limit for a hung test, not a speed figure
-        while len(workers := _pool_workers(run.pid)) < 2 and time.monotonic() < deadline:
+        while len(workers := pool_workers(run.pid)) < 2 and time.monotonic() < deadline:
             time.sleep(0.1)
         assert len(workers) == 2, f"the pool did not start: {workers}"
+    except BaseException:
+        run.kill()
+        run.wait()
+        raise
+    return run, workers
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "out"
+    run, workers = _start_a_long_run(out)
+    try:
         assert list(tmp_path.glob(".out.partial-*")), "the staging folder is being written"
         run.send_signal(signal.SIGTERM)
         _, err = run.communicate(timeout=120)
@@ -70,6 +65,32 @@ def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
             run.wait()
     assert run.returncode == EXIT_INTERRUPTED, err
     assert f"stopped: nothing was written to {out}" in err.replace("\n", "")
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no staging folder left behind
+    assert not [pid for pid in workers if process_running(pid)]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_killed_pool_process_fails_the_run_with_its_signal_and_writes_nothing(
+    tmp_path: Path,
+) -> None:
+    """What the out-of-memory killer does to a worker: a clear error, not a traceback."""
+    out = tmp_path / "out"
+    run, workers = _start_a_long_run(out)
+    try:
+        os.kill(workers[0], signal.SIGKILL)
+        _, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    message = " ".join(err.split())
+    assert run.returncode == 2, err
+    assert "error: an evaluation process ended while it held work (exit code -9 (SIGKILL)" in (
+        message
+    )
+    assert "out-of-memory killer" in message and f"Nothing was written to {out}." in message
+    assert "Traceback" not in err
     assert not out.exists()
     assert list(tmp_path.iterdir()) == []  # no staging folder left behind
     assert not [pid for pid in workers if process_running(pid)]

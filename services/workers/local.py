@@ -12,6 +12,14 @@ The two local :class:`~placeit.workers.pipeline.EvaluationBackend` implementatio
   (:func:`~placeit.workers.signals.die_with_parent`): a killed ``placeit run`` leaves
   no worker computing on.
 
+A pool process that ends while it holds work (killed, crashed, out of memory, or
+failed to start) fails the call with :class:`EvaluationProcessError`, naming the exit
+codes and what usually causes them. A pool cannot be opened while Python is still
+starting a pool process: its spawn start method runs the parent's main script again in
+every new process, so a script that opens a pool at its top level without an
+``if __name__ == "__main__":`` guard gets a :class:`RuntimeError` saying so (Python's
+own refusal comes later and leaves the parent waiting for ever).
+
 The engine's results are bit-identical for any split of a batch, so both give the
 same dataset (and the same as the Ray evaluators). The QDGP stages' grasp evaluations
 and pair validations run on the same processes (:class:`~placeit.workers.qdgp.QdgpBench`,
@@ -23,8 +31,14 @@ from __future__ import annotations
 import multiprocessing
 import os
 import pickle
+import signal
+import tempfile
+import weakref
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from typing import TYPE_CHECKING, Any
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -42,7 +56,54 @@ from placeit.workers.signals import die_with_parent
 if TYPE_CHECKING:  # MuJoCo is imported only where a cross-check runs
     from placeit.engine.mujoco_eval import CrossCheckResults, MujocoEvaluator
 
-__all__ = ["InProcessBackend", "PoolBackend", "default_processes", "scene_facts", "split_rows"]
+__all__ = [
+    "EvaluationProcessError",
+    "InProcessBackend",
+    "PoolBackend",
+    "default_processes",
+    "scene_facts",
+    "split_rows",
+]
+
+T = TypeVar("T")
+
+MAIN_GUARD_HINT = (
+    "a process pool cannot be opened while Python is starting a pool process: Python "
+    "starts each pool process by running the main script again, and this script opens a "
+    'pool at its top level. Put the script\'s code under `if __name__ == "__main__":` '
+    "(see 'Safe importing of main module' in the multiprocessing docs), or use one "
+    "process (processes=1 / --workers 1)."
+)
+
+
+class EvaluationProcessError(RuntimeError):
+    """A pool process ended while it held work; the call's results are lost."""
+
+
+def _starting_a_pool_process() -> bool:
+    """Whether this process is a new pool process still running its parent's main script."""
+    # How multiprocessing itself tells (spawn._check_not_importing_main): the flag is set
+    # while the child prepares, before its parent_process() is known.
+    return bool(getattr(multiprocessing.current_process(), "_inheriting", False))
+
+
+def _write_private_file(data: bytes) -> Path:
+    """``data`` in a new file only this user can read (in the temporary folder)."""
+    fd, name = tempfile.mkstemp(prefix="placeit-pool-", suffix=".pickle")
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+    return Path(name)
+
+
+def _describe_exit(code: int | None) -> str:
+    if code is None:
+        return "still running"
+    if code < 0:
+        try:
+            return f"{code} ({signal.Signals(-code).name})"
+        except ValueError:
+            return str(code)
+    return str(code)
 
 
 def default_processes() -> int:
@@ -142,9 +203,9 @@ class _WorkerState:
     backend: InProcessBackend | None = None
 
 
-def _init_worker(parent_pid: int, resolved_blob: bytes, space: str, params_json: str) -> None:
+def _init_worker(parent_pid: int, scenario_file: str, space: str, params_json: str) -> None:
     die_with_parent(parent_pid)  # no orphans computing on when the program is killed
-    resolved: ResolvedScenario = pickle.loads(resolved_blob)
+    resolved: ResolvedScenario = pickle.loads(Path(scenario_file).read_bytes())
     params = SearchParams.model_validate_json(params_json)
     _WorkerState.backend = InProcessBackend(resolved, SearchSpaceName(space), params)
 
@@ -202,15 +263,27 @@ class PoolBackend:
     ) -> None:
         if processes < 1:
             raise ValueError(f"a process pool needs at least 1 process, got {processes}")
+        if _starting_a_pool_process():
+            raise RuntimeError(MAIN_GUARD_HINT)
         self.parallelism = processes
         self._chunks = processes * max(1, chunks_per_process)
+        # The scenario (meshes, hulls: 0.1-2 MB) goes to the processes in a file, not in
+        # the start-up message: Python writes that message into a pipe whose read end it
+        # still holds, so a process that dies at start-up would block a message larger
+        # than the pipe's 64 KiB for ever instead of failing the pool.
+        self._scenario_file = _write_private_file(
+            pickle.dumps(resolved, protocol=pickle.HIGHEST_PROTOCOL)
+        )
+        self._remove_scenario_file = weakref.finalize(
+            self, self._scenario_file.unlink, missing_ok=True
+        )
         self._pool = ProcessPoolExecutor(
             max_workers=processes,
             mp_context=multiprocessing.get_context("spawn"),
             initializer=_init_worker,
             initargs=(
                 os.getpid(),
-                pickle.dumps(resolved, protocol=pickle.HIGHEST_PROTOCOL),
+                str(self._scenario_file),
                 SearchSpaceName(space).value,
                 params.model_dump_json(),
             ),
@@ -223,14 +296,38 @@ class PoolBackend:
     def scene(self) -> SceneFacts:
         """Measure box and object COM (asked of one worker once)."""
         if self._scene is None:
-            self._scene = self._pool.submit(_scene_chunk, None).result()
+            self._scene = self._collect(lambda: self._pool.submit(_scene_chunk, None).result())
         return self._scene
+
+    def _collect(self, results: Callable[[], T]) -> T:
+        """``results()``, a dead pool process turned into :class:`EvaluationProcessError`."""
+        try:
+            return results()
+        except BrokenProcessPool as exc:
+            raise self._died() from exc
+
+    def _died(self) -> EvaluationProcessError:
+        processes = dict(getattr(self._pool, "_processes", None) or {})  # before shutdown
+        self._pool.shutdown(wait=True, cancel_futures=True)  # the survivors are stopped
+        codes = [p.exitcode for p in processes.values()]
+        stopped = -int(signal.SIGTERM)
+        first = [c for c in codes if c != stopped] or codes
+        shown = ", ".join(_describe_exit(c) for c in first) or "unknown"
+        return EvaluationProcessError(
+            f"an evaluation process ended while it held work (exit code {shown}; the pool's "
+            f"other processes were stopped), so this batch's results are lost. "
+            "A negative code is the signal that ended it: SIGKILL (-9) is often the "
+            "out-of-memory killer — use fewer processes (--workers); SIGSEGV (-11) a crash "
+            "in the physics engine. A process that ended at start-up with code 1 in your "
+            'own script usually means the script lacks an `if __name__ == "__main__":` '
+            "guard (Python starts pool processes by running the main script again)."
+        )
 
     def _map(self, method: str, n: int, *rows: Any) -> Any:
         """``method`` of every process's backend over chunks of the row-aligned ``rows``."""
         chunks = self._split(n) or [np.arange(0)]  # no row: the engine's own empty result
         jobs = [(method, tuple(split_rows(a, c) for a in rows)) for c in chunks]
-        parts = list(self._pool.map(_call_chunk, jobs))
+        parts = self._collect(lambda: list(self._pool.map(_call_chunk, jobs)))
         return type(parts[0]).concatenate(parts)
 
     def evaluate(self, genomes: np.ndarray) -> DropResults:
@@ -264,5 +361,6 @@ class PoolBackend:
         return {"processes": self.parallelism}
 
     def close(self) -> None:
-        """Stop the worker processes."""
+        """Stop the worker processes and remove the scenario file."""
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._remove_scenario_file()
