@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -49,25 +50,36 @@ def _start_a_long_run(out: Path) -> tuple[subprocess.Popen[str], list[int]]:
     return run, workers
 
 
+def _wait_after(run: subprocess.Popen[str], stop: Callable[[], None]) -> str:
+    """Calls ``stop`` and waits for the run to end; its stderr."""
+    try:
+        stop()
+        _, err = run.communicate(timeout=120)
+    finally:
+        if run.poll() is None:
+            run.kill()
+            run.wait()
+    return err
+
+
+def _assert_nothing_left(tmp_path: Path, out: Path, workers: list[int]) -> None:
+    assert not out.exists()
+    assert list(tmp_path.iterdir()) == []  # no staging folder left behind
+    assert not [pid for pid in workers if process_running(pid)]
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_sigterm_mid_search_stops_the_workers_and_leaves_no_partial_folder(
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "out"
     run, workers = _start_a_long_run(out)
-    try:
-        assert list(tmp_path.glob(".out.partial-*")), "the staging folder is being written"
-        run.send_signal(signal.SIGTERM)
-        _, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+    staging = list(tmp_path.glob(".out.partial-*"))
+    err = _wait_after(run, lambda: run.send_signal(signal.SIGTERM))
+    assert staging, "the staging folder was being written"
     assert run.returncode == EXIT_INTERRUPTED, err
     assert f"stopped: nothing was written to {out}" in err.replace("\n", "")
-    assert not out.exists()
-    assert list(tmp_path.iterdir()) == []  # no staging folder left behind
-    assert not [pid for pid in workers if process_running(pid)]
+    _assert_nothing_left(tmp_path, out, workers)
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
@@ -77,13 +89,7 @@ def test_a_killed_pool_process_fails_the_run_with_its_signal_and_writes_nothing(
     """What the out-of-memory killer does to a worker: a clear error, not a traceback."""
     out = tmp_path / "out"
     run, workers = _start_a_long_run(out)
-    try:
-        os.kill(workers[0], signal.SIGKILL)
-        _, err = run.communicate(timeout=120)
-    finally:
-        if run.poll() is None:
-            run.kill()
-            run.wait()
+    err = _wait_after(run, lambda: os.kill(workers[0], signal.SIGKILL))
     message = " ".join(err.split())
     assert run.returncode == 2, err
     assert "error: an evaluation process ended while it held work (exit code -9 (SIGKILL)" in (
@@ -91,6 +97,4 @@ def test_a_killed_pool_process_fails_the_run_with_its_signal_and_writes_nothing(
     )
     assert "out-of-memory killer" in message and f"Nothing was written to {out}." in message
     assert "Traceback" not in err
-    assert not out.exists()
-    assert list(tmp_path.iterdir()) == []  # no staging folder left behind
-    assert not [pid for pid in workers if process_running(pid)]
+    _assert_nothing_left(tmp_path, out, workers)
