@@ -17,8 +17,11 @@ failed to start) fails the call with :class:`EvaluationProcessError`, naming the
 codes and what usually causes them. A pool cannot be opened while Python is still
 starting a pool process: its spawn start method runs the parent's main script again in
 every new process, so a script that opens a pool at its top level without an
-``if __name__ == "__main__":`` guard gets a :class:`RuntimeError` saying so (Python's
-own refusal comes later and leaves the parent waiting for ever).
+``if __name__ == "__main__":`` guard gets a :class:`RuntimeError` saying so in the child,
+and the parent an :class:`EvaluationProcessError` naming the guard. The scenario reaches
+the processes in a file, not in their start-up message: Python writes that message
+into a pipe whose read end it keeps open until the write ends, so a message over the
+pipe's 64 KiB to a process that died starting blocked the parent for ever.
 
 The engine's results are bit-identical for any split of a batch, so both give the
 same dataset (and the same as the Ray evaluators). The QDGP stages' grasp evaluations
