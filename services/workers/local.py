@@ -270,10 +270,7 @@ class PoolBackend:
             raise RuntimeError(MAIN_GUARD_HINT)
         self.parallelism = processes
         self._chunks = processes * max(1, chunks_per_process)
-        # The scenario (meshes, hulls: 0.1-2 MB) goes to the processes in a file, not in
-        # the start-up message: Python writes that message into a pipe whose read end it
-        # still holds, so a process that dies at start-up would block a message larger
-        # than the pipe's 64 KiB for ever instead of failing the pool.
+        # The scenario (0.1-2 MB) goes in a file, not in the start-up message (module doc).
         self._scenario_file = _write_private_file(
             pickle.dumps(resolved, protocol=pickle.HIGHEST_PROTOCOL)
         )
