@@ -8,16 +8,22 @@ satisfy is answered like every other error: JSON ``{"error": …}`` with 416
 ``range_not_satisfiable`` (and ``Content-Range: bytes */<size>``) or 400
 ``invalid_range``, instead of Starlette's ``text/plain``. The handle is closed when the
 response is done (or never sent).
+
+It overrides Starlette's private ``_open_file``, whose protocol changed in Starlette
+1.11.1 (it yields ``(file, stat_result)`` instead of the file); both are served, and the
+download tests fail on a release that changes it again.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import re
 from collections.abc import AsyncIterator, Mapping
-from typing import BinaryIO
+from typing import Any, BinaryIO
 
 import anyio
+import starlette
 from starlette.background import BackgroundTask
 from starlette.datastructures import Headers
 from starlette.responses import FileResponse, MalformedRangeHeader, RangeNotSatisfiable
@@ -27,6 +33,14 @@ from placeit.api.errors import ApiError
 
 CHUNK_BYTES = 1 << 20
 PATHSEND = "http.response.pathsend"
+
+
+def _version(text: str) -> tuple[int, ...]:
+    """``"1.11.2"`` → ``(1, 11, 2)`` (a pre-release suffix is ignored)."""
+    return tuple(int(part) for part in re.findall(r"\d+", text)[:3])
+
+
+OPEN_FILE_YIELDS_STAT = _version(starlette.__version__) >= (1, 11, 1)
 
 
 class OpenFileResponse(FileResponse):
@@ -67,9 +81,14 @@ class OpenFileResponse(FileResponse):
         )
 
     @contextlib.asynccontextmanager
-    async def _open_file(self) -> AsyncIterator[anyio.AsyncFile[bytes]]:
+    async def _open_file(self) -> AsyncIterator[Any]:
+        """The route's handle, rewound (Starlette does not close it; ``__call__`` does)."""
         await anyio.to_thread.run_sync(self._handle.seek, 0)
-        yield anyio.wrap_file(self._handle)
+        file = anyio.wrap_file(self._handle)
+        if OPEN_FILE_YIELDS_STAT:
+            yield file, self.stat_result
+        else:
+            yield file
 
     def _check_range(self, scope: Scope) -> None:
         """Raises the JSON error Starlette would answer in text for a bad ``Range``."""
