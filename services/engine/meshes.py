@@ -7,9 +7,11 @@ plus mass properties from its geometry; a static support keeps its exact triangl
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import logging
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -227,15 +229,35 @@ def convex_decomposition(
         "convex decomposition", extra={"action": "coacd", "sha256": sha256, "hulls": len(hulls)}
     )
     if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
-        for i, h in enumerate(hulls):
-            arrays[f"v{i}"] = np.asarray(h.vertices)
-            arrays[f"f{i}"] = np.asarray(h.faces)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, **arrays)
-        tmp.replace(path)
+        _cache_hulls(path, hulls)
     return hulls
+
+
+def _cache_hulls(path: Path, hulls: list[trimesh.Trimesh]) -> None:
+    """Store ``hulls`` at ``path`` atomically; a cache that cannot be written is skipped.
+
+    The temporary name is unique, so that processes decomposing the same mesh at once
+    (pool workers, Ray actors, parallel tests) never write into each other's file.
+    """
+    arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
+    for i, h in enumerate(hulls):
+        arrays[f"v{i}"] = np.asarray(h.vertices)
+        arrays[f"f{i}"] = np.asarray(h.faces)
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp.write_bytes(buffer.getvalue())
+        tmp.replace(path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        logger.warning(
+            "convex decomposition not cached: %s",
+            exc,
+            extra={"action": "coacd_cache_skipped", "path": str(path)},
+        )
 
 
 @dataclass(frozen=True)

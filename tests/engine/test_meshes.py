@@ -136,8 +136,23 @@ def test_convex_decomposition_is_cached_by_hash(tmp_path: Path) -> None:
     assert all(h.is_convex for h in hulls)
     cached = list(tmp_path.glob("abc123-*.npz"))
     assert len(cached) == 1
+    assert [p.name for p in tmp_path.iterdir()] == [cached[0].name]  # no temporary file left
     again = convex_decomposition(l_shape, "abc123", tmp_path)
     assert [len(h.vertices) for h in again] == [len(h.vertices) for h in hulls]
+
+
+def test_an_unwritable_decomposition_cache_is_skipped_with_a_warning(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A cache is an optimisation: a file where its folder should be costs a warning only."""
+    in_the_way = tmp_path / "cache"
+    in_the_way.write_text("not a folder")
+    box = trimesh.creation.box((0.05, 0.05, 0.05))
+    with caplog.at_level("WARNING", logger="placeit.engine.meshes"):
+        hulls = convex_decomposition(box, "def456", in_the_way / "sub")
+    assert len(hulls) >= 1 and all(h.is_convex for h in hulls)
+    assert "convex decomposition not cached" in caplog.text
+    assert [p.name for p in tmp_path.iterdir()] == ["cache"]
 
 
 def _shifted_box(extents: tuple[float, float, float], offset: tuple[float, float, float]):
