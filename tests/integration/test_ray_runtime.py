@@ -56,8 +56,8 @@ NO_DR = JobSpec.model_validate({**SPEC.model_dump(mode="json"), "dr": {"trials":
 
 @pytest.fixture(scope="module")
 def local_ray() -> Iterator[None]:
-    """One local Ray per module; never the dashboard."""
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    """One local Ray per module; never the dashboard, never a cluster started beside it."""
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         yield
     finally:
