@@ -7,17 +7,17 @@ plus mass properties from its geometry; a static support keeps its exact triangl
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import io
 import logging
-import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
+
+from placeit.engine.atomic_files import write_atomic
 
 logger = logging.getLogger(__name__)
 
@@ -234,10 +234,10 @@ def convex_decomposition(
 
 
 def _cache_hulls(path: Path, hulls: list[trimesh.Trimesh]) -> None:
-    """Store ``hulls`` at ``path`` atomically; a cache that cannot be written is skipped.
+    """Store ``hulls`` at ``path``; a cache that cannot be written is skipped.
 
-    The temporary name is unique, so that processes decomposing the same mesh at once
-    (pool workers, Ray actors, parallel tests) never write into each other's file.
+    :func:`write_atomic` gives each writer its own temporary file, so processes
+    decomposing one mesh at once never write into each other's.
     """
     arrays: dict[str, np.ndarray] = {"count": np.array(len(hulls))}
     for i, h in enumerate(hulls):
@@ -245,14 +245,9 @@ def _cache_hulls(path: Path, hulls: list[trimesh.Trimesh]) -> None:
         arrays[f"f{i}"] = np.asarray(h.faces)
     buffer = io.BytesIO()
     np.savez(buffer, **arrays)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp.write_bytes(buffer.getvalue())
-        tmp.replace(path)
+        write_atomic(path, (buffer.getvalue(),))
     except OSError as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
         logger.warning(
             "convex decomposition not cached: %s",
             exc,

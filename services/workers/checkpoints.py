@@ -28,11 +28,9 @@ import contextlib
 import hashlib
 import json
 import logging
-import os
 import pickle
 import threading
 import time
-import uuid
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -41,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from placeit.datasets.catalogue import remove_tree
+from placeit.engine.atomic_files import write_atomic
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.search import Search, SearchOutcome, SearchProgress
 from placeit.schemas.jobs import JobSpec
@@ -356,33 +355,6 @@ def remove_checkpoint(path: Path) -> None:
     remove_tree(log_folder(path))
     for stale in path.parent.glob(f".{path.name}.*.tmp"):
         stale.unlink(missing_ok=True)
-
-
-def write_atomic(path: Path, parts: Sequence[bytes]) -> None:
-    """Write ``parts`` in order to ``path``: temporary name, fsync, rename, fsync folder.
-
-    Raises:
-        OSError: the folder is not writable or the disk is full; nothing is left behind
-            (an older file at ``path`` stays as it was).
-    """
-    path = Path(path).absolute()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    try:
-        with tmp.open("wb") as fh:
-            for part in parts:
-                fh.write(part)
-            fh.flush()
-            os.fsync(fh.fileno())
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------- other stages
