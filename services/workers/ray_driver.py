@@ -565,7 +565,9 @@ class BatchEvent:
 
     Attributes:
         batch: tells so far (0-based, counting re-asked batches).
-        progress: the search's progress after it.
+        progress: the search's progress after it. If the archive actor died before the
+            batch was told, the new actor's progress: the evaluations it resumed from
+            (the batches since its checkpoint are asked again).
         archive: the archive actor.
     """
 

@@ -269,33 +269,72 @@ def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
     assert scene_refs == {summary.executor["scene_ref"]}
 
 
+def kill_and_wait_until_dead(actor: ray.actor.ActorHandle, timeout: float = 60.0) -> None:
+    """``ray.kill`` the actor and return once it is dead.
+
+    ``ray.kill`` is asynchronous: a call made right after it can still be served by the
+    old actor (5 of 20 on this machine), so a test that wants the next call to find the
+    actor dead waits for it.
+    """
+    ray.kill(actor, no_restart=True)
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            ray.get(actor.call.remote("progress"), timeout=timeout)
+        except ray.exceptions.RayActorError:
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"the actor was still alive {timeout} s after ray.kill")
+
+
+@pytest.mark.parametrize("moment", ["between-batches", "during-a-batch"])
 def test_a_killed_archive_actor_resumes_from_its_checkpoint(
-    local_ray: None, reference_no_dr: Path, tmp_path: Path
+    local_ray: None, reference_no_dr: Path, tmp_path: Path, moment: str
 ) -> None:
+    """The archive dies after the tell at 200 (the next ask finds it dead) or while the
+    batch after it is evaluated (its tell finds it dead): either way a new actor resumes
+    from the checkpoint on disk and the batches since are asked again."""
     work = tmp_path / "job"
     seen: list[int] = []
     killed: list[int] = []
     on_disk: list[int] = []
+    archives: list[ray.actor.ActorHandle] = []
+
+    def kill_the_archive() -> None:
+        # The checkpoint due at 120 is written by the actor's background thread; on a
+        # loaded machine it may still be running: the one on disk is what a restart
+        # resumes from (a write ends with a rename: never half a checkpoint).
+        on_disk.append(checkpoint_evaluations(work / "search.ckpt"))
+        killed.append(seen[-1])
+        kill_and_wait_until_dead(archives[-1])
 
     def on_tell(event: BatchEvent) -> None:
         seen.append(event.progress.evaluations)
-        if event.progress.evaluations == 200 and not killed:
-            # The checkpoint due at 120 is written by the actor's background thread; on a
-            # loaded machine it may still be running: the one on disk is what a restart
-            # resumes from (a write ends with a rename: never half a checkpoint).
-            on_disk.append(checkpoint_evaluations(work / "search.ckpt"))
-            killed.append(event.progress.evaluations)
-            ray.kill(event.archive, no_restart=True)
+        archives.append(event.archive)
+        if moment == "between-batches" and seen[-1] == 200 and not killed:
+            kill_the_archive()
 
-    executor = RayExecutor(num_evaluators=2, checkpoint_every=CHECKPOINT_EVERY, on_tell=on_tell)
+    def on_chunk(event: ChunkEvent) -> None:
+        due = moment == "during-a-batch" and event.stage == "search" and seen[-1:] == [200]
+        if due and not killed:
+            kill_the_archive()
+
+    executor = RayExecutor(
+        num_evaluators=2,
+        checkpoint_every=CHECKPOINT_EVERY,
+        on_tell=on_tell,
+        on_chunk=on_chunk,
+    )
     summary = executor.run(NO_DR, tmp_path / "out", work_dir=work)
     assert killed == [200]
     assert summary.executor["archive_restarts"] == 1
     # The new actor resumed at the checkpoint on disk (120, unless its write was still
-    # running): the batches after it were asked again.
+    # running): the batches after it were asked again. A tell that found the actor dead
+    # reports the new actor's progress, the evaluations it resumed from.
     resumed = on_disk[0]
     assert 0 < resumed <= 120
-    assert seen == [40, 80, 120, 160, 200, *range(resumed + 40, 300, 40), 300]
+    lost_tell = [resumed] if moment == "during-a-batch" else []
+    assert seen == [40, 80, 120, 160, 200, *lost_tell, *range(resumed + 40, 300, 40), 300]
     assert summary.evaluations == BUDGET
     assert_complete_log(tmp_path / "out", BUDGET)
     assert_same_dataset(reference_no_dr, tmp_path / "out")
