@@ -291,9 +291,12 @@ def kill_and_wait_until_dead(actor: ray.actor.ActorHandle, timeout: float = 60.0
 def test_a_killed_archive_actor_resumes_from_its_checkpoint(
     local_ray: None, reference_no_dr: Path, tmp_path: Path, moment: str
 ) -> None:
-    """The archive dies after the tell at 200 (the next ask finds it dead) or while the
-    batch after it is evaluated (its tell finds it dead): either way a new actor resumes
-    from the checkpoint on disk and the batches since are asked again."""
+    """A new archive actor resumes from the checkpoint on disk, whenever the old one died.
+
+    The old one dies after the tell at 200 (the next ask finds it dead) or while the
+    batch after it is evaluated (its tell finds it dead); either way the batches since
+    the checkpoint are asked again and the dataset is the local executor's.
+    """
     work = tmp_path / "job"
     seen: list[int] = []
     killed: list[int] = []
