@@ -156,7 +156,7 @@ def test_version_and_export_of_a_dataset_folder(sample_dir: Path, tmp_path: Path
 
 
 def test_render_and_report_commands_work_on_a_dataset_folder(
-    sample_dir: Path, tmp_path: Path
+    sample_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     result = runner.invoke(
         app,
@@ -180,6 +180,13 @@ def test_render_and_report_commands_work_on_a_dataset_folder(
     )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "r" / "report.html").is_file() and (tmp_path / "r" / "report.json").is_file()
+    # The README's form: a relative --out (the heatmap once came back absolute and
+    # `report` failed on it), with the 3-D heatmap files.
+    monkeypatch.chdir(tmp_path)
+    result = runner.invoke(app, ["report", str(sample_dir), "--out", "rel/report"])
+    assert result.exit_code == 0, result.output
+    numbers = json.loads((tmp_path / "rel" / "report" / "report.json").read_text())
+    assert numbers["files"]["heatmap"]["parquet"] == "heatmap.parquet"
 
 
 def test_a_misspelt_key_names_the_key_the_file_and_the_fix(tmp_path: Path) -> None:

@@ -879,13 +879,14 @@ def write_heatmap(heatmap: Heatmap, out_dir: str | Path) -> dict[str, Path]:
     """Write ``heatmap.parquet``, ``heatmap.ply`` and ``heatmap.glb`` (vertex colours).
 
     Returns:
-        ``{"parquet": …, "ply": …, "glb": …}``.
+        ``{"parquet": …, "ply": …, "glb": …}``: paths under ``out_dir`` as given.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"placeit": json.dumps({"heatmap": heatmap.to_dict(scores=False)}).encode()}
     table = heatmap_table(heatmap).replace_schema_metadata(meta)
-    paths = {"parquet": write_parquet_atomic(table, out / "heatmap.parquet").path}
+    write_parquet_atomic(table, out / "heatmap.parquet")
+    paths = {"parquet": out / "heatmap.parquet"}
     mesh = heatmap.mesh()
     for ext in ("ply", "glb"):
         path = out / f"heatmap.{ext}"
