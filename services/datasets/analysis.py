@@ -37,6 +37,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from placeit.datasets.files import write_parquet_atomic
+from placeit.engine.atomic_files import write_atomic
 from placeit.engine.meshes import BodyGeometry, is_convex_solid, mass_properties, union_of_hulls
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.schemas.datasets import (
@@ -885,16 +886,13 @@ def write_heatmap(heatmap: Heatmap, out_dir: str | Path) -> dict[str, Path]:
     out.mkdir(parents=True, exist_ok=True)
     meta = {b"placeit": json.dumps({"heatmap": heatmap.to_dict(scores=False)}).encode()}
     table = heatmap_table(heatmap).replace_schema_metadata(meta)
-    write_parquet_atomic(table, out / "heatmap.parquet")
     paths = {"parquet": out / "heatmap.parquet"}
+    write_parquet_atomic(table, paths["parquet"])
     mesh = heatmap.mesh()
     for ext in ("ply", "glb"):
-        path = out / f"heatmap.{ext}"
-        tmp = path.with_name(f".{path.name}.tmp")
+        paths[ext] = out / f"heatmap.{ext}"
         data = mesh.export(file_type=ext)
-        tmp.write_bytes(data if isinstance(data, bytes) else str(data).encode())
-        tmp.replace(path)
-        paths[ext] = path
+        write_atomic(paths[ext], (data if isinstance(data, bytes) else str(data).encode(),))
     return paths
 
 
@@ -1767,11 +1765,9 @@ def write_analysis(analysis: DatasetAnalysis, out_dir: str | Path) -> dict[str, 
     """
     out = Path(out_dir)
     paths = write_heatmap(analysis.heatmap, out)
-    path = out / "analysis.json"
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(analysis.to_dict(), indent=1, allow_nan=False), encoding="utf-8")
-    tmp.replace(path)
-    paths["json"] = path
+    paths["json"] = out / "analysis.json"
+    text = json.dumps(analysis.to_dict(), indent=1, allow_nan=False)
+    write_atomic(paths["json"], (text.encode("utf-8"),))
     return paths
 
 

@@ -35,6 +35,7 @@ import pyarrow.parquet as pq
 import yaml
 
 from placeit.datasets.files import read_metadata, sha256_file
+from placeit.engine.atomic_files import write_atomic
 from placeit.schemas.datasets import (
     EVALUATIONS_FILE,
     EVALUATIONS_SCHEMA,
@@ -624,14 +625,8 @@ def write_card(
         notes=notes,
     )
     info_path = folder / INFO_FILE
-    info_path.parent.mkdir(parents=True, exist_ok=True)
-    _write_text(info_path, json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
+    text = json.dumps(info, indent=2, sort_keys=True, default=str) + "\n"
+    write_atomic(info_path, (text.encode("utf-8"),))
     readme = folder / CARD_FILE
-    _write_text(readme, render_card(info))
+    write_atomic(readme, (render_card(info).encode("utf-8"),))
     return CardFiles(readme=readme, info=info_path)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)

@@ -20,6 +20,7 @@ matplotlib and jinja2 are needed (the ``plot`` and ``service`` extras).
 from __future__ import annotations
 
 import base64
+import io
 import json
 import logging
 import math
@@ -46,6 +47,7 @@ from placeit.datasets.analysis import (
     scene_geometry,
     write_heatmap,
 )
+from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE
@@ -106,10 +108,9 @@ def _save(fig: Figure, path: Path) -> Path:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    fig.savefig(tmp, format="png", dpi=100)
-    tmp.replace(path)
+    png = io.BytesIO()
+    fig.savefig(png, format="png", dpi=100)
+    write_atomic(path, (png.getvalue(),))
     return path
 
 
@@ -781,7 +782,8 @@ def write_report(
     }
     progress("write", 0, 1)
     json_path = out / "report.json"
-    _write_text(json_path, json.dumps(numbers, indent=1, allow_nan=False, default=_json_default))
+    text = json.dumps(numbers, indent=1, allow_nan=False, default=_json_default)
+    write_atomic(json_path, (text.encode("utf-8"),))
 
     env = jinja2.Environment(
         autoescape=jinja2.select_autoescape(default=True), undefined=jinja2.StrictUndefined
@@ -808,7 +810,7 @@ def write_report(
         fmt_pct=_pct,
     )
     html_path = out / "report.html"
-    _write_text(html_path, page)
+    write_atomic(html_path, (page.encode("utf-8"),))
     progress("write", 1, 1)
     logger.info(
         "report written",
@@ -861,12 +863,6 @@ def _json_default(value: object) -> object:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"not JSON serialisable: {type(value).__name__}")
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    tmp.replace(path)
 
 
 __all__ = [
