@@ -28,6 +28,11 @@ from typing import Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from placeit.schemas.limits import (
+    MAX_GRASP_BUDGET,
+    MAX_PAIR_PLACEMENTS,
+    MAX_PAIRS_PER_PLACEMENT,
+)
 from placeit.schemas.scenario import Friction
 from placeit.schemas.search import OptimizerName, SearchParams
 
@@ -449,7 +454,7 @@ class QdgpOptions(_Frozen):
     grasp_budget: int = Field(
         default=2000,
         ge=1,
-        le=1_000_000,
+        le=MAX_GRASP_BUDGET,
         description="Grasp evaluations of the grasp search (once per object and hand; cached).",
     )
     grasp_space: GraspSpaceName = Field(
@@ -460,7 +465,7 @@ class QdgpOptions(_Frozen):
     pairs_per_placement: int = Field(
         default=20,
         ge=1,
-        le=10_000,
+        le=MAX_PAIRS_PER_PLACEMENT,
         description="Grasps tried per placement at most, ranked by grasp robustness and "
         "by how much the approach points down (against gravity).",
     )
@@ -470,7 +475,7 @@ class QdgpOptions(_Frozen):
     max_placements: int | None = Field(
         default=None,
         ge=0,
-        le=10_000_000,
+        le=MAX_PAIR_PLACEMENTS,
         description="Placements paired at most, robust ones first (None: every placement). "
         "A placement not paired has valid_grasps null.",
     )

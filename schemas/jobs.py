@@ -24,9 +24,9 @@ what the submitter wrote (name or path) for display.
 An *experiment* (``placeit batch EXPERIMENT.yaml``) is a grid of jobs: every
 combination of its scenarios × methods × seeds × budgets, sharing the other fields.
 
-The limits of a job's parameters are defined here once (:data:`MAX_BUDGET`,
-:data:`MAX_ATTEMPTS`, :data:`MAX_SEED`, :data:`MAX_DR_TRIALS`); a server may set a
-lower budget limit of its own (``PLACEIT_MAX_BUDGET``), never a higher one.
+The limits of a job's parameters are in :mod:`placeit.schemas.limits` (re-exported
+here); a server may set a lower budget limit of its own (``PLACEIT_MAX_BUDGET``), never
+a higher one.
 
 This module holds contracts only; resolving a scenario name or path into a
 ``ScenarioSpec`` is done by ``placeit.workers.jobs`` (it needs the engine).
@@ -48,6 +48,7 @@ from pydantic import (
 )
 
 from placeit.schemas.grasping import QdgpOptions
+from placeit.schemas.limits import MAX_ATTEMPTS, MAX_BUDGET, MAX_DR_TRIALS, MAX_SEED
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams
 
@@ -63,18 +64,6 @@ __all__ = [
     "JsonInt",
     "PlacementChoice",
 ]
-
-MAX_BUDGET = 10_000_000
-"""The largest evaluation budget one job may ask for (a server may set a lower limit)."""
-
-MAX_SEED = 2**63 - 1
-"""Seeds are stored in int64 Parquet columns."""
-
-MAX_ATTEMPTS = 10
-"""The most claims a job may be given before it fails (crashes, lost leases, errors)."""
-
-MAX_DR_TRIALS = 1000
-"""The most DR perturbations per placement."""
 
 _QDGP_DESCRIPTION = (
     "Grasp–place pairs (QDGP): false (default), true (all defaults), or a mapping "

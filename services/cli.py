@@ -10,7 +10,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any
 
 import typer
 from rich import box
@@ -27,6 +27,7 @@ from rich.table import Table
 
 from placeit.engine.meshes import MeshError
 from placeit.schemas.search import MethodName
+from placeit.workers.pipeline import JobContext
 
 app = typer.Typer(
     name="placeit",
@@ -222,18 +223,6 @@ class _StageBars:
         clock: monotonic seconds (a parameter so that tests can drive it).
     """
 
-    _LABELS: ClassVar[dict[str, str]] = {
-        "prepare": "preparing meshes",
-        "search": "search",
-        "dr": "DR filter",
-        "grasps": "grasp search (QDGP)",
-        "pairs": "grasp–place pairs (QDGP)",
-        "crosscheck": "cross-check in MuJoCo",
-        "dataset": "writing the dataset",
-        "analysis": "report",
-    }
-    _COUNTED: ClassVar[tuple[str, ...]] = ("search", "dr", "grasps", "pairs", "analysis")
-
     def __init__(
         self,
         bar: Progress | None,
@@ -241,6 +230,11 @@ class _StageBars:
         every_s: float = 30.0,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
+        from placeit.workers.pipeline import default_registry
+
+        registry = default_registry()
+        self._LABELS = registry.labels()  # every stage's own label
+        self._COUNTED = registry.counted()
         self._bar = bar
         self._every_s = every_s
         self._clock = clock
@@ -411,11 +405,13 @@ def _run(
         try:
             with replace_folder(out, overwrite=overwrite) as staging:
                 summary = LocalExecutor(processes=processes).run(
-                    spec,
-                    staging,
-                    on_progress=_StageBars(bar if interactive else None),
-                    on_mesh_event=_print_mesh_event,
-                    grasp_dir=grasp_cache,
+                    JobContext(
+                        spec,
+                        staging,
+                        on_progress=_StageBars(bar if interactive else None),
+                        on_mesh_event=_print_mesh_event,
+                        grasp_dir=grasp_cache,
+                    ),
                 )
                 write_card(staging)
         except MeshError as exc:

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import importlib.metadata
 import platform
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 
 from placeit.datasets.build import CrossCheckColumns, evaluations_table, placements_table
 from placeit.datasets.files import WrittenFile, with_metadata, write_parquet_atomic
@@ -80,6 +82,8 @@ def write_dataset(
     crosscheck: CrossCheckColumns | None = None,
     qdgp: QdgpTables | None = None,
     grasp_method: str | None = None,
+    columns: Sequence[tuple[pa.Field, pa.Array]] = (),
+    tables: Mapping[str, pa.Table] | None = None,
 ) -> list[WrittenFile]:
     """Write ``placements.parquet`` and ``evaluations.parquet`` (and QDGP's) atomically.
 
@@ -96,10 +100,15 @@ def write_dataset(
         qdgp: the QDGP stages' outcome (``grasps.parquet``,
             ``grasp_place_pairs.parquet``, ``valid_grasps``), or None.
         grasp_method: the grasp search's optimiser (the ``method`` of grasps.parquet).
+        columns: more placements columns (field with its ``doc``, (k,) array), appended.
+        tables: more files: name (``*.parquet``, not one of the engine's) → table.
 
     Returns:
-        The files, complete on disk (evaluations first, then the QDGP files,
-        placements last).
+        The files, complete on disk (evaluations first, then the QDGP files and the
+        other stages' tables, placements last).
+
+    Raises:
+        ValueError: a column's length or name, or a table's name, does not fit.
     """
     idx = np.asarray(placements, dtype=np.int64)
     if stability is not None and len(stability.robust) != len(idx):
@@ -121,6 +130,18 @@ def write_dataset(
         crosscheck,
         None if qdgp is None else valid_grasps_counts(qdgp, idx),
     )
+    for column_field, values in columns:
+        if len(values) != len(idx) or column_field.name in placements_tab.column_names:
+            raise ValueError(
+                f"stage column {column_field.name!r}: {len(values)} values for {len(idx)} "
+                "placements, or the name is taken"
+            )
+        placements_tab = placements_tab.append_column(column_field, values)
+    tables = dict(tables or {})
+    reserved = {EVALUATIONS_FILE, PLACEMENTS_FILE, GRASPS_FILE, GRASP_PLACE_PAIRS_FILE}
+    bad = [n for n in tables if n in reserved or not n.endswith(".parquet") or "/" in n]
+    if bad:
+        raise ValueError(f"stage tables must be new *.parquet names in the folder, got {bad}")
     out_dir = Path(out_dir)
     files = [write_parquet_atomic(with_metadata(evaluations, meta), out_dir / EVALUATIONS_FILE)]
     if qdgp is not None:
@@ -131,6 +152,8 @@ def write_dataset(
                 with_metadata(pairs_table(qdgp), meta), out_dir / GRASP_PLACE_PAIRS_FILE
             )
         )
+    for name, table in tables.items():
+        files.append(write_parquet_atomic(with_metadata(table, meta), out_dir / name))
     files.append(
         write_parquet_atomic(with_metadata(placements_tab, meta), out_dir / PLACEMENTS_FILE)
     )

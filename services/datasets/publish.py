@@ -6,11 +6,13 @@ Every executor's job goes through :func:`write_job_dataset` (via the job pipelin
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pyarrow as pa
 
 from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.datasets.files import WrittenFile
@@ -78,6 +80,8 @@ def write_job_dataset(
     *,
     crosscheck: CrossCheckResults | None = None,
     qdgp: QdgpTables | None = None,
+    columns: Sequence[tuple[pa.Field, pa.Array]] = (),
+    tables: Mapping[str, pa.Table] | None = None,
     extra: dict[str, object] | None = None,
 ) -> list[WrittenFile]:
     """Write a finished job's ``evaluations.parquet`` and ``placements.parquet``.
@@ -96,6 +100,9 @@ def write_job_dataset(
         scene: measure box and object COM of the scene.
         crosscheck: the placements' second-engine check (MuJoCo), or None.
         qdgp: the QDGP stages' outcome, or None when QDGP did not run.
+        columns: more ``placements.parquet`` columns from other stages: (field with
+            its ``doc``, (k,) array) pairs, appended in this order.
+        tables: more files from other stages: file name → table.
         extra: more metadata keys (stage facts).
 
     Returns:
@@ -142,4 +149,6 @@ def write_job_dataset(
         crosscheck=None if crosscheck is None else crosscheck.columns(),
         qdgp=qdgp,
         grasp_method=None if spec.qdgp is None else spec.qdgp.grasp_method.value,
+        columns=columns,
+        tables=tables or {},
     )

@@ -47,6 +47,7 @@ from placeit.datasets.analysis import (
     scene_geometry,
     write_heatmap,
 )
+from placeit.datasets.sections import ReportSection
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
@@ -616,6 +617,7 @@ def write_report(
     seed: int = 0,
     tile: int = 220,
     on_progress: Callable[[str, int, int], None] | None = None,
+    sections: Sequence[ReportSection] = (),
 ) -> ReportPaths:
     """Write a dataset's report (``placeit report DATASET --out DIR``).
 
@@ -634,6 +636,8 @@ def write_report(
         on_progress: called as ``(stage, done, total)`` with the stages
             ``analysis``, ``renders`` (one step per placement rendered) and ``write``
             (for a progress bar).
+        sections: what the job's stages add (after the report's own sections; in
+            ``report.json`` under ``sections``).
 
     Returns:
         The files written.
@@ -776,6 +780,8 @@ def write_report(
     numbers["mode_renders"] = mode_rows
     numbers["qdgp"] = qdgp
     numbers["cross_check"] = cross
+    if sections:
+        numbers["sections"] = [{"title": s.title, **dict(s.facts)} for s in sections]
     numbers["files"] = {
         "figures": {k: str(v.relative_to(out)) for k, v in figures.items()},
         "heatmap": {k: str(v.relative_to(out)) for k, v in heat_paths.items()},
@@ -804,6 +810,7 @@ def write_report(
         mode_mark=_mode_mark,
         qdgp=qdgp,
         cross=cross,
+        sections=sections,
         viewer=json.dumps(_viewer_payload(analysis.heatmap))
         if interactive and len(analysis.heatmap.vertices)
         else "",

@@ -26,8 +26,6 @@ jobs queued in the same catalogue wait for the worker daemons.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import logging
 import os
 import threading
@@ -41,6 +39,7 @@ from pydantic import ValidationError
 
 from placeit.catalog import Job, JobQueue
 from placeit.config import DataLayout
+from placeit.schemas.identity import canonical_sha256
 from placeit.schemas.jobs import ExperimentSpec, JobSpec
 from placeit.workers.daemon import Worker, WorkerConfig
 from placeit.workers.executors import Executor, make_executor, ray_installed
@@ -87,8 +86,7 @@ def expand(experiment: ExperimentSpec, base_dir: Path | None = None) -> list[Job
 
 def idempotency_key(experiment: ExperimentSpec, spec: JobSpec) -> str:
     """``batch:<name>:<sha256 of the resolved spec>``: the same grid point, the same job."""
-    digest = hashlib.sha256(json.dumps(spec.to_catalogue(), sort_keys=True).encode()).hexdigest()
-    return f"batch:{experiment.name}:{digest[:32]}"
+    return f"batch:{experiment.name}:{canonical_sha256(spec.to_catalogue())[:32]}"
 
 
 def submit_batch(queue: JobQueue, experiment: ExperimentSpec, specs: list[JobSpec]) -> list[Job]:

@@ -65,7 +65,7 @@ from placeit.datasets.files import read_metadata
 from placeit.engine.meshes import MeshError
 from placeit.workers.executors import Executor
 from placeit.workers.jobs import InvalidJobSpec, stored_job_spec
-from placeit.workers.pipeline import JobCancelled, JobProgress, JobSummary
+from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress, JobSummary
 
 logger = logging.getLogger(__name__)
 
@@ -582,13 +582,15 @@ class Worker:
 
         try:
             summary = self.executor.run(
-                spec,
-                partial,
-                work_dir=work_dir,
-                mesh_dir=self.layout.meshes,
-                on_progress=keeper.on_progress,
-                should_cancel=should_cancel,
-                grasp_dir=self.layout.grasps,
+                JobContext(
+                    spec,
+                    partial,
+                    work_dir=work_dir,
+                    mesh_dir=self.layout.meshes,
+                    on_progress=keeper.on_progress,
+                    should_cancel=should_cancel,
+                    grasp_dir=self.layout.grasps,
+                ),
             )
         except JobCancelled:
             keeper.stop()

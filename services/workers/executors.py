@@ -19,18 +19,17 @@ a job interrupted on one executor resumes on another.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib.util
 import logging
 import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
-from placeit.engine.library import MeshEventFn
+from placeit.engine.library import MeshEvent
 from placeit.engine.scene import ResolvedScenario
-from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import SearchParams, SearchSpaceName
 from placeit.workers.checkpoints import (
     DEFAULT_CHECKPOINT_EVERY,
@@ -41,48 +40,29 @@ from placeit.workers.checkpoints import (
 from placeit.workers.local import InProcessBackend, PoolBackend, default_processes
 from placeit.workers.pipeline import (
     DR_CHUNK,
-    CancelFn,
     EvaluationBackend,
+    Executor,
     JobCancelled,
+    JobContext,
     JobProgress,
     JobSummary,
-    ProgressFn,
     SearchHandle,
     run_job,
 )
 
+__all__ = [
+    "EXECUTOR_NAMES",
+    "Executor",
+    "LocalExecutor",
+    "RayExecutor",
+    "RayTaskExecutor",
+    "make_executor",
+    "ray_installed",
+]
+
 logger = logging.getLogger(__name__)
 
 EXECUTOR_NAMES = ("auto", "local", "ray", "ray-task")
-
-
-class Executor(Protocol):
-    """Runs one job (see :func:`placeit.workers.pipeline.run_job` for the contract)."""
-
-    name: str
-
-    def run(
-        self,
-        spec: JobSpec,
-        out_dir: Path,
-        *,
-        work_dir: Path | None = None,
-        mesh_dir: Path | None = None,
-        on_progress: ProgressFn | None = None,
-        should_cancel: CancelFn | None = None,
-        grasp_dir: Path | None = None,
-    ) -> JobSummary:
-        """Runs ``spec``; its dataset goes to ``out_dir``, its checkpoints to ``work_dir``.
-
-        ``grasp_dir`` is the grasp cache of QDGP jobs (``DataLayout.grasps``; None: the
-        grasp search is checkpointed in ``work_dir`` and not shared).
-
-        Raises:
-            JobCancelled: ``should_cancel()`` returned True.
-            MeshError: A mesh of the scenario cannot be used (do not retry).
-            OSError: The files could not be written.
-        """
-        ...
 
 
 class _PipelineRunner:
@@ -95,32 +75,9 @@ class _PipelineRunner:
     checkpoint_every: int
     dr_chunk: int
 
-    def run(
-        self,
-        spec: JobSpec,
-        out_dir: Path,
-        *,
-        work_dir: Path | None = None,
-        mesh_dir: Path | None = None,
-        on_progress: ProgressFn | None = None,
-        should_cancel: CancelFn | None = None,
-        on_mesh_event: MeshEventFn | None = None,
-        grasp_dir: Path | None = None,
-    ) -> JobSummary:
-        """Runs the job; see :class:`Executor`."""
-        return run_job(
-            self,  # type: ignore[arg-type]
-            spec,
-            out_dir,
-            work_dir=work_dir,
-            mesh_dir=mesh_dir,
-            on_progress=on_progress,
-            should_cancel=should_cancel,
-            checkpoint_every=self.checkpoint_every,
-            dr_chunk=self.dr_chunk,
-            on_mesh_event=on_mesh_event,
-            grasp_dir=grasp_dir,
-        )
+    def run(self, job: JobContext) -> JobSummary:
+        """Runs the job; see :class:`~placeit.workers.pipeline.contracts.Executor`."""
+        return run_job(self, job)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)
@@ -337,34 +294,35 @@ class RayExecutor(_PipelineRunner):
             ray.kill(host, no_restart=True)
 
 
-def _run_in_task(
-    spec: JobSpec,
-    out_dir: str,
-    work_dir: str | None,
-    mesh_dir: str | None,
-    checkpoint_every: int,
-    control: Any,
-    grasp_dir: str | None = None,
-) -> JobSummary | None:
-    """Body of a ``ray-task`` job (runs in a Ray worker process); ``None``: cancelled."""
+def _run_in_task(job: JobContext, checkpoint_every: int, control: Any) -> JobSummary | None:
+    """Body of a ``ray-task`` job (runs in a Ray worker process); ``None``: cancelled.
+
+    ``job`` comes without its hooks; progress, mesh events, cancel and stop go through
+    ``control``.
+    """
     import ray
 
     def on_progress(progress: JobProgress) -> None:
         control.report.remote(progress)
 
+    def on_mesh_event(event: MeshEvent) -> None:
+        control.mesh_event.remote(event)
+
     def should_cancel() -> bool:
         return bool(ray.get(control.cancelled.remote()))
 
+    def should_stop() -> bool:
+        return bool(ray.get(control.stopping.remote()))
+
+    hooked = dataclasses.replace(
+        job,
+        on_progress=on_progress,
+        should_cancel=should_cancel,
+        should_stop=should_stop,
+        on_mesh_event=on_mesh_event,
+    )
     try:
-        return LocalExecutor(checkpoint_every=checkpoint_every).run(
-            spec,
-            Path(out_dir),
-            work_dir=Path(work_dir) if work_dir else None,
-            mesh_dir=Path(mesh_dir) if mesh_dir else None,
-            on_progress=on_progress,
-            should_cancel=should_cancel,
-            grasp_dir=Path(grasp_dir) if grasp_dir else None,
-        )
+        return LocalExecutor(checkpoint_every=checkpoint_every).run(hooked)
     except JobCancelled:
         return None  # the driver raises JobCancelled
 
@@ -374,19 +332,32 @@ class _JobControl:
 
     def __init__(self) -> None:
         self._progress: JobProgress | None = None
+        self._events: list[MeshEvent] = []
         self._cancel = False
+        self._stop = False
 
     def report(self, progress: JobProgress) -> None:
         self._progress = progress
 
-    def latest(self) -> JobProgress | None:
-        return self._progress
+    def mesh_event(self, event: MeshEvent) -> None:
+        self._events.append(event)
+
+    def latest(self) -> tuple[JobProgress | None, list[MeshEvent]]:
+        """The last progress, and the mesh events since the last call."""
+        events, self._events = self._events, []
+        return self._progress, events
 
     def request_cancel(self) -> None:
         self._cancel = True
 
+    def request_stop(self) -> None:
+        self._stop = True
+
     def cancelled(self) -> bool:
         return self._cancel
+
+    def stopping(self) -> bool:
+        return self._stop
 
 
 @dataclass
@@ -420,44 +391,33 @@ class RayTaskExecutor:
                 self._remote["control"] = ray.remote(num_cpus=0)(_JobControl)
             return self._remote["task"], self._remote["control"]
 
-    def run(
-        self,
-        spec: JobSpec,
-        out_dir: Path,
-        *,
-        work_dir: Path | None = None,
-        mesh_dir: Path | None = None,
-        on_progress: ProgressFn | None = None,
-        should_cancel: CancelFn | None = None,
-        grasp_dir: Path | None = None,
-    ) -> JobSummary:
-        """Runs the job as a Ray task and relays progress and cancel."""
+    def run(self, job: JobContext) -> JobSummary:
+        """Runs the job as a Ray task and relays progress, mesh events, cancel and stop."""
         import ray
 
         task, control_cls = self._remotes()
         control = control_cls.remote()
-        ref = task.remote(
-            spec,
-            str(out_dir),
-            str(work_dir) if work_dir else None,
-            str(mesh_dir) if mesh_dir else None,
-            self.checkpoint_every,
-            control,
-            str(grasp_dir) if grasp_dir else None,
-        )
+        ref = task.remote(job.without_hooks(), self.checkpoint_every, control)
+        should_cancel, should_stop = job.should_cancel, job.should_stop
+        stop_sent = False
         cancel_sent: float | None = None
         try:
             while True:
                 ready, _ = ray.wait([ref], timeout=self.poll_interval)
-                if on_progress is not None:
-                    latest = ray.get(control.latest.remote())
-                    if latest is not None:
-                        on_progress(latest)
+                latest, events = ray.get(control.latest.remote())
+                if job.on_progress is not None and latest is not None:
+                    job.on_progress(latest)
+                if job.on_mesh_event is not None:
+                    for event in events:
+                        job.on_mesh_event(event)
                 if ready:
                     summary = ray.get(ref)
                     if summary is None:
                         raise JobCancelled("cancelled (ray task)")
                     return summary
+                if not stop_sent and should_stop is not None and should_stop():
+                    control.request_stop.remote()  # the task checkpoints and returns
+                    stop_sent = True
                 if cancel_sent is None and should_cancel is not None and should_cancel():
                     control.request_cancel.remote()
                     cancel_sent = time.monotonic()

@@ -31,7 +31,6 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
-import hashlib
 import json
 import logging
 import time
@@ -53,6 +52,7 @@ from placeit.engine.grasping import (
 )
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, HandSpec, PairParams
+from placeit.schemas.identity import canonical_sha256
 
 __all__ = [
     "GRASP_CACHE_FILE",
@@ -76,8 +76,7 @@ _LOCK_POLL_S = 0.5
 
 def grasp_cache_key(identity: dict[str, object]) -> str:
     """The cache folder name of a grasp search: sha256 of its identity (canonical JSON)."""
-    blob = json.dumps(identity, sort_keys=True, separators=(",", ":")).encode()
-    return hashlib.sha256(blob).hexdigest()
+    return canonical_sha256(identity)
 
 
 @contextlib.contextmanager

@@ -17,6 +17,7 @@ from placeit.datasets.physics import verify_physics
 from placeit.schemas.jobs import JobSpec
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec
+from placeit.workers.pipeline import JobContext
 from tests.workers.jobs_testing import job_spec
 
 runner = CliRunner()
@@ -27,7 +28,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A small job's dataset: DR with 3 trials and the MuJoCo cross-check."""
     spec = resolve_job_spec(JobSpec.model_validate(job_spec(dr={"trials": 3})))
     out = tmp_path_factory.mktemp("physics") / "dataset"
-    LocalExecutor().run(spec, out)
+    LocalExecutor().run(JobContext(spec, out))
     return out
 
 
@@ -63,7 +64,7 @@ def test_a_bundle_verifies_in_a_clean_folder(dataset: Path, tmp_path: Path) -> N
 
 def test_a_dataset_without_dr_checks_only_that_poses_stay(tmp_path: Path) -> None:
     spec = resolve_job_spec(JobSpec.model_validate(job_spec(dr={"trials": 0}, budget=100)))
-    LocalExecutor().run(spec, tmp_path / "d")
+    LocalExecutor().run(JobContext(spec, tmp_path / "d"))
     report = verify_physics(tmp_path / "d", engine="mujoco", sample=10)
     assert report.robust_agreement is None and report.agreement == report.stays_agreement
     assert pa.types.is_boolean(

@@ -28,6 +28,7 @@ from placeit.engine.scene import resolve_scenario
 from placeit.workers.checkpoints import checkpoint_evaluations
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import stored_job_spec
+from placeit.workers.pipeline import JobContext
 from tests.catalog.catalog_testing import fresh_postgres_database
 from tests.workers.jobs_testing import (
     SCENARIO,
@@ -102,7 +103,7 @@ def test_a_killed_worker_is_replaced_and_the_job_resumes_from_its_checkpoint(
         # Identical to an undisturbed run of the same job.
         spec = stored_job_spec(job)
         reference = tmp_path / "reference"
-        LocalExecutor().run(spec, reference, mesh_dir=layout.meshes)
+        LocalExecutor().run(JobContext(spec, reference, mesh_dir=layout.meshes))
         for f in dataset.files:
             got, want = pq.read_table(f.path), pq.read_table(reference / f.name)
             assert got.equals(want, check_metadata=True), f.name

@@ -27,7 +27,7 @@ from placeit.schemas.search import SearchParams
 from placeit.workers import ray_actors
 from placeit.workers.checkpoints import checkpoint_evaluations
 from placeit.workers.executors import LocalExecutor, RayExecutor
-from placeit.workers.pipeline import JobCancelled, JobProgress
+from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress
 from placeit.workers.ray_driver import (
     ActorStartError,
     BatchEvent,
@@ -68,7 +68,7 @@ def local_ray() -> Iterator[None]:
 def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The local executor's dataset for SPEC."""
     out = tmp_path_factory.mktemp("local") / "dataset"
-    LocalExecutor().run(SPEC, out)
+    LocalExecutor().run(JobContext(SPEC, out))
     return out
 
 
@@ -76,7 +76,7 @@ def reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def reference_no_dr(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The local executor's dataset for NO_DR (the fault tests skip DR: faster)."""
     out = tmp_path_factory.mktemp("local-no-dr") / "dataset"
-    LocalExecutor().run(NO_DR, out)
+    LocalExecutor().run(JobContext(NO_DR, out))
     return out
 
 
@@ -117,7 +117,7 @@ def test_ray_dataset_equals_the_local_one(
         num_evaluators=evaluators, chunk_size=chunk_size, checkpoint_every=CHECKPOINT_EVERY
     )
     summary = executor.run(
-        SPEC, tmp_path / "out", work_dir=tmp_path / "job", on_progress=progress.append
+        JobContext(SPEC, tmp_path / "out", work_dir=tmp_path / "job", on_progress=progress.append)
     )
     assert_same_dataset(reference, tmp_path / "out")
     assert summary.evaluations == BUDGET
@@ -144,8 +144,8 @@ def test_sampling_every_success_equals_the_local_one(local_ray: None, tmp_path: 
             **{"method": "rand_sample", "budget": 130, "placements": "successes"},
         }
     )
-    LocalExecutor().run(spec, tmp_path / "local")
-    summary = RayExecutor(num_evaluators=2).run(spec, tmp_path / "ray")
+    LocalExecutor().run(JobContext(spec, tmp_path / "local"))
+    summary = RayExecutor(num_evaluators=2).run(JobContext(spec, tmp_path / "ray"))
     assert summary.placements == summary.statuses["success"]
     assert_same_dataset(tmp_path / "local", tmp_path / "ray")
 
@@ -171,14 +171,16 @@ def test_a_job_interrupted_during_the_search_resumes_on_the_other_executor(
     )
     with pytest.raises(JobCancelled):
         one.run(
-            SPEC,
-            tmp_path / "out",
-            work_dir=work,
-            on_progress=on_progress,
-            should_cancel=lambda: len(told) >= 4,
+            JobContext(
+                SPEC,
+                tmp_path / "out",
+                work_dir=work,
+                on_progress=on_progress,
+                should_cancel=lambda: len(told) >= 4,
+            ),
         )
     assert told == [40, 80, 120, 160] and not (tmp_path / "out").exists()
-    summary = other.run(SPEC, tmp_path / "out", work_dir=work)
+    summary = other.run(JobContext(SPEC, tmp_path / "out", work_dir=work))
     assert summary.resumed_from == 160  # a last checkpoint was written on cancel
     assert_same_dataset(reference, tmp_path / "out")
 
@@ -201,20 +203,24 @@ def test_a_job_interrupted_during_dr_resumes_on_the_other_executor(
     )
     with pytest.raises(JobCancelled, match="during dr"):
         one.run(
-            SPEC,
-            tmp_path / "out",
-            work_dir=work,
-            on_progress=on_progress,
-            should_cancel=lambda: len(chunks) >= 2,
+            JobContext(
+                SPEC,
+                tmp_path / "out",
+                work_dir=work,
+                on_progress=on_progress,
+                should_cancel=lambda: len(chunks) >= 2,
+            ),
         )
     done_before = chunks[-1]
     assert len(chunks) == 2 and done_before == 2 * chunks[0]
     resumed: list[int] = []
     summary = other.run(
-        SPEC,
-        tmp_path / "out",
-        work_dir=work,
-        on_progress=lambda p: resumed.append(p.stage_done) if p.stage == "dr" else None,
+        JobContext(
+            SPEC,
+            tmp_path / "out",
+            work_dir=work,
+            on_progress=lambda p: resumed.append(p.stage_done) if p.stage == "dr" else None,
+        ),
     )
     assert resumed[0] == done_before  # no DR test was run twice
     assert summary.resumed_from == BUDGET
@@ -257,7 +263,7 @@ def test_killing_an_evaluator_mid_batch_loses_and_duplicates_nothing(
                     continue  # the one that was killed
 
     executor = RayExecutor(num_evaluators=2, chunk_size=5, on_chunk=on_chunk, on_tell=on_tell)
-    summary = executor.run(NO_DR, tmp_path / "out", work_dir=tmp_path / "job")
+    summary = executor.run(JobContext(NO_DR, tmp_path / "out", work_dir=tmp_path / "job"))
     assert killed, "the hook never saw the other evaluator busy"
     assert summary.executor["evaluator_restarts"] == 1
     assert summary.executor["resubmitted_evaluations"] > 0
@@ -328,7 +334,7 @@ def test_a_killed_archive_actor_resumes_from_its_checkpoint(
         on_tell=on_tell,
         on_chunk=on_chunk,
     )
-    summary = executor.run(NO_DR, tmp_path / "out", work_dir=work)
+    summary = executor.run(JobContext(NO_DR, tmp_path / "out", work_dir=work))
     assert killed == [200]
     assert summary.executor["archive_restarts"] == 1
     # The new actor resumed at the checkpoint on disk (120, unless its write was still
@@ -347,11 +353,13 @@ def test_cancel_frees_the_actors_and_writes_nothing(local_ray: None, tmp_path: P
     told: list[int] = []
     with pytest.raises(JobCancelled):
         RayExecutor(num_evaluators=2).run(
-            NO_DR,
-            tmp_path / "out",
-            work_dir=tmp_path / "job",
-            on_progress=lambda p: told.append(p.evaluations) if p.stage == "search" else None,
-            should_cancel=lambda: len(told) >= 3,
+            JobContext(
+                NO_DR,
+                tmp_path / "out",
+                work_dir=tmp_path / "job",
+                on_progress=lambda p: told.append(p.evaluations) if p.stage == "search" else None,
+                should_cancel=lambda: len(told) >= 3,
+            ),
         )
     assert not (tmp_path / "out").exists()
     assert wait_for_free_cpus() == 2.0, "the cancelled job's actors are still alive"
@@ -383,7 +391,7 @@ def test_a_prepared_executor_reuses_its_started_actors_job_after_job(
     try:
         for i in range(2):
             calls.clear()
-            executor.run(NO_DR, tmp_path / f"out{i}")
+            executor.run(JobContext(NO_DR, tmp_path / f"out{i}"))
             seen.append(set(calls))
             assert_same_dataset(reference_no_dr, tmp_path / f"out{i}")
         assert seen[0] == seen[1] and len(seen[0]) == 2  # the same two actors both times
@@ -404,7 +412,7 @@ def test_cancel_during_dr_writes_nothing(local_ray: None, tmp_path: Path) -> Non
     spec = JobSpec.model_validate({**SPEC.model_dump(mode="json"), "budget": 120})
     with pytest.raises(JobCancelled):
         RayExecutor(num_evaluators=2, dr_chunk=2).run(
-            spec, tmp_path / "out", on_progress=on_progress, should_cancel=flag.is_set
+            JobContext(spec, tmp_path / "out", on_progress=on_progress, should_cancel=flag.is_set)
         )
     assert len(stages) == 1 and stages[0][0] < stages[0][1]  # stopped after one chunk
     assert not (tmp_path / "out").exists()
@@ -431,9 +439,11 @@ def test_qdgp_on_the_evaluator_actors_equals_the_local_one(local_ray: None, tmp_
             "qdgp": {"grasp_budget": 300, "pairs_per_placement": 2, "max_placements": 4},
         }
     )
-    local = LocalExecutor().run(spec, tmp_path / "local", grasp_dir=tmp_path / "grasps-local")
+    local = LocalExecutor().run(
+        JobContext(spec, tmp_path / "local", grasp_dir=tmp_path / "grasps-local")
+    )
     summary = RayExecutor(num_evaluators=2).run(
-        spec, tmp_path / "ray", grasp_dir=tmp_path / "grasps-ray"
+        JobContext(spec, tmp_path / "ray", grasp_dir=tmp_path / "grasps-ray")
     )
     assert summary.qdgp is not None and local.qdgp is not None
     assert summary.qdgp["grasp_evaluations_by_this_attempt"] == 300

@@ -6,6 +6,7 @@ real second claim on the same database, not a fake.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import threading
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ from placeit.schemas.jobs import JobSpec
 from placeit.workers.daemon import Worker, WorkerConfig
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec, submit_job
-from placeit.workers.pipeline import JobProgress, JobSummary
+from placeit.workers.pipeline import JobContext, JobProgress, JobSummary
 from tests.workers.jobs_testing import Catalogue, job_spec, visible_files
 
 QUIET = WorkerConfig(
@@ -82,9 +83,9 @@ class InterferingExecutor:
     taken: list[Any] = field(default_factory=list)
     name: str = "interfering"
 
-    def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
-        summary = self.inner.run(spec, out_dir, **kwargs)
-        assert sorted(p.name for p in out_dir.iterdir()) == [
+    def run(self, job: JobContext) -> JobSummary:
+        summary = self.inner.run(job)
+        assert sorted(p.name for p in job.out_dir.iterdir()) == [
             "evaluations.parquet",
             "placements.parquet",
         ]
@@ -148,8 +149,8 @@ def test_shutdown_requeues_the_job_and_the_next_attempt_resumes(
     class StopAfterTwoBatches:
         name: str = "stop-after-two"
 
-        def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
-            outer = kwargs.pop("on_progress")
+        def run(self, job: JobContext) -> JobSummary:
+            outer = job.on_progress
 
             def on_progress(p: JobProgress) -> None:
                 outer(p)
@@ -158,7 +159,7 @@ def test_shutdown_requeues_the_job_and_the_next_attempt_resumes(
                     if len(batches) == 2:
                         stop.set()  # what SIGTERM does
 
-            return LocalExecutor().run(spec, out_dir, on_progress=on_progress, **kwargs)
+            return LocalExecutor().run(dataclasses.replace(job, on_progress=on_progress))
 
     worker = Worker(catalogue.queue, StopAfterTwoBatches(), layout, QUIET, stop_event=stop)
     outcome = worker.run_once()

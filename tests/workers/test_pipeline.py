@@ -19,11 +19,12 @@ from placeit.schemas.jobs import JobSpec
 from placeit.workers.checkpoints import StageCheckpoint, job_identity
 from placeit.workers.executors import LocalExecutor, make_executor
 from placeit.workers.jobs import resolve_job_spec
+from placeit.schemas.layout import stage_seed
 from placeit.workers.pipeline import (
-    STAGE_SEED_KEYS,
     JobCancelled,
+    JobContext,
     JobProgress,
-    stage_seed,
+    default_registry,
 )
 from tests.workers.jobs_testing import job_spec, visible_files
 
@@ -38,7 +39,7 @@ def spec() -> JobSpec:
 def reference(spec: JobSpec, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The dataset of one uninterrupted in-process run without checkpoints."""
     out = tmp_path_factory.mktemp("reference")
-    LocalExecutor().run(spec, out)
+    LocalExecutor().run(JobContext(spec, out))
     return out
 
 
@@ -49,15 +50,17 @@ def tables_equal(a: Path, b: Path) -> None:
 
 
 def test_stage_seeds_are_fixed_children_of_the_job_seed() -> None:
+    keys = default_registry().seed_keys()
     # search and dr are SeedSequence(seed).spawn(2): datasets of earlier versions hold.
+    assert keys == {"search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4}
     for stage, child in zip(("search", "dr"), np.random.SeedSequence(7).spawn(2), strict=True):
-        assert stage_seed(7, stage).generate_state(4).tolist() == child.generate_state(4).tolist()
+        state = stage_seed(7, keys[stage]).generate_state(4).tolist()
+        assert state == child.generate_state(4).tolist()
     # Every stage has its own stream; adding one never renumbers the others.
-    states = {s: tuple(stage_seed(7, s).generate_state(2)) for s in STAGE_SEED_KEYS}
-    assert len(set(states.values())) == len(STAGE_SEED_KEYS)
-    assert STAGE_SEED_KEYS["search"] == 0 and STAGE_SEED_KEYS["dr"] == 1
-    with pytest.raises(KeyError):
-        stage_seed(7, "no-such-stage")
+    states = {s: tuple(stage_seed(7, k).generate_state(2)) for s, k in keys.items()}
+    assert len(set(states.values())) == len(keys)
+    with pytest.raises(ValueError, match=">= 0"):
+        stage_seed(7, -1)
 
 
 def test_a_pool_and_a_checkpointed_run_give_the_reference_dataset(
@@ -65,7 +68,7 @@ def test_a_pool_and_a_checkpointed_run_give_the_reference_dataset(
 ) -> None:
     progress: list[JobProgress] = []
     summary = LocalExecutor(processes=2, checkpoint_every=50).run(
-        spec, tmp_path / "out", work_dir=tmp_path / "job", on_progress=progress.append
+        JobContext(spec, tmp_path / "out", work_dir=tmp_path / "job", on_progress=progress.append)
     )
     assert summary.evaluations == 200 and summary.resumed_from == 0
     assert summary.executor["processes"] == 2
@@ -98,16 +101,18 @@ def test_cancelled_during_the_search_then_resumed_gives_the_reference(
 
     with pytest.raises(JobCancelled, match="after 100 evaluations"):
         LocalExecutor(checkpoint_every=1000).run(
-            spec,
-            tmp_path / "out",
-            work_dir=work,
-            on_progress=on_progress,
-            should_cancel=lambda: len(seen) >= 2,
+            JobContext(
+                spec,
+                tmp_path / "out",
+                work_dir=work,
+                on_progress=on_progress,
+                should_cancel=lambda: len(seen) >= 2,
+            ),
         )
     assert seen == [50, 100]
     assert not (tmp_path / "out").exists()  # nothing written on cancel
     with caplog.at_level(logging.INFO, logger="placeit.workers.pipeline"):
-        summary = LocalExecutor(processes=2).run(spec, tmp_path / "out", work_dir=work)
+        summary = LocalExecutor(processes=2).run(JobContext(spec, tmp_path / "out", work_dir=work))
     resumed = [r for r in caplog.records if getattr(r, "action", None) == "resume"]
     assert [r.evaluations for r in resumed] == [100]
     assert summary.resumed_from == 100 and summary.evaluations == 200
@@ -128,11 +133,13 @@ def test_cancelled_during_dr_then_resumed_redoes_no_test(
     executor = LocalExecutor(dr_chunk=4)
     with pytest.raises(JobCancelled, match="during dr"):
         executor.run(
-            spec,
-            tmp_path / "out",
-            work_dir=work,
-            on_progress=on_progress,
-            should_cancel=lambda: len(dr_seen) >= 2,
+            JobContext(
+                spec,
+                tmp_path / "out",
+                work_dir=work,
+                on_progress=on_progress,
+                should_cancel=lambda: len(dr_seen) >= 2,
+            ),
         )
     assert dr_seen == [4, 8]
     saved = StageCheckpoint(work / "dr.ckpt", "dr", job_identity(spec)).load()
@@ -141,10 +148,12 @@ def test_cancelled_during_dr_then_resumed_redoes_no_test(
     tested: list[int] = []
     with caplog.at_level(logging.INFO, logger="placeit.workers.pipeline"):
         summary = executor.run(
-            spec,
-            tmp_path / "out",
-            work_dir=work,
-            on_progress=lambda p: tested.append(p.stage_done) if p.stage == "dr" else None,
+            JobContext(
+                spec,
+                tmp_path / "out",
+                work_dir=work,
+                on_progress=lambda p: tested.append(p.stage_done) if p.stage == "dr" else None,
+            ),
         )
     assert tested[0] == 8  # DR picked up where it stopped
     assert summary.resumed_from == 200  # the search was already done
@@ -158,10 +167,12 @@ def test_a_checkpoint_of_another_job_is_discarded(
     work = tmp_path / "job"
     other = JobSpec.model_validate({**spec.model_dump(mode="json"), "seed": spec.seed + 1})
     with pytest.raises(JobCancelled):
-        LocalExecutor().run(other, tmp_path / "a", work_dir=work, should_cancel=lambda: True)
+        LocalExecutor().run(
+            JobContext(other, tmp_path / "a", work_dir=work, should_cancel=lambda: True)
+        )
     assert (work / "search.ckpt").is_file()
     with caplog.at_level(logging.WARNING, logger="placeit.workers.pipeline"):
-        summary = LocalExecutor().run(spec, tmp_path / "out", work_dir=work)
+        summary = LocalExecutor().run(JobContext(spec, tmp_path / "out", work_dir=work))
     assert summary.resumed_from == 0
     assert any(getattr(r, "action", "") == "checkpoint_discarded" for r in caplog.records)
     tables_equal(reference, tmp_path / "out")
@@ -175,7 +186,7 @@ def test_cancel_without_a_working_folder_writes_nothing(spec: JobSpec, tmp_path:
         return len(polls) > 3
 
     with pytest.raises(JobCancelled, match="after 150 evaluations"):
-        LocalExecutor().run(spec, tmp_path / "out", should_cancel=should_cancel)
+        LocalExecutor().run(JobContext(spec, tmp_path / "out", should_cancel=should_cancel))
     assert list(tmp_path.iterdir()) == []
 
 
@@ -183,7 +194,7 @@ def test_placements_are_the_elites_or_every_success(spec: JobSpec, tmp_path: Pat
     every = JobSpec.model_validate(
         {**spec.model_dump(mode="json"), **{"placements": "successes", "dr": {"trials": 0}}}
     )
-    summary = LocalExecutor().run(every, tmp_path / "all")
+    summary = LocalExecutor().run(JobContext(every, tmp_path / "all"))
     assert summary.placements == summary.statuses["success"] and summary.robust is None
     table = pq.read_table(tmp_path / "all" / "placements.parquet")
     evals = pq.read_table(tmp_path / "all" / "evaluations.parquet").to_pandas()

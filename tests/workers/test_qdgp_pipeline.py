@@ -31,7 +31,7 @@ from placeit.schemas.grasping import HandSpec, PairParams
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.workers.executors import LocalExecutor
-from placeit.workers.pipeline import JobProgress, pairing_order
+from placeit.workers.pipeline import JobContext, JobProgress, pairing_order
 from tests.conftest import analytic_spec
 from tests.workers.jobs_testing import TINY_SEARCH
 
@@ -93,7 +93,7 @@ def job(cube: ScenarioSpec, tmp_path_factory: pytest.TempPathFactory) -> dict[st
     """One QDGP job with a grasp cache; its dataset folder, cache and summary."""
     root = tmp_path_factory.mktemp("qdgp")
     spec = qdgp_spec(cube)
-    summary = LocalExecutor().run(spec, root / "out", grasp_dir=root / "grasps")
+    summary = LocalExecutor().run(JobContext(spec, root / "out", grasp_dir=root / "grasps"))
     return {"spec": spec, "out": root / "out", "grasps": root / "grasps", "summary": summary}
 
 
@@ -157,7 +157,7 @@ def test_a_qdgp_job_writes_grasps_pairs_and_valid_grasps(job: dict[str, Any]) ->
 def test_without_qdgp_the_files_are_absent_and_valid_grasps_is_null(
     cube: ScenarioSpec, tmp_path: Path
 ) -> None:
-    summary = LocalExecutor().run(qdgp_spec(cube, qdgp=False), tmp_path / "out")
+    summary = LocalExecutor().run(JobContext(qdgp_spec(cube, qdgp=False), tmp_path / "out"))
     assert summary.qdgp is None
     assert not (tmp_path / "out" / GRASPS_FILE).exists()
     assert not (tmp_path / "out" / GRASP_PLACE_PAIRS_FILE).exists()
@@ -175,7 +175,7 @@ def test_the_grasp_cache_is_reused_by_another_scenario_with_the_same_object(
     data["support"]["mesh"] = str(tmp_path / "board.stl")  # another support, the same object
     other = ScenarioSpec.model_validate(data)
     spec = qdgp_spec(other, budget=150)  # another scenario and job
-    summary = LocalExecutor().run(spec, tmp_path / "out", grasp_dir=job["grasps"])
+    summary = LocalExecutor().run(JobContext(spec, tmp_path / "out", grasp_dir=job["grasps"]))
     assert summary.qdgp is not None
     assert summary.qdgp["grasp_evaluations_by_this_attempt"] == 0
     assert summary.qdgp["grasps_from_cache"]
@@ -185,7 +185,7 @@ def test_the_grasp_cache_is_reused_by_another_scenario_with_the_same_object(
     assert a.equals(b)
     # Another grasp budget is another grasp search (another cache entry).
     changed = qdgp_spec(other, budget=150, qdgp={**QDGP, "grasp_budget": 120})
-    again = LocalExecutor().run(changed, tmp_path / "out2", grasp_dir=job["grasps"])
+    again = LocalExecutor().run(JobContext(changed, tmp_path / "out2", grasp_dir=job["grasps"]))
     assert again.qdgp is not None and again.qdgp["grasp_evaluations_by_this_attempt"] == 120
     assert len(list(job["grasps"].iterdir())) == 2
 
@@ -207,17 +207,19 @@ def test_the_pairs_stage_resumes_from_its_checkpoint(
 
     with pytest.raises(JobCancelled):
         LocalExecutor().run(
-            job["spec"],
-            tmp_path / "a",
-            work_dir=work,
-            on_progress=on_progress,
-            should_cancel=should_cancel,
+            JobContext(
+                job["spec"],
+                tmp_path / "a",
+                work_dir=work,
+                on_progress=on_progress,
+                should_cancel=should_cancel,
+            ),
         )
     assert (work / "pairs.ckpt").is_file() and (work / "grasps.ckpt").is_file()
     done = max(p.stage_done for p in seen if p.stage == "pairs")
     assert 0 < done < QDGP["max_placements"]
     caplog.set_level(logging.INFO, logger="placeit.workers.pipeline")
-    summary = LocalExecutor().run(job["spec"], tmp_path / "b", work_dir=work)
+    summary = LocalExecutor().run(JobContext(job["spec"], tmp_path / "b", work_dir=work))
     assert summary.qdgp is not None
     assert summary.qdgp["grasp_evaluations_by_this_attempt"] == 0  # the finished grasp search
     resumed = [r for r in caplog.records if getattr(r, "stage", None) == "pairs"]
@@ -271,7 +273,7 @@ def test_no_successful_grasp_gives_empty_pairs_and_zero_valid_grasps(tmp_path: P
 
     # 3 uniform approach grasps of the mug: about 1 % of them hold, so almost surely none.
     spec = qdgp_spec(builtin_scenario("mug-on-table"), dr=False, qdgp={**QDGP, "grasp_budget": 3})
-    summary = LocalExecutor().run(spec, tmp_path / "out")
+    summary = LocalExecutor().run(JobContext(spec, tmp_path / "out"))
     assert summary.qdgp is not None
     if summary.qdgp["grasps"]:  # pragma: no cover - a lucky draw; nothing to check then
         pytest.skip("a uniform grasp held")
