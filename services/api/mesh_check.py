@@ -17,7 +17,12 @@ a stable code and a message that says how to fix the file:
    no file resolver (:func:`placeit.engine.meshes.load_mesh_bytes`): an OBJ ``mtllib``
    or a glTF ``uri`` can never read the server's disk; references that point outside
    the file (``mtllib ../../etc/passwd``, a glTF buffer ``uri`` that is not a
-   ``data:`` URI) are refused outright. Then it validates the geometry
+   ``data:`` URI) are refused outright. A glTF's embedded images are held to the
+   texture limits of :mod:`placeit.engine.textures` from their headers (a
+   12 000 × 12 000 PNG of 450 KB is refused, code ``texture_too_large``, before anything
+   decompresses it; only PNG and JPEG are accepted), and only then decoded, one at a
+   time, to prove they are whole; so every texture a worker later draws is bounded and
+   readable. Then it validates the geometry
    (:func:`placeit.engine.meshes.validate_mesh`: finite, not flat, not millimetres…).
 
 This module imports neither FastAPI nor the engine at import time (the sandbox server
@@ -27,6 +32,7 @@ envelope with ``field: "file"``.
 
 from __future__ import annotations
 
+import base64
 import json
 import re
 import struct
@@ -344,7 +350,98 @@ def _inspect_gltf(data: bytes, fmt: str, max_vertices: int) -> list[str]:
         count = accessor.get("count") if isinstance(accessor, dict) else None
         if isinstance(count, int) and count > 3 * max_vertices:
             raise _too_large("accessor elements", count, 3 * max_vertices)
+    _check_gltf_textures(doc, data, fmt)
     return []
+
+
+def _check_gltf_textures(doc: Mapping[str, Any], data: bytes, fmt: str) -> None:
+    """Holds every embedded image to the texture limits, then decodes each (in the child).
+
+    The sizes come from the image headers (nothing is decompressed until every image
+    has passed), so a 12 000 × 12 000 PNG of 450 KB is refused without allocating it.
+    """
+    from placeit.engine.textures import (
+        TextureError,
+        check_textures,
+        decode_image,
+        read_image_header,
+    )
+
+    blobs = _gltf_image_blobs(doc, data, fmt)
+    try:
+        headers = [read_image_header(blob, name) for name, blob in blobs]
+        check_textures(headers)
+        for (_, blob), header in zip(blobs, headers, strict=True):
+            decode_image(blob, header)
+    except TextureError as exc:
+        raise _reject(exc.code, str(exc)) from None
+
+
+def _data_uri_bytes(uri: str, where: str) -> bytes:
+    head, sep, payload = uri.partition(",")
+    if not sep or not head.endswith(";base64"):
+        raise _reject("malformed_mesh", f"glTF {where} has a data: URI that is not base64")
+    try:
+        return base64.b64decode(payload, validate=True)
+    except ValueError:
+        raise _reject("malformed_mesh", f"glTF {where} has invalid base64 data") from None
+
+
+def _glb_binary_chunk(data: bytes) -> bytes:
+    """The BIN chunk of a GLB (empty when it has none)."""
+    (json_len,) = struct.unpack_from("<I", data, 12)
+    start = 20 + json_len
+    if len(data) < start + 8:
+        return b""
+    length, kind = struct.unpack_from("<II", data, start)
+    if kind != 0x004E4942 or start + 8 + length > len(data):
+        raise _reject("malformed_mesh", "the GLB file's second chunk is not a valid BIN chunk")
+    return data[start + 8 : start + 8 + length]
+
+
+def _gltf_image_blobs(doc: Mapping[str, Any], data: bytes, fmt: str) -> list[tuple[str, bytes]]:
+    """``(name, encoded bytes)`` of every image of a glTF.
+
+    Runs after :func:`_inspect_gltf`'s reference check: every ``uri`` left is a
+    ``data:`` URI, and a buffer without one is the GLB's own binary chunk.
+    """
+    images = doc.get("images") or []
+    if not images:
+        return []
+    buffers: list[bytes | None] = []
+    for i, buffer in enumerate(doc.get("buffers") or []):
+        uri = buffer.get("uri") if isinstance(buffer, dict) else None
+        if isinstance(uri, str):
+            buffers.append(_data_uri_bytes(uri, f"buffers[{i}]"))
+        else:
+            buffers.append(_glb_binary_chunk(data) if fmt == "glb" and i == 0 else None)
+    views = doc.get("bufferViews") or []
+    out: list[tuple[str, bytes]] = []
+    for i, image in enumerate(images):
+        name = f"images[{i}]"
+        if not isinstance(image, dict):
+            raise _reject("malformed_mesh", f"glTF {name} must be an object")
+        if isinstance(image.get("uri"), str):
+            out.append((name, _data_uri_bytes(image["uri"], name)))
+            continue
+        index = image.get("bufferView")
+        view = views[index] if isinstance(index, int) and 0 <= index < len(views) else None
+        if not isinstance(view, dict):
+            raise _reject("malformed_mesh", f"glTF {name} has neither a uri nor a valid bufferView")
+        source = view.get("buffer")
+        buffer = buffers[source] if isinstance(source, int) and 0 <= source < len(buffers) else None
+        offset, length = view.get("byteOffset", 0), view.get("byteLength")
+        if (
+            buffer is None
+            or not isinstance(offset, int)
+            or not isinstance(length, int)
+            or offset < 0
+            or length < 0
+            or offset + length > len(buffer)
+        ):
+            raise _reject("malformed_mesh", f"glTF {name}'s bufferView {index} is out of range")
+        out.append((name, buffer[offset : offset + length]))
+    return out
 
 
 def _mesh_error_code(message: str) -> str:

@@ -8,8 +8,10 @@ the server forks a child that
 
 * lowers its limits: address space (``RLIMIT_AS`` = start-up size + the allowance),
   CPU time (``RLIMIT_CPU``), no core dumps;
+* makes PIL refuse any image over the texture limit (``Image.MAX_IMAGE_PIXELS``);
 * reads the staged file, runs :func:`placeit.api.mesh_check.inspect_and_validate`
-  (references, counts, resolver-free parse, geometry validation);
+  (references, counts, texture sizes from their headers then a bounded decode,
+  resolver-free parse, geometry validation);
 * writes one JSON result to a pipe and exits.
 
 The server kills the child when the wall-clock timeout passes, and answers the API
@@ -79,12 +81,31 @@ def _limit_resources(memory_bytes: int, cpu_seconds: float) -> None:
         resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
 
 
+def _limit_image_decodes() -> None:
+    """Makes PIL refuse to open any image over the texture limit, in this child only.
+
+    The checks read image sizes from their headers themselves
+    (:mod:`placeit.engine.textures`); this is a second bound on whatever else might open
+    an image here. The child is a throw-away process, so changing PIL's module setting
+    affects nothing else.
+    """
+    import warnings
+
+    from PIL import Image
+
+    from placeit.engine.textures import MAX_TEXTURE_PIXELS
+
+    Image.MAX_IMAGE_PIXELS = MAX_TEXTURE_PIXELS
+    warnings.simplefilter("error", Image.DecompressionBombWarning)
+
+
 def _child(request: dict[str, Any], out_fd: int) -> None:
     """Body of the forked child: never returns."""
     from placeit.api.mesh_check import inspect_and_validate
 
     try:
         _limit_resources(request["memory_bytes"], request["cpu_seconds"])
+        _limit_image_decodes()
         data = Path(request["path"]).read_bytes()
         report = inspect_and_validate(
             data,
@@ -193,7 +214,8 @@ def _run_one(request: dict[str, Any]) -> dict[str, Any]:
 def serve(stdin: IO[bytes], stdout: IO[bytes]) -> None:
     """The server loop: one request line in, one answer line out, until EOF."""
     import placeit.api.mesh_check
-    import placeit.engine.meshes  # noqa: F401 - imported once, inherited by every fork
+    import placeit.engine.meshes
+    import placeit.engine.textures  # noqa: F401 - imported once, inherited by every fork
 
     stdout.write(READY)
     stdout.flush()
