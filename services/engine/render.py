@@ -35,11 +35,14 @@ from typing import Literal
 
 import numpy as np
 import trimesh
+from PIL.Image import Image as PILImage
+from PIL.Image import Resampling as PILResampling
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.bullet import connect_direct, pybullet
 from placeit.engine.meshes import MESH_FILE_TYPES
 from placeit.engine.scene import ResolvedScenario
+from placeit.engine.textures import TextureError, TextureHeader, check_textures
 from placeit.schemas.scenario import MeshRef
 
 logger = logging.getLogger(__name__)
@@ -51,6 +54,9 @@ OBJECT_RGBA = (0.80, 0.32, 0.25, 1.0)
 SUPPORT_RGBA = (0.72, 0.62, 0.50, 1.0)
 
 Framing = Literal["auto", "support", "object"]
+
+RENDER_TEXTURE_SIDE = 1024
+"""Largest texture side handed to TinyRenderer (px); renders are a few hundred px wide."""
 
 
 # --------------------------------------------------------------------------------------
@@ -82,19 +88,41 @@ class VisualMesh:
     def from_trimesh(
         cls, mesh: trimesh.Trimesh, rgba: tuple[float, float, float, float] = OBJECT_RGBA
     ) -> VisualMesh:
-        """A trimesh with its texture when it has one (else flat ``rgba``, sharp edges kept)."""
+        """A trimesh with its texture when it has one (else flat ``rgba``, sharp edges kept).
+
+        A texture over :data:`placeit.engine.textures.MAX_TEXTURE_PIXELS` is not drawn.
+        """
         visual = getattr(mesh, "visual", None)
-        image = _texture_image(visual)
         uv = getattr(visual, "uv", None)
-        if image is not None and uv is not None and len(uv) == len(mesh.vertices):
-            return cls(
-                vertices=np.asarray(mesh.vertices, dtype=np.float64),
-                faces=np.asarray(mesh.faces, dtype=np.int64),
-                normals=np.asarray(mesh.vertex_normals, dtype=np.float64),
-                uvs=np.asarray(uv, dtype=np.float64),
-                texture=image,
-                rgba=(1.0, 1.0, 1.0, 1.0),
-            )
+        image = _material_image(getattr(visual, "material", None))
+        texture = _texture_rgb(image, "the mesh's texture") if image is not None else None
+        if texture is not None and uv is not None and len(uv) == len(mesh.vertices):
+            return cls.textured(mesh, np.asarray(uv, dtype=np.float64), texture)
+        return cls.flat(mesh, rgba)
+
+    @classmethod
+    def textured(cls, mesh: trimesh.Trimesh, uv: np.ndarray, texture: np.ndarray) -> VisualMesh:
+        """A mesh drawn with a texture.
+
+        Args:
+            mesh: the geometry (its own frame, m).
+            uv: (V, 2) texture coordinates of its vertices.
+            texture: (H, W, 3) uint8.
+        """
+        return cls(
+            vertices=np.asarray(mesh.vertices, dtype=np.float64),
+            faces=np.asarray(mesh.faces, dtype=np.int64),
+            normals=np.asarray(mesh.vertex_normals, dtype=np.float64),
+            uvs=uv,
+            texture=texture,
+            rgba=(1.0, 1.0, 1.0, 1.0),
+        )
+
+    @classmethod
+    def flat(
+        cls, mesh: trimesh.Trimesh, rgba: tuple[float, float, float, float] = OBJECT_RGBA
+    ) -> VisualMesh:
+        """A mesh drawn in one colour, smooth-shaded with its sharp edges kept."""
         shaded = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False).smooth_shaded
         return cls(
             vertices=np.asarray(shaded.vertices, dtype=np.float64),
@@ -129,18 +157,88 @@ class VisualMesh:
         )
 
 
-def _texture_image(visual: object) -> np.ndarray | None:
-    """The texture of a trimesh visual as (H, W, 3) uint8, if it has one."""
-    material = getattr(visual, "material", None)
+def _material_image(material: object) -> PILImage | None:
+    """The colour image of a trimesh material (PBR base colour or simple image), if any."""
     if material is None:
         return None
-    image = getattr(material, "image", None)
+    image = getattr(material, "baseColorTexture", None)
     if image is None:
-        image = getattr(material, "baseColorTexture", None)
-    if image is None:
+        image = getattr(material, "image", None)
+    return image if isinstance(image, PILImage) else None
+
+
+def _texture_rgb(image: PILImage, name: str) -> np.ndarray | None:
+    """A texture as (H, W, 3) uint8 at most :data:`RENDER_TEXTURE_SIDE` px a side.
+
+    The image's size is checked first: an image read from a file is still undecoded
+    here (PIL opens lazily), and one over the texture limits, or in a format other than
+    PNG or JPEG, is never decoded (None: the mesh is drawn in flat colour).
+    """
+    header = TextureHeader(
+        name=name,
+        format=image.format or "PNG",  # an in-memory image: nothing left to decode
+        width=int(image.width),
+        height=int(image.height),
+    )
+    try:
+        check_textures([header])
+        rgb = image.convert("RGB")
+    except (TextureError, OSError, ValueError) as exc:  # a limit, or corrupt image data
+        logger.warning(
+            "texture not drawn: %s",
+            exc,
+            extra={"action": "render_texture_skipped", "texture": name},
+        )
         return None
-    array = np.asarray(image.convert("RGB"), dtype=np.uint8)
+    if max(rgb.size) > RENDER_TEXTURE_SIDE:
+        factor = RENDER_TEXTURE_SIDE / max(rgb.size)
+        size = (max(1, round(rgb.width * factor)), max(1, round(rgb.height * factor)))
+        rgb = rgb.resize(size, PILResampling.BOX)
+    array = np.asarray(rgb, dtype=np.uint8)
     return array if array.ndim == 3 and array.size else None
+
+
+@dataclass(frozen=True)
+class _Textured:
+    """One geometry of a mesh file with its colour image, still undecoded."""
+
+    mesh: trimesh.Trimesh
+    uv: np.ndarray
+    image: PILImage
+
+
+def _load_textured(path: Path, uploaded: bool) -> _Textured | None:
+    """A mesh file's one textured geometry, or None when it has none (or several).
+
+    The file is loaded as a scene: trimesh opens images lazily, whereas concatenating a
+    scene's geometries (``force="mesh"``) decodes and merges every texture, however
+    large. Only a scene of one textured geometry instance is drawn textured.
+
+    Raises:
+        Exception: whatever trimesh raises for a file it cannot read.
+    """
+    file_type = path.suffix.lower().lstrip(".")
+    if uploaded:  # parsed without access to the file system
+        scene = trimesh.load_scene(
+            io.BytesIO(path.read_bytes()), file_type=file_type, resolver=None, process=False
+        )
+    else:
+        scene = trimesh.load_scene(path, process=False)
+    nodes = scene.graph.nodes_geometry
+    if len(nodes) != 1:
+        return None
+    transform, name = scene.graph[nodes[0]]
+    geometry = scene.geometry[name]
+    if not isinstance(geometry, trimesh.Trimesh):
+        return None
+    uv = getattr(geometry.visual, "uv", None)
+    image = _material_image(getattr(geometry.visual, "material", None))
+    if image is None or uv is None or len(uv) != len(geometry.vertices):
+        return None
+    mesh = trimesh.Trimesh(
+        trimesh.transform_points(geometry.vertices, transform), geometry.faces, process=False
+    )
+    return _Textured(mesh=mesh, uv=np.asarray(uv, dtype=np.float64), image=image)
 
 
 def visual_mesh(
@@ -158,6 +256,13 @@ def visual_mesh(
     geometry) in ``rgba``. An uploaded mesh is parsed without access to the file
     system (its materials must be embedded, as in GLB).
 
+    Memory is bounded: the file's geometry is what the upload check (or the scenario's
+    own load) already parsed; only a file of one textured geometry is drawn textured,
+    and only after its image's header shows it within the texture limits
+    (:mod:`placeit.engine.textures`), so at most one image of at most
+    ``MAX_TEXTURE_PIXELS`` is ever decoded; it is drawn at most
+    :data:`RENDER_TEXTURE_SIDE` px a side. Anything else is drawn in flat colour.
+
     Args:
         ref: where the mesh comes from.
         scale: its scale.
@@ -173,26 +278,18 @@ def visual_mesh(
         path = matches[0] if matches else None
     if path is not None and path.is_file() and path.suffix.lower().lstrip(".") in MESH_FILE_TYPES:
         try:
-            if ref.mesh_id is not None:
-                loaded = trimesh.load(
-                    io.BytesIO(path.read_bytes()),
-                    file_type=path.suffix.lower().lstrip("."),
-                    resolver=None,
-                    force="mesh",
-                    process=False,
-                )
-            else:
-                loaded = trimesh.load(path, force="mesh", process=False)
+            found = _load_textured(path, uploaded=ref.mesh_id is not None)
         except Exception as exc:  # trimesh raises many types; the geometry is drawn instead
             logger.warning(
                 "texture not loaded",
                 extra={"action": "render_texture", "path": str(path), "error": str(exc)},
             )
         else:
-            if isinstance(loaded, trimesh.Trimesh) and _texture_image(loaded.visual) is not None:
-                loaded.apply_scale(scale)
-                return VisualMesh.from_trimesh(loaded, rgba)
-    return VisualMesh.from_trimesh(fallback, rgba)
+            texture = _texture_rgb(found.image, path.name) if found is not None else None
+            if found is not None and texture is not None:
+                found.mesh.apply_scale(scale)
+                return VisualMesh.textured(found.mesh, found.uv, texture)
+    return VisualMesh.flat(fallback, rgba)
 
 
 # --------------------------------------------------------------------------------------
