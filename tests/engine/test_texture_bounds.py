@@ -19,8 +19,7 @@ import pytest
 import trimesh
 from PIL import Image
 
-from placeit.engine.render import VisualMesh, visual_mesh
-RENDER_TEXTURE_SIDE = 1024
+from placeit.engine.render import RENDER_TEXTURE_SIDE, VisualMesh, visual_mesh
 from placeit.engine.textures import (
     MAX_TEXTURE_PIXELS,
     MAX_TEXTURE_SIDE,
