@@ -159,3 +159,40 @@ def test_cancelling_a_succeeded_job_is_409(api: Harness, dataset: Dataset) -> No
     assert error_of(r)["code"] == "job_finished"
     job = api.client.get(f"/v1/jobs/{dataset.job_id}", headers=api.auth()).json()
     assert job["status"] == "succeeded" and job["dataset_id"] == dataset.id
+
+
+STABLE_HEADERS = ("content-type", "content-length", "content-disposition", "x-placeit-rows")
+"""Headers a repeated answer repeats (a built file's ETag/Last-Modified are its own)."""
+
+
+@pytest.mark.parametrize(
+    ("path", "params", "same_etag"),
+    [
+        (f"files/{PLACEMENTS_FILE}", {}, True),
+        (f"files/{EVALUATIONS_FILE}", {"status": "success", "columns": "eval_index,status"}, False),
+        ("bundle.zip", {}, False),
+    ],
+    ids=["file", "filtered-file", "bundle"],
+)
+def test_head_answers_the_get_headers_without_a_body(
+    api: Harness, dataset: Dataset, path: str, params: dict[str, str], same_etag: bool
+) -> None:
+    url = f"/v1/datasets/{dataset.id}/{path}"
+    got = api.client.get(url, headers=api.auth(), params=params)
+    head = api.client.head(url, headers=api.auth(), params=params)
+    assert got.status_code == 200, got.text
+    assert head.status_code == 200, head.text
+    assert head.content == b""
+    assert int(head.headers["content-length"]) == len(got.content) > 0
+    for name in STABLE_HEADERS:
+        assert head.headers.get(name) == got.headers.get(name), name
+    assert (head.headers["etag"] == got.headers["etag"]) is same_etag
+    assert head.headers["accept-ranges"] == "bytes"
+    assert list(api.ctx.scratch_dir.iterdir()) == []
+
+
+def test_head_of_another_tenants_file_is_404(api: Harness, dataset: Dataset) -> None:
+    for path in (f"files/{PLACEMENTS_FILE}", "bundle.zip"):
+        r = api.client.head(f"/v1/datasets/{dataset.id}/{path}", headers=api.auth("bob"))
+        assert r.status_code == 404, path
+        assert r.content == b""

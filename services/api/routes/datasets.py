@@ -23,7 +23,7 @@ import os
 import shutil
 import uuid
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path as FsPath
 from typing import Annotated, Any, BinaryIO
 
@@ -78,6 +78,22 @@ class ZipFileResponse(OpenFileResponse):
 
 
 DatasetId = Annotated[str, Path(max_length=64, description="The dataset id.")]
+
+
+def _head_route(path: str, endpoint: Callable[..., Awaitable[Response]]) -> None:
+    """Answers ``HEAD`` on a download route: the ``GET``'s status and headers, no body.
+
+    The ``GET`` handler runs as is (same checks, same ``Content-Length``, ``ETag`` and
+    ``Content-Disposition``); the response classes send only the headers for ``HEAD``.
+    Kept out of the OpenAPI page, whose ``GET`` operation documents the answer.
+    """
+    router.add_api_route(
+        path,
+        endpoint,
+        methods=["HEAD"],
+        name=f"{endpoint.__name__}_head",
+        include_in_schema=False,
+    )
 
 
 def _binary(media_type: str, description: str) -> dict[int | str, dict[str, Any]]:
@@ -387,7 +403,8 @@ def _filtered_file(
         "`range_not_satisfiable` past its end). With filters the rows are selected by "
         "pyarrow (`robust=true` keeps DR-robust placements, `status` keeps evaluations of "
         "one status, `columns` keeps some columns) and sent as a new Parquet file with the "
-        "same metadata. `X-Placeit-Rows` gives the row count. The file is checked against "
+        "same metadata. `X-Placeit-Rows` gives the row count; `HEAD` answers the same "
+        "headers without the body. The file is checked against "
         "the catalogue before it is sent: 410 `file_missing`, 409 `dataset_corrupt`."
     ),
     responses=_binary(PARQUET_MEDIA_TYPE, "The Parquet file.")
@@ -453,6 +470,9 @@ async def download_file(
     )
 
 
+_head_route("/{dataset_id}/files/{name}", download_file)
+
+
 # ---------------------------------------------------------------------------- bundle
 
 
@@ -511,7 +531,8 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
     summary="Download a dataset bundle",
     description="A zip of the data files, `meta/info.json` (catalogue rows, schema, "
     "parameters) and a `README.md` dataset card (conventions, parameters, mesh sources "
-    "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged.",
+    "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged. "
+    "`HEAD` answers the same headers without the body.",
     responses=_binary(ZIP_MEDIA_TYPE, "The zip bundle.")
     | responses(401, 404, 409, 410, 422, json_route=False),
 )
@@ -530,3 +551,6 @@ async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Resp
         filename=archive.name,
         background=BackgroundTask(shutil.rmtree, folder, ignore_errors=True),
     )
+
+
+_head_route("/{dataset_id}/bundle.zip", download_bundle)
