@@ -13,6 +13,7 @@ by the handlers that :func:`install_exception_handlers` registers.
 
 from __future__ import annotations
 
+import errno
 import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
@@ -47,6 +48,7 @@ STATUS_CODES: Mapping[int, str] = {
     422: "validation_error",
     500: "internal_error",
     503: "unavailable",
+    507: "storage_full",
 }
 """The default ``code`` of an HTTP status when nothing more specific applies."""
 
@@ -85,6 +87,29 @@ class ApiError(StarletteHTTPException):
         self.message = message
         self.field = field
         self.details = tuple(details or ())
+
+
+DISK_FULL_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT})
+"""``errno`` values of a write the server's disk (or quota) had no room for."""
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` is an ``OSError`` of a full disk or an exhausted quota."""
+    return isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS
+
+
+def storage_full(what: str) -> ApiError:
+    """The 507 ``storage_full`` answer of a write that found the server's disk full.
+
+    Args:
+        what: What could not be written, e.g. ``"the filtered file"``.
+    """
+    return ApiError(
+        507,
+        "storage_full",
+        f"the server's disk is full: {what} could not be written. Nothing stored was "
+        "changed or damaged; retry later (the operator must free space in the data folder)",
+    )
 
 
 def error_body(
@@ -137,6 +162,7 @@ def responses(*statuses: int, json_route: bool = True) -> dict[int | str, dict[s
         415: "Unsupported content type or file type.",
         422: "The request is well-formed but invalid; `field` names the problem.",
         503: "A dependency (database, Ray) is unreachable.",
+        507: "The server's disk is full (`storage_full`); nothing was changed, retry later.",
     }
     out: dict[int | str, dict[str, Any]] = {}
     for s in statuses:

@@ -28,7 +28,7 @@ from python_multipart.exceptions import MultipartParseError
 from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.requests import ClientDisconnect, Request
 
-from placeit.api.errors import ApiError
+from placeit.api.errors import ApiError, is_disk_full, storage_full
 from placeit.api.mesh_check import HEADER_BYTES
 
 FILE_FIELD = "file"
@@ -261,17 +261,18 @@ async def receive_upload(
 
     Raises:
         ApiError: 415 (not multipart), 400 (malformed), 413 (too large), 422 (no
-            ``file`` part, another field, a bad file name).
+            ``file`` part, another field, a bad file name), 507 ``storage_full`` (the
+            staging folder's disk is full; nothing is left behind).
     """
     boundary = _boundary(request)
     max_body = max_file_bytes + MULTIPART_OVERHEAD
     declared = request.headers.get("content-length")
     if declared is not None and declared.isdigit() and int(declared) > max_body:
         raise payload_too_large(max_file_bytes)
-    staging_dir.mkdir(parents=True, exist_ok=True)
     path = staging_dir / f".upload-{os.getpid()}-{uuid.uuid4().hex}"
     received = 0
     try:
+        staging_dir.mkdir(parents=True, exist_ok=True)
         with path.open("xb") as sink:
             collector = _PartCollector(sink, max_file_bytes)
             parser = MultipartParser(boundary, collector.callbacks())  # type: ignore[arg-type]
@@ -310,6 +311,12 @@ async def receive_upload(
         with contextlib.suppress(OSError):
             path.unlink()
         raise ApiError(400, "client_disconnected", "the client closed the upload") from None
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            path.unlink()
+        if is_disk_full(exc):
+            raise storage_full("the uploaded file") from None
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             path.unlink()

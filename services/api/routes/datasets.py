@@ -11,7 +11,8 @@ A dataset whose files are damaged is never served as if it were fine: a missing 
 (deleted, replaced by a folder) answers 410 ``file_missing``, a file whose bytes differ
 from the catalogue's (or that cannot be read) 409 ``dataset_corrupt`` — on the file,
 bundle and detail routes — each with the fix; the list flags such datasets (``state``
-per dataset and per file) without reading them.
+per dataset and per file) without reading them. A filtered file or bundle that the
+server's disk has no room to build answers 507 ``storage_full``: the dataset is intact.
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ from starlette.responses import Response
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, Owner
 from placeit.api.downloads import OpenFileResponse
-from placeit.api.errors import ApiError, responses
+from placeit.api.errors import ApiError, is_disk_full, responses, storage_full
 from placeit.api.integrity import FileProblem, VerifiedFile
 from placeit.api.views import (
     DatasetChecked,
@@ -383,6 +384,8 @@ def _filtered_file(
         except ApiError:
             raise
         except PARQUET_ERRORS as exc:
+            if is_disk_full(exc):  # the scratch file had no room: the dataset is intact
+                raise storage_full(f"the filtered copy of {name}") from None
             raise _parquet_damaged(verified.record, exc) from None
         handle = dest.open("rb")
         return VerifiedFile(verified.record, handle, os.fstat(handle.fileno())), rows, folder
@@ -408,7 +411,7 @@ def _filtered_file(
         "the catalogue before it is sent: 410 `file_missing`, 409 `dataset_corrupt`."
     ),
     responses=_binary(PARQUET_MEDIA_TYPE, "The Parquet file.")
-    | responses(400, 401, 404, 409, 410, 416, 422, json_route=False),
+    | responses(400, 401, 404, 409, 410, 416, 422, 507, json_route=False),
 )
 async def download_file(
     ctx: Ctx,
@@ -460,6 +463,10 @@ async def download_file(
         )
     except FileProblem as exc:
         raise problem_error(dataset, exc) from None
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full(f"the filtered copy of {name}") from None
+        raise
     return ParquetFileResponse(
         out.handle,
         out.stat,
@@ -534,7 +541,7 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
     "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged. "
     "`HEAD` answers the same headers without the body.",
     responses=_binary(ZIP_MEDIA_TYPE, "The zip bundle.")
-    | responses(401, 404, 409, 410, 422, json_route=False),
+    | responses(401, 404, 409, 410, 422, 507, json_route=False),
 )
 async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Response:
     """Streams the dataset's bundle."""
@@ -543,6 +550,10 @@ async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Resp
         archive, folder = await run_in_threadpool(_bundle, ctx, dataset, owner)
     except FileProblem as exc:
         raise problem_error(dataset, exc) from None
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full(f"the bundle of dataset {dataset.id}") from None
+        raise
     handle = archive.open("rb")
     return ZipFileResponse(
         handle,

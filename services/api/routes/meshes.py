@@ -12,7 +12,7 @@ from fastapi import APIRouter, Path, Query, Request
 
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, Owner
-from placeit.api.errors import responses
+from placeit.api.errors import is_disk_full, responses, storage_full
 from placeit.api.mesh_check import MESH_FORMATS, precheck_header, sniff_format
 from placeit.api.uploads import FILE_FIELD, StagedUpload, receive_upload
 from placeit.api.views import mesh_public
@@ -94,7 +94,7 @@ def _store(
         "across after `scale`…), and stored under its sha256, which is its id. Uploading "
         "the same bytes again returns the same id."
     ),
-    responses=responses(400, 401, 413, 415, 422),
+    responses=responses(400, 401, 413, 415, 422, 507),
     openapi_extra=_UPLOAD_BODY,
 )
 async def upload_mesh(
@@ -138,6 +138,10 @@ async def upload_mesh(
             )
         )
         mesh = await ctx.db(_store, ctx, staged, fmt, report, owner)
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full("the uploaded mesh") from None
+        raise
     finally:
         with contextlib.suppress(OSError):
             staged.path.unlink()
