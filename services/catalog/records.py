@@ -270,21 +270,25 @@ class Dataset:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Mesh:
-    """An uploaded mesh.
+    """One owner's record of an uploaded mesh.
 
     Attributes:
-        id: sha256 hex of the file's bytes.
-        owner: The first uploader (provenance only; visibility is per owner).
-        filename: The name it was uploaded with (display only, never a path).
-        stored_path: Where the server stored it.
+        id: The owner's id of the mesh: random, 64 hex characters, not derived from the
+            bytes (records from before revision 0003 keep the sha256 as their id).
+        owner: The owner whose record this is.
+        sha256: Hex sha256 of the file's bytes (the owner's own bytes: never shown as
+            another tenant's).
+        filename: The name this owner uploaded it with (display only, never a path).
+        stored_path: This owner's file, ``<id>.<format>`` in the mesh store.
         format: File format, e.g. ``"obj"``.
         bytes: Size in bytes.
-        report: The mesh report (watertight, volume, …).
-        created_at: First upload time (UTC).
+        report: The mesh report of this owner's upload (at its scale).
+        created_at: This owner's upload time (UTC).
     """
 
     id: str
     owner: str | None
+    sha256: str
     filename: str
     stored_path: str
     format: str

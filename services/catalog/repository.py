@@ -98,8 +98,9 @@ def _check_name(name: str, what: str) -> str:
 def _mesh(row: Row[Any]) -> Mesh:
     m = row._mapping
     return Mesh(
-        id=m["id"],
+        id=m["upload_id"],
         owner=m["owner"],
+        sha256=m["mesh_id"],
         filename=m["filename"],
         stored_path=m["stored_path"],
         format=m["format"],
@@ -175,81 +176,147 @@ class Repository:
 
     # ------------------------------------------------------------------ meshes
 
+    @staticmethod
+    def new_mesh_id() -> str:
+        """A new owner's mesh id: 256 random bits as 64 hex characters.
+
+        The form of a sha256 (what the API schemas accept), but not derived from the
+        bytes: an id tells nothing about the file, and no tenant can learn from one that
+        another holds the same bytes.
+        """
+        return secrets.token_hex(32)
+
+    @staticmethod
+    def _mesh_select() -> Any:
+        """An owner's record joined with the stored bytes' row."""
+        return select(
+            _mesh_owners.c.upload_id,
+            _mesh_owners.c.owner,
+            _mesh_owners.c.mesh_id,
+            _mesh_owners.c.filename,
+            _mesh_owners.c.stored_path,
+            _mesh_owners.c.report,
+            _mesh_owners.c.created_at,
+            _meshes.c.format,
+            _meshes.c.bytes,
+        ).join(_meshes, _meshes.c.id == _mesh_owners.c.mesh_id)
+
     def add_mesh(
         self,
         sha256: str,
         *,
+        mesh_id: str,
         filename: str,
         stored_path: str,
         format: str,
         bytes: int,
+        owner: str,
         report: Mapping[str, Any] | None = None,
-        owner: str | None = None,
     ) -> Mesh:
-        """Records an uploaded mesh; idempotent on its sha256.
+        """Records an owner's upload of a mesh; idempotent per owner and bytes.
 
-        Uploading the same bytes again (by anyone) returns the existing row and makes it
-        visible to ``owner`` as well. The returned ``stored_path`` is the first upload's:
-        if it differs from ``stored_path``, the caller should discard its own copy.
+        The bytes are recorded once (the first ``stored_path`` of a sha256 is the copy
+        later uploads link to); each owner gets a record of its own — its id, name,
+        file, report and time — and sees nothing of anyone else's. If ``owner`` already
+        has a record of these bytes (e.g. a concurrent upload won), that record is
+        returned unchanged: when its ``stored_path`` is not ``stored_path``, the caller
+        should discard its own file.
 
         Args:
-            sha256: Hex sha256 of the file's bytes (the mesh id).
+            sha256: Hex sha256 of the file's bytes.
+            mesh_id: The owner's new id for it (:meth:`new_mesh_id`).
             filename: The name it was uploaded with (display only).
-            stored_path: Where the server stored it.
+            stored_path: The owner's file, named by ``mesh_id``.
             format: File format, e.g. ``"obj"``.
             bytes: Size in bytes.
-            report: The mesh report.
-            owner: Uploader's key id, or ``None`` for CLI use.
+            owner: Uploader's key id.
+            report: The mesh report of this upload.
 
         Returns:
-            The catalogued mesh.
+            The owner's record.
 
         Raises:
-            ValueError: If ``sha256`` is not 64 lowercase hex characters.
+            ValueError: If ``sha256`` or ``mesh_id`` is not 64 lowercase hex characters.
         """
         if not is_sha256_hex(sha256):
             raise ValueError(
-                f"mesh id {sha256!r} must be the lowercase hex sha256 of the file's bytes"
+                f"mesh sha256 {sha256!r} must be the lowercase hex sha256 of the file's bytes"
             )
+        if not is_sha256_hex(mesh_id):
+            raise ValueError(f"mesh id {mesh_id!r} must be 64 lowercase hex characters")
         if bytes < 0:
             raise ValueError(f"bytes must be >= 0, got {bytes}")
         now = self._now()
         with self._write() as conn:
             conn.execute(
                 self._insert_ignore(_meshes).values(
-                    id=sha256,
+                    id=sha256, stored_path=stored_path, format=format, bytes=bytes, created_at=now
+                )
+            )
+            conn.execute(
+                self._insert_ignore(_mesh_owners).values(
+                    mesh_id=sha256,
                     owner=owner,
-                    filename=filename,
+                    upload_id=mesh_id,
+                    filename=_check_name(filename, "mesh file name"),
                     stored_path=stored_path,
-                    format=format,
-                    bytes=bytes,
                     report=json_object(report, what="mesh report"),
                     created_at=now,
                 )
             )
-            if owner is not None:
-                conn.execute(
-                    self._insert_ignore(_mesh_owners).values(
-                        mesh_id=sha256, owner=owner, created_at=now
-                    )
+            row = conn.execute(
+                self._mesh_select().where(
+                    _mesh_owners.c.mesh_id == sha256, _mesh_owners.c.owner == owner
                 )
-            row = conn.execute(select(_meshes).where(_meshes.c.id == sha256)).one()
-        logger.info("mesh added", extra={"action": "add_mesh", "mesh_id": sha256, "owner": owner})
+            ).one()
+        logger.info(
+            "mesh added", extra={"action": "add_mesh", "mesh_id": row.upload_id, "owner": owner}
+        )
         return _mesh(row)
 
-    def get_mesh(self, mesh_id: str, owner: str | None = None) -> Mesh:
-        """Returns a mesh visible to ``owner`` (any mesh when ``owner`` is ``None``).
+    def find_mesh(self, sha256: str, owner: str) -> Mesh:
+        """Returns ``owner``'s record of the bytes with this sha256.
 
         Raises:
-            MeshNotFound: If there is no such mesh, or ``owner`` never uploaded it.
+            MeshNotFound: If ``owner`` never uploaded these bytes (whoever else did).
         """
-        stmt = select(_meshes).where(_meshes.c.id == mesh_id)
-        if owner is not None:
-            stmt = stmt.join(_mesh_owners, _mesh_owners.c.mesh_id == _meshes.c.id).where(
-                _mesh_owners.c.owner == owner
-            )
         with self._read() as conn:
-            row = conn.execute(stmt).one_or_none()
+            row = conn.execute(
+                self._mesh_select().where(
+                    _mesh_owners.c.mesh_id == sha256, _mesh_owners.c.owner == owner
+                )
+            ).one_or_none()
+        if row is None:
+            raise MeshNotFound(sha256)
+        return _mesh(row)
+
+    def stored_mesh_copy(self, sha256: str) -> str:
+        """Where the bytes with this sha256 are stored, to link a new upload to (server use).
+
+        Raises:
+            MeshNotFound: If no one uploaded these bytes.
+        """
+        with self._read() as conn:
+            path = conn.execute(
+                select(_meshes.c.stored_path).where(_meshes.c.id == sha256)
+            ).scalar_one_or_none()
+        if path is None:
+            raise MeshNotFound(sha256)
+        return str(path)
+
+    def get_mesh(self, mesh_id: str, owner: str | None = None) -> Mesh:
+        """Returns ``owner``'s mesh with this id (any owner's when ``owner`` is ``None``).
+
+        Raises:
+            MeshNotFound: If ``owner`` has no mesh with this id.
+        """
+        stmt = self._mesh_select().where(_mesh_owners.c.upload_id == mesh_id)
+        if owner is not None:
+            stmt = stmt.where(_mesh_owners.c.owner == owner)
+        with self._read() as conn:
+            row = conn.execute(
+                stmt.order_by(_mesh_owners.c.created_at, _mesh_owners.c.owner).limit(1)
+            ).one_or_none()
         if row is None:
             raise MeshNotFound(mesh_id)
         return _mesh(row)

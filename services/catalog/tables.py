@@ -117,28 +117,34 @@ class ApiKeyRow(Base):
 
 
 class MeshRow(Base):
-    """An uploaded mesh, content-addressed by the sha256 of its bytes."""
+    """The bytes of an uploaded mesh, stored once: content-addressed by their sha256.
+
+    Internal only: nothing of it but ``format`` and ``bytes`` is ever shown, and only
+    through an owner's record (:class:`MeshOwnerRow`). ``stored_path`` is the first
+    stored copy; later uploads of the same bytes are hard links of it.
+    """
 
     __tablename__ = "meshes"
 
     id: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
-    owner: Mapped[str | None] = mapped_column(String(ID_LENGTH), index=True)
-    filename: Mapped[str] = mapped_column(String(NAME_LENGTH))
     stored_path: Mapped[str] = mapped_column(String(PATH_LENGTH))
     format: Mapped[str] = mapped_column(String(32))
     bytes: Mapped[int] = mapped_column(BigInteger)
-    report: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
 
     __table_args__ = (CheckConstraint("bytes >= 0", name="bytes_nonnegative"),)
 
 
 class MeshOwnerRow(Base):
-    """Which owners may see a mesh.
+    """One owner's record of an uploaded mesh: its id, name, file, report and time.
 
-    A mesh row is shared by everyone who uploaded the same bytes (its id is their
-    sha256); each uploader gets a row here, so a second tenant uploading the same file
-    can use it without seeing anything of the first tenant's.
+    Everyone who uploads the same bytes (``mesh_id``: their sha256) gets a record of
+    their own here, and sees only it: ``upload_id`` is a random id (64 hex characters,
+    the form of a sha256, but not derived from the bytes), so an id tells nothing
+    about the content and no tenant can learn that another holds the same file.
+    ``stored_path`` is the owner's own file, named by ``upload_id`` (a hard link of the
+    stored bytes). Records migrated from before revision 0003 keep the sha256 as their
+    ``upload_id``, so their existing scenarios and jobs still resolve.
     """
 
     __tablename__ = "mesh_owners"
@@ -147,7 +153,13 @@ class MeshOwnerRow(Base):
         String(ID_LENGTH), ForeignKey("meshes.id", ondelete="CASCADE"), primary_key=True
     )
     owner: Mapped[str] = mapped_column(String(ID_LENGTH), primary_key=True)
+    upload_id: Mapped[str] = mapped_column(String(ID_LENGTH))
+    filename: Mapped[str] = mapped_column(String(NAME_LENGTH))
+    stored_path: Mapped[str] = mapped_column(String(PATH_LENGTH))
+    report: Mapped[dict[str, Any]] = mapped_column(default=dict)
     created_at: Mapped[datetime] = mapped_column(default=utcnow)
+
+    __table_args__ = (Index("uq_mesh_owners_owner_upload_id", "owner", "upload_id", unique=True),)
 
 
 class ScenarioRow(Base):

@@ -144,7 +144,8 @@ def test_upload_mesh_returns_id_and_report(api: Harness, filename: str, data: by
     body = r.json()
     import hashlib
 
-    assert body["id"] == hashlib.sha256(data).hexdigest()
+    assert body["report"]["sha256"] == hashlib.sha256(data).hexdigest()
+    assert len(body["id"]) == 64 and body["id"] != body["report"]["sha256"]  # per tenant
     report = body["report"]
     assert report["watertight"] is True
     assert report["volume"] == pytest.approx(0.05**3, rel=1e-3)
@@ -165,7 +166,9 @@ def test_same_bytes_same_id_and_other_tenant_gets_404(api: Harness) -> None:
     assert error_of(r)["code"] == "mesh_not_found"
     mine = api.upload("c.stl", data, who="bob")
     assert mine.status_code == 201
-    assert api.client.get(f"/v1/meshes/{first['id']}", headers=api.auth("bob")).status_code == 200
+    # Bob's upload of the same bytes is his own mesh: alice's id stays hers alone.
+    assert mine.json()["id"] != first["id"] and mine.json()["filename"] == "c.stl"
+    assert api.client.get(f"/v1/meshes/{first['id']}", headers=api.auth("bob")).status_code == 404
     assert len(list(api.ctx.layout.meshes.glob(f"{first['id']}.*"))) == 1
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import os
+from pathlib import Path as FsPath
 from typing import Annotated, Any
 
 import anyio
@@ -16,7 +17,7 @@ from placeit.api.errors import is_disk_full, responses, storage_full
 from placeit.api.mesh_check import MESH_FORMATS, precheck_header, sniff_format
 from placeit.api.uploads import FILE_FIELD, StagedUpload, receive_upload
 from placeit.api.views import mesh_public
-from placeit.catalog import Mesh
+from placeit.catalog import Mesh, MeshNotFound
 from placeit.schemas.api import MeshPublic
 
 router = APIRouter(prefix="/v1/meshes", tags=["meshes"])
@@ -49,23 +50,49 @@ _UPLOAD_BODY: dict[str, Any] = {
 }
 
 
+def _place(staged: StagedUpload, target: FsPath, copy: str | None) -> None:
+    """Puts the owner's file at ``target``: a hard link of the stored ``copy`` if any.
+
+    Without a stored copy (or where it cannot be linked: gone, another file system) the
+    staged file itself is synced and renamed into place.
+    """
+    if copy is not None:
+        try:
+            os.link(copy, target)
+            return
+        except OSError as exc:
+            if is_disk_full(exc):
+                raise
+    with open(staged.path, "rb") as fh:
+        os.fsync(fh.fileno())
+    os.replace(staged.path, target)
+
+
 def _store(
     ctx: ApiContext, staged: StagedUpload, fmt: str, report: dict[str, Any], owner: str
 ) -> Mesh:
-    """Moves the checked file into the mesh store as ``<sha256>.<ext>`` and records it."""
+    """Records the owner's upload, its file ``<id>.<ext>`` in the mesh store.
+
+    The owner's record is its own (id, name, report, time); the bytes are stored once,
+    each owner's file a hard link of the first copy. An owner uploading bytes it already
+    uploaded gets its existing record back.
+    """
+    repo = ctx.repo
+    with contextlib.suppress(MeshNotFound):
+        return repo.find_mesh(staged.sha256, owner)
+    try:
+        copy: str | None = repo.stored_mesh_copy(staged.sha256)
+    except MeshNotFound:
+        copy = None
     store = ctx.layout.meshes
     store.mkdir(parents=True, exist_ok=True)
-    existing = sorted(store.glob(f"{staged.sha256}.*"))
-    target = existing[0] if existing else store / f"{staged.sha256}.{fmt}"
-    created = False
-    if not existing:
-        with open(staged.path, "rb") as fh:
-            os.fsync(fh.fileno())
-        os.replace(staged.path, target)
-        created = True
+    mesh_id = repo.new_mesh_id()
+    target = store / f"{mesh_id}.{fmt}"
+    _place(staged, target, copy)
     try:
-        return ctx.repo.add_mesh(
+        mesh = repo.add_mesh(
             staged.sha256,
+            mesh_id=mesh_id,
             filename=staged.filename,
             stored_path=str(target),
             format=fmt,
@@ -74,10 +101,13 @@ def _store(
             owner=owner,
         )
     except BaseException:
-        if created:
-            with contextlib.suppress(OSError):
-                target.unlink()
+        with contextlib.suppress(OSError):
+            target.unlink()
         raise
+    if mesh.stored_path != str(target):  # a concurrent upload of this owner won
+        with contextlib.suppress(OSError):
+            target.unlink()
+    return mesh
 
 
 @router.post(
@@ -91,8 +121,10 @@ def _store(
         "(with or without Content-Length). The file is parsed from bytes with no file "
         "resolver (an OBJ `mtllib` or a glTF `uri` never reads the server's disk) in a "
         "time- and memory-limited child process, validated (finite, not flat, at most 5 m "
-        "across after `scale`…), and stored under its sha256, which is its id. Uploading "
-        "the same bytes again returns the same id."
+        "across after `scale`…) and stored. Its id is this API key's own: random, not "
+        "derived from the bytes, so it says nothing about them, and the record (file "
+        "name, time, report) is this key's alone even if another key uploaded the same "
+        "bytes. Uploading the same bytes again with this key returns the same record."
     ),
     responses=responses(400, 401, 413, 415, 422, 507),
     openapi_extra=_UPLOAD_BODY,
@@ -162,7 +194,7 @@ async def get_mesh(
         str,
         Path(
             max_length=64,
-            description="The mesh id (sha256 of its bytes).",
+            description="The mesh id, as its upload answered.",
             openapi_examples={"mesh": {"value": "9f2c4e1b" + "0" * 56}},
         ),
     ],
