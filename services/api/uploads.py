@@ -49,7 +49,8 @@ class StagedUpload:
         path: The staging file (delete it when done).
         filename: The validated client file name (display only).
         size: Bytes.
-        sha256: Hex sha256 of the bytes (the mesh id).
+        sha256: Hex sha256 of the bytes (they are stored once per sha256; the id a
+            tenant sees is its own, not this).
         head: The first bytes, for type sniffing and header checks.
     """
 

@@ -1,4 +1,13 @@
-"""``/v1/meshes``: upload a mesh (multipart, size-limited while streaming) and read it."""
+"""``/v1/meshes``: upload a mesh (multipart, size-limited while streaming) and read it.
+
+Tenancy: every API key that uploads a mesh gets its own record — an id of its own
+(random, not the sha256 of the bytes), its file name, report, file and upload time —
+even when another key uploaded the same bytes. The bytes are stored once (each key's
+file ``meshes/<id>.<ext>`` is a hard link of the first copy), which no answer reveals:
+an upload answers alike whether or not anyone else holds the file, and an id names a
+mesh only for the key it was given to. Content-hash ids shared across keys would let
+anyone holding a file confirm, from any id they see, which file it is.
+"""
 
 from __future__ import annotations
 
