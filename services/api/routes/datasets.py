@@ -11,7 +11,8 @@ A dataset whose files are damaged is never served as if it were fine: a missing 
 (deleted, replaced by a folder) answers 410 ``file_missing``, a file whose bytes differ
 from the catalogue's (or that cannot be read) 409 ``dataset_corrupt`` — on the file,
 bundle and detail routes — each with the fix; the list flags such datasets (``state``
-per dataset and per file) without reading them.
+per dataset and per file) without reading them. A filtered file or bundle that the
+server's disk has no room to build answers 507 ``storage_full``: the dataset is intact.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ import os
 import shutil
 import uuid
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path as FsPath
 from typing import Annotated, Any, BinaryIO
 
@@ -38,7 +39,7 @@ from starlette.responses import Response
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, Owner
 from placeit.api.downloads import OpenFileResponse
-from placeit.api.errors import ApiError, responses
+from placeit.api.errors import ApiError, is_disk_full, responses, storage_full
 from placeit.api.integrity import FileProblem, VerifiedFile
 from placeit.api.views import (
     DatasetChecked,
@@ -78,6 +79,22 @@ class ZipFileResponse(OpenFileResponse):
 
 
 DatasetId = Annotated[str, Path(max_length=64, description="The dataset id.")]
+
+
+def _head_route(path: str, endpoint: Callable[..., Awaitable[Response]]) -> None:
+    """Answers ``HEAD`` on a download route: the ``GET``'s status and headers, no body.
+
+    The ``GET`` handler runs as is (same checks, same ``Content-Length``, ``ETag`` and
+    ``Content-Disposition``); the response classes send only the headers for ``HEAD``.
+    Kept out of the OpenAPI page, whose ``GET`` operation documents the answer.
+    """
+    router.add_api_route(
+        path,
+        endpoint,
+        methods=["HEAD"],
+        name=f"{endpoint.__name__}_head",
+        include_in_schema=False,
+    )
 
 
 def _binary(media_type: str, description: str) -> dict[int | str, dict[str, Any]]:
@@ -367,6 +384,8 @@ def _filtered_file(
         except ApiError:
             raise
         except PARQUET_ERRORS as exc:
+            if is_disk_full(exc):  # the scratch file had no room: the dataset is intact
+                raise storage_full(f"the filtered copy of {name}") from None
             raise _parquet_damaged(verified.record, exc) from None
         handle = dest.open("rb")
         return VerifiedFile(verified.record, handle, os.fstat(handle.fileno())), rows, folder
@@ -387,11 +406,12 @@ def _filtered_file(
         "`range_not_satisfiable` past its end). With filters the rows are selected by "
         "pyarrow (`robust=true` keeps DR-robust placements, `status` keeps evaluations of "
         "one status, `columns` keeps some columns) and sent as a new Parquet file with the "
-        "same metadata. `X-Placeit-Rows` gives the row count. The file is checked against "
+        "same metadata. `X-Placeit-Rows` gives the row count; `HEAD` answers the same "
+        "headers without the body. The file is checked against "
         "the catalogue before it is sent: 410 `file_missing`, 409 `dataset_corrupt`."
     ),
     responses=_binary(PARQUET_MEDIA_TYPE, "The Parquet file.")
-    | responses(400, 401, 404, 409, 410, 416, 422, json_route=False),
+    | responses(400, 401, 404, 409, 410, 416, 422, 507, json_route=False),
 )
 async def download_file(
     ctx: Ctx,
@@ -443,6 +463,10 @@ async def download_file(
         )
     except FileProblem as exc:
         raise problem_error(dataset, exc) from None
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full(f"the filtered copy of {name}") from None
+        raise
     return ParquetFileResponse(
         out.handle,
         out.stat,
@@ -451,6 +475,9 @@ async def download_file(
         headers={"X-Placeit-Rows": str(rows)},
         background=BackgroundTask(shutil.rmtree, folder, ignore_errors=True),
     )
+
+
+_head_route("/{dataset_id}/files/{name}", download_file)
 
 
 # ---------------------------------------------------------------------------- bundle
@@ -511,9 +538,10 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
     summary="Download a dataset bundle",
     description="A zip of the data files, `meta/info.json` (catalogue rows, schema, "
     "parameters) and a `README.md` dataset card (conventions, parameters, mesh sources "
-    "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged.",
+    "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged. "
+    "`HEAD` answers the same headers without the body.",
     responses=_binary(ZIP_MEDIA_TYPE, "The zip bundle.")
-    | responses(401, 404, 409, 410, 422, json_route=False),
+    | responses(401, 404, 409, 410, 422, 507, json_route=False),
 )
 async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Response:
     """Streams the dataset's bundle."""
@@ -522,6 +550,10 @@ async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Resp
         archive, folder = await run_in_threadpool(_bundle, ctx, dataset, owner)
     except FileProblem as exc:
         raise problem_error(dataset, exc) from None
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full(f"the bundle of dataset {dataset.id}") from None
+        raise
     handle = archive.open("rb")
     return ZipFileResponse(
         handle,
@@ -530,3 +562,6 @@ async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Resp
         filename=archive.name,
         background=BackgroundTask(shutil.rmtree, folder, ignore_errors=True),
     )
+
+
+_head_route("/{dataset_id}/bundle.zip", download_bundle)
