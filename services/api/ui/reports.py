@@ -1,6 +1,6 @@
 """The files of a dataset's report, listed by the server and served by name.
 
-The analysis stage writes ``report/`` inside the dataset folder (``report.html``,
+The report stage writes ``report/`` inside the dataset folder (``report.html``,
 ``report.json``, ``figures/*.png``, ``heatmap.{parquet,ply,glb}``). The dashboard serves
 those files — and nothing else. A request names a file by the key of
 :func:`list_report`, which is built by listing the folder on the server: the client's
@@ -26,10 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
 
-REPORT_FOLDER = "report"
-"""``placeit.workers.pipeline.REPORT_FOLDER`` (not imported: it would load the engine)."""
-REPORT_HTML = "report.html"
-REPORT_JSON = "report.json"
+from placeit.schemas.layout import REPORT_FOLDER, REPORT_HTML, REPORT_JSON
+
 FIGURES_FOLDER = "figures"
 
 TOP_FILES: dict[str, str] = {

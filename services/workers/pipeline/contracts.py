@@ -35,19 +35,6 @@ if TYPE_CHECKING:
     from placeit.workers.checkpoints import SearchSetup
     from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs
 
-__all__ = [
-    "CancelFn",
-    "EvaluationBackend",
-    "Executor",
-    "JobCancelled",
-    "JobContext",
-    "JobProgress",
-    "JobSummary",
-    "ProgressFn",
-    "Seams",
-    "SearchHandle",
-]
-
 ProgressFn = Callable[["JobProgress"], None]
 CancelFn = Callable[[], bool]
 

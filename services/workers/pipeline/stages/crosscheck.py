@@ -45,16 +45,9 @@ def _run(ctx: StageContext, options: bool) -> CrossCheckResults:
 
 
 STAGE = Stage(
-    name="crosscheck",
-    label="cross-check in MuJoCo",
-    run=_run,
-    order=4,
-    seed_key=4,
-    options=lambda spec: spec.crosscheck,
-    reads=("crosscheck", "dr"),
-    enabled=_enabled,
-    checkpoint="crosscheck",
-    dataset=lambda result, ctx: DatasetPart(crosscheck=result),
+    name="crosscheck", label="cross-check in MuJoCo", run=_run, order=4, seed_key=4,
+    options=lambda spec: spec.crosscheck, reads=("crosscheck", "dr"), enabled=_enabled,
+    checkpoint="crosscheck", dataset=lambda result, ctx: DatasetPart(crosscheck=result),
     adds_columns=("mj_stays", "mj_pos_drift", "mj_rot_drift", "mj_robust",
                   "mj_dr_variance_mean", "mj_dr_variance_max", "mj_dr_returned",
                   "engines_agree"),

@@ -51,16 +51,9 @@ def _summary(result: StabilityResults, ctx: StageContext) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="dr",
-    label="DR filter",
-    run=_run,
-    order=1,
-    seed_key=1,
-    options=lambda spec: spec.dr,
-    reads=("dr",),
-    enabled=lambda spec: spec.dr.active,
-    checkpoint="dr",
-    dataset=lambda result, ctx: DatasetPart(stability=result),
+    name="dr", label="DR filter", run=_run, order=1, seed_key=1,
+    options=lambda spec: spec.dr, reads=("dr",), enabled=lambda spec: spec.dr.active,
+    checkpoint="dr", dataset=lambda result, ctx: DatasetPart(stability=result),
     summary=_summary,
     adds_columns=("robust", "dr_variance_mean", "dr_variance_max", "dr_returned",
                   "dr_trials_run", "dr_steps_run"),

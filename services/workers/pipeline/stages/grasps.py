@@ -107,13 +107,7 @@ def _run(ctx: StageContext, options: QdgpOptions) -> GraspStageResult:
 
 
 STAGE = Stage(
-    name="grasps",
-    label="grasp search (QDGP)",
-    run=_run,
-    order=2,
-    seed_key=2,
-    options=lambda spec: spec.qdgp,
-    reads=("qdgp", "seed"),
-    enabled=lambda spec: spec.qdgp is not None,
-    checkpoint="grasps",
-)
+    name="grasps", label="grasp search (QDGP)", run=_run, order=2, seed_key=2,
+    options=lambda spec: spec.qdgp, reads=("qdgp", "seed"),
+    enabled=lambda spec: spec.qdgp is not None, checkpoint="grasps",
+)  # fmt: skip

@@ -120,17 +120,9 @@ def _summary(result: QdgpTables, ctx: StageContext) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="pairs",
-    label="grasp–place pairs (QDGP)",
-    run=_run,
-    order=3,
-    seed_key=3,
-    options=lambda spec: spec.qdgp,
-    reads=("qdgp",),
-    enabled=lambda spec: spec.qdgp is not None,
-    checkpoint="pairs",
-    dataset=lambda result, ctx: DatasetPart(qdgp=result),
-    summary=_summary,
-    adds_columns=("valid_grasps",),
-    adds_tables=("grasps.parquet", "grasp_place_pairs.parquet"),
-)
+    name="pairs", label="grasp–place pairs (QDGP)", run=_run, order=3, seed_key=3,
+    options=lambda spec: spec.qdgp, reads=("qdgp",),
+    enabled=lambda spec: spec.qdgp is not None, checkpoint="pairs",
+    dataset=lambda result, ctx: DatasetPart(qdgp=result), summary=_summary,
+    adds_columns=("valid_grasps",), adds_tables=("grasps.parquet", "grasp_place_pairs.parquet"),
+)  # fmt: skip

@@ -38,12 +38,6 @@ def _run(ctx: StageContext, options: bool) -> Path:
 
 
 STAGE = Stage(
-    name="report",
-    label="report",
-    run=_run,
-    order=100,
-    options=lambda spec: spec.report,
-    reads=("report",),
-    enabled=lambda spec: spec.report,
-    after_dataset=True,
-)
+    name="report", label="report", run=_run, order=100, after_dataset=True,
+    options=lambda spec: spec.report, reads=("report",), enabled=lambda spec: spec.report,
+)  # fmt: skip

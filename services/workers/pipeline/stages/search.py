@@ -81,13 +81,7 @@ def _summary(result: SearchStageResult, ctx: StageContext) -> dict[str, Any]:
 
 
 STAGE = Stage(
-    name="search",
-    label="search",
-    run=_run,
-    order=0,
-    seed_key=0,
-    options=lambda spec: spec.search,
-    reads=("method", "budget", "search", "placements"),
-    checkpoint="search",
+    name="search", label="search", run=_run, order=0, seed_key=0, checkpoint="search",
+    options=lambda spec: spec.search, reads=("method", "budget", "search", "placements"),
     summary=_summary,
-)
+)  # fmt: skip
