@@ -16,7 +16,7 @@ The data folder::
     datasets/<dataset_id>/             published datasets (catalogued, complete)
     datasets/.partial-<job>-<attempt>-<dataset_id>/   being written (never catalogued)
     jobs/<job_id>/                     a running job's stage checkpoints (search, DR, …)
-    meshes/<sha256>.<ext>              uploaded meshes (``mesh_id`` references)
+    meshes/<id>.<ext>                  uploaded meshes (``mesh_id`` references)
 
 This module needs only the standard library (the catalogue package is imported only to
 build the default SQLite URL), so every entry point can import it.

@@ -13,8 +13,6 @@ from placeit.catalog import (
     DatasetNotFound,
     InvalidApiKey,
     JobQueue,
-    Mesh,
-    MeshNotFound,
     Repository,
     ScenarioNotFound,
     hash_api_key,
@@ -24,38 +22,6 @@ from tests.catalog.catalog_testing import FakeClock, tiny_dataset
 
 MESH = b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n"
 SHA = hashlib.sha256(MESH).hexdigest()
-
-
-def _add(repo: Repository, owner: str | None, stored: str = "/data/meshes/a.obj") -> Mesh:
-    return repo.add_mesh(
-        SHA,
-        filename="apple.obj",
-        stored_path=stored,
-        format="obj",
-        bytes=len(MESH),
-        report={"watertight": False, "faces": 1},
-        owner=owner,
-    )
-
-
-def test_add_mesh_is_idempotent_and_scoped_per_owner(repo: Repository) -> None:
-    first = _add(repo, "k1")
-    again = _add(repo, "k1", stored="/data/meshes/other.obj")
-    assert again == first
-    assert first.id == SHA and first.bytes == len(MESH) and first.report["faces"] == 1
-    assert first.created_at.utcoffset() is not None
-    assert repo.get_mesh(SHA, owner="k1") == first
-    assert repo.get_mesh(SHA) == first
-    with pytest.raises(MeshNotFound):
-        repo.get_mesh(SHA, owner="k2")
-    # A second tenant uploading the same bytes shares the row and can now see it.
-    shared = _add(repo, "k2", stored="/data/meshes/k2.obj")
-    assert shared.stored_path == first.stored_path
-    assert repo.get_mesh(SHA, owner="k2").id == SHA
-    with pytest.raises(ValueError, match="sha256"):
-        repo.add_mesh("ABC", filename="x", stored_path="/x", format="obj", bytes=1)
-    with pytest.raises(MeshNotFound):
-        repo.get_mesh("0" * 64)
 
 
 def test_scenarios(repo: Repository) -> None:

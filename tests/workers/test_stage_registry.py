@@ -178,10 +178,10 @@ def test_the_toy_stage_shows_in_the_cli_and_the_report(
 ) -> None:
     from placeit.cli import app
 
-    out = tmp_path / "cube"
+    out = tmp_path / "mug"
     result = CliRunner().invoke(
         app,
-        ["run", "cube-on-table", "--method", "me_rand", "--budget", "200", "--dr-trials", "2",
+        ["run", "mug-on-table", "--method", "me_rand", "--budget", "200", "--dr-trials", "2",
          "--out", str(out)],
     )  # fmt: skip
     assert result.exit_code == 0, result.output
