@@ -1061,6 +1061,14 @@ def verify(
             min=0.0, max=1.0, help="--physics: exit 1 below this share of agreeing labels."
         ),
     ] = 0.99,
+    max_disagreements: Annotated[
+        int,
+        typer.Option(
+            min=0,
+            help="--physics: exit 1 when more disagreeing placements than this moved beyond "
+            "the 'stays' tolerance (5 mm or 5° in 1 s at rest).",
+        ),
+    ] = 0,
     seed: Annotated[int, typer.Option(help="--physics: seed of the sample.")] = 0,
     as_json: JsonOpt = False,
     data_dir: DataDirOpt = None,
@@ -1071,11 +1079,15 @@ def verify(
     --physics puts a sample of placements back at their stored poses in a scene rebuilt
     from the dataset's own files and meshes, 1 s at rest, then the dataset's own DR
     perturbations, and compares stays / robust (Bullet) or mj_stays / mj_robust (MuJoCo).
+    Every disagreeing placement is listed (eval_index, labels, how far it moved).
 
     Example: placeit verify out/mug-cma --physics --engine mujoco --sample 200 --json
     """
     if physics:
-        _verify_physics(ident, engine, sample, min_agreement, seed, as_json, data_dir, database_url)
+        _verify_physics(
+            ident, engine, sample, min_agreement, max_disagreements, seed, as_json,
+            data_dir, database_url,
+        )  # fmt: skip
         return
     from placeit.datasets.catalogue import verify_dataset
 
@@ -1100,11 +1112,16 @@ def verify(
     console.print(f"dataset {dataset.id}: {len(report.files)} files verified")
 
 
+_DISAGREEMENTS_SHOWN = 50
+"""Disagreeing placements ``verify --physics`` prints (``--json`` lists every one)."""
+
+
 def _verify_physics(
     ident: str,
     engine: str,
     sample: int,
     min_agreement: float,
+    max_disagreements: int,
     seed: int,
     as_json: bool,
     data_dir: Path | None,
@@ -1119,7 +1136,7 @@ def _verify_physics(
     try:
         report = verify_physics(
             folder, engine=engine, sample=sample, seed=seed, mesh_dir=mesh_dir,
-            min_agreement=min_agreement,
+            min_agreement=min_agreement, max_disagreements=max_disagreements,
         )  # type: ignore[arg-type]  # fmt: skip
     except (AnalysisError, MeshError, ValueError) as exc:
         raise _fail(str(exc)) from exc
@@ -1134,8 +1151,16 @@ def _verify_physics(
             f"{engine}: {report.sampled} of {report.of} placements re-simulated; "
             f"{report.stays:.1%} stay, stays agrees on {report.stays_agreement:.1%}{robust} "
             f"(compared with the {report.compared_with} labels); agreement "
-            f"{report.agreement:.1%} (threshold {report.threshold:.0%})"
+            f"{report.agreement:.1%} (threshold {report.threshold:.0%}); "
+            f"{report.moved} moved beyond the tolerance (at most {report.max_disagreements})"
         )
+        shown = report.disagreements[:_DISAGREEMENTS_SHOWN]
+        for d in shown:
+            console.print(f"  {d.describe()}", highlight=False, soft_wrap=True)
+        if len(report.disagreements) > len(shown):
+            console.print(
+                f"  … and {len(report.disagreements) - len(shown)} more (--json lists them all)"
+            )
     if not report.ok:
         raise typer.Exit(code=1)
 

@@ -12,14 +12,21 @@ The result is compared with what the dataset says:
 * ``--engine mujoco``: the stored ``mj_stays`` / ``mj_robust`` when the dataset has a
   cross-check, else Bullet's labels (then the figure is how far the two engines agree).
 
-The verdict is the share of sampled placements whose re-simulated labels all equal the
-stored ones (``agreement``); :data:`DEFAULT_MIN_AGREEMENT` is the threshold below which
-the command exits 1. Re-simulating with the same engine version is deterministic, so
-below 99 % the files, the meshes or the engine changed.
+The verdict has two parts. The share of sampled placements whose re-simulated labels
+all equal the stored ones (``agreement``) must reach ``min_agreement``
+(:data:`DEFAULT_MIN_AGREEMENT`): re-simulating with the same engine version is
+deterministic, so below 99 % the files, the meshes or the engine changed. And at most
+``max_disagreements`` (default 0) of the disagreeing placements may have *moved*: been
+stored as staying but left their pose by more than the "stays" tolerance (5 mm or 5°
+in 1 s) when put back. A few poses moved into the air hide inside 1 % of a large
+dataset; a stored placement that does not rest where it says is never noise. Every
+disagreeing placement is reported (:class:`Disagreement`): its ``eval_index``, which
+labels differ and how far it moved.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -32,7 +39,13 @@ from placeit.engine.scene import resolve_scenario
 from placeit.engine.stability import draw_perturbations
 from placeit.schemas.datasets import PLACEMENTS_FILE
 
-__all__ = ["DEFAULT_MIN_AGREEMENT", "PhysicsReport", "verify_physics"]
+__all__ = [
+    "DEFAULT_MAX_DISAGREEMENTS",
+    "DEFAULT_MIN_AGREEMENT",
+    "Disagreement",
+    "PhysicsReport",
+    "verify_physics",
+]
 
 DEFAULT_MIN_AGREEMENT = 0.99
 """Below this share of placements whose re-simulated labels equal the stored ones,
@@ -40,11 +53,64 @@ DEFAULT_MIN_AGREEMENT = 0.99
 an honest dataset re-simulated in the engine and version that made it agrees on 100 %;
 1 % leaves room for another CPU's floating point)."""
 
+DEFAULT_MAX_DISAGREEMENTS = 0
+"""Disagreeing placements that moved beyond the "stays" tolerance that
+``placeit verify --physics`` accepts (our choice: none; such a placement is not a
+resting pose, whatever the share of the others)."""
+
 STAY_SECONDS = 1.0
 STAY_DISTANCE = 0.005  # m
 STAY_ANGLE = np.radians(5.0)  # rad
 
 Engine = Literal["bullet", "mujoco"]
+
+
+@dataclass(frozen=True)
+class Disagreement:
+    """One sampled placement whose re-simulated labels differ from the stored ones.
+
+    Attributes:
+        eval_index: the placement's ``eval_index``.
+        differs: the labels that differ (``"stays"``, ``"robust"``).
+        stored_stays: whether the dataset says it stays (Bullet: every placement does).
+        stays: whether it stayed when re-simulated.
+        stored_robust: the stored DR label (None: none compared).
+        robust: the re-simulated DR label (None: none compared).
+        moved_m: how far the object frame's origin moved in the 1 s at rest, m.
+        turned_deg: how far it turned in that second, degrees.
+    """
+
+    eval_index: int
+    differs: tuple[str, ...]
+    stored_stays: bool
+    stays: bool
+    stored_robust: bool | None
+    robust: bool | None
+    moved_m: float
+    turned_deg: float
+
+    @property
+    def moved_beyond_tolerance(self) -> bool:
+        """Stored as staying, but it left its pose by more than the "stays" tolerance."""
+        return self.stored_stays and not self.stays
+
+    def describe(self) -> str:
+        """One line: ``eval_index 12: stays stored True, re-simulated False; moved …``."""
+        parts = [f"stays stored {self.stored_stays}, re-simulated {self.stays}"]
+        if "robust" in self.differs:
+            parts.append(f"robust stored {self.stored_robust}, re-simulated {self.robust}")
+        return (
+            f"eval_index {self.eval_index}: {'; '.join(parts)}; moved "
+            f"{1000 * self.moved_m:.1f} mm, turned {self.turned_deg:.1f}°"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready."""
+        return {
+            **dataclasses.asdict(self),
+            "differs": list(self.differs),
+            "moved_beyond_tolerance": self.moved_beyond_tolerance,
+        }
 
 
 @dataclass(frozen=True)
@@ -61,7 +127,10 @@ class PhysicsReport:
         robust_agreement: share whose DR label equals the stored one (None: no labels).
         agreement: share with every label equal.
         threshold: the ``min_agreement`` asked for.
-        disagreements: eval indices of the placements whose labels differ (≤ 50).
+        max_disagreements: the disagreeing placements that moved beyond the "stays"
+            tolerance accepted.
+        disagreements: every sampled placement whose labels differ, in
+            ``eval_index`` order.
     """
 
     engine: str
@@ -73,16 +142,27 @@ class PhysicsReport:
     robust_agreement: float | None
     agreement: float
     threshold: float
-    disagreements: list[int] = field(default_factory=list)
+    max_disagreements: int = DEFAULT_MAX_DISAGREEMENTS
+    disagreements: list[Disagreement] = field(default_factory=list)
+
+    @property
+    def moved(self) -> int:
+        """Disagreeing placements that moved beyond the "stays" tolerance."""
+        return sum(d.moved_beyond_tolerance for d in self.disagreements)
 
     @property
     def ok(self) -> bool:
-        """Whether the agreement reaches the threshold."""
-        return self.agreement >= self.threshold
+        """The agreement reaches the threshold and at most ``max_disagreements`` moved."""
+        return self.agreement >= self.threshold and self.moved <= self.max_disagreements
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready."""
-        return {**self.__dict__, "ok": self.ok}
+        return {
+            **self.__dict__,
+            "disagreements": [d.to_dict() for d in self.disagreements],
+            "moved": self.moved,
+            "ok": self.ok,
+        }
 
 
 def _dr_draws(meta: dict[str, Any], n: int, trials: int) -> Any:
@@ -100,6 +180,7 @@ def verify_physics(
     seed: int = 0,
     mesh_dir: Path | None = None,
     min_agreement: float = DEFAULT_MIN_AGREEMENT,
+    max_disagreements: int = DEFAULT_MAX_DISAGREEMENTS,
 ) -> PhysicsReport:
     """Re-simulate ``sample`` random placements of a dataset and compare their labels.
 
@@ -109,15 +190,19 @@ def verify_physics(
         sample: placements to re-simulate (all when fewer).
         seed: seeds the choice of the sample.
         mesh_dir: uploaded-mesh store (for ``mesh_id`` meshes).
-        min_agreement: the threshold of :attr:`PhysicsReport.ok`.
+        min_agreement: the share of agreeing placements :attr:`PhysicsReport.ok` needs.
+        max_disagreements: the disagreeing placements that moved beyond the "stays"
+            tolerance :attr:`PhysicsReport.ok` accepts.
 
     Raises:
         AnalysisError: not a dataset, or its scenario cannot be found.
         MeshError: a mesh cannot be loaded.
-        ValueError: ``sample`` < 1 or an unknown engine.
+        ValueError: ``sample`` < 1, ``max_disagreements`` < 0 or an unknown engine.
     """
     if sample < 1:
         raise ValueError(f"sample must be at least 1 placement, got {sample}")
+    if max_disagreements < 0:
+        raise ValueError(f"max_disagreements must be at least 0, got {max_disagreements}")
     if engine not in ("bullet", "mujoco"):
         raise ValueError(f"engine must be 'bullet' or 'mujoco', got {engine!r}")
     meta = read_metadata(dataset_dir)
@@ -133,7 +218,7 @@ def verify_physics(
     stored_robust = table.column("robust")
     has_dr = stored_robust.null_count == 0 and n > 0
     perturbations = _dr_draws(meta, n, resolved.spec.dr.trials).rows(rows) if has_dr else None
-    stays, robust = _resimulate(resolved, engine, pos, quat, perturbations)
+    stays, robust, moved_m, turned = _resimulate(resolved, engine, pos, quat, perturbations)
 
     compared_with = "bullet"
     expected_stays = np.ones(len(rows), dtype=bool)  # every placement is a resting success
@@ -147,6 +232,26 @@ def verify_physics(
     robust_same = None if robust is None or expected_robust is None else robust == expected_robust
     every = same if robust_same is None else same & robust_same
     eval_index = columns["eval_index"][rows]
+    disagreements = [
+        Disagreement(
+            eval_index=int(eval_index[i]),
+            differs=tuple(
+                label
+                for label, differs in (
+                    ("stays", not same[i]),
+                    ("robust", robust_same is not None and not robust_same[i]),
+                )
+                if differs
+            ),
+            stored_stays=bool(expected_stays[i]),
+            stays=bool(stays[i]),
+            stored_robust=_label(expected_robust if robust_same is not None else None, i),
+            robust=_label(robust if robust_same is not None else None, i),
+            moved_m=float(moved_m[i]),
+            turned_deg=float(np.degrees(turned[i])),
+        )
+        for i in np.flatnonzero(~every).tolist()
+    ]
     return PhysicsReport(
         engine=engine,
         compared_with=compared_with,
@@ -157,20 +262,31 @@ def verify_physics(
         robust_agreement=None if robust_same is None else float(robust_same.mean()),
         agreement=float(every.mean()) if len(rows) else 1.0,
         threshold=min_agreement,
-        disagreements=[int(i) for i in eval_index[~every][:50]],
+        max_disagreements=max_disagreements,
+        disagreements=disagreements,
     )
+
+
+def _label(labels: np.ndarray | None, i: int) -> bool | None:
+    """Label ``i`` of (n,) ``labels`` (None: no labels)."""
+    return None if labels is None else bool(labels[i])
 
 
 def _resimulate(
     resolved: Any, engine: Engine, pos: np.ndarray, quat: np.ndarray, perturbations: Any
-) -> tuple[np.ndarray, np.ndarray | None]:
-    """(stays, robust) of poses re-simulated at rest for 1 s, then DR-tested."""
+) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
+    """Poses (n, 3), (n, 4) re-simulated at rest for 1 s, then DR-tested.
+
+    Returns:
+        (n,) stays, (n,) robust (None without perturbations), (n,) distance moved in
+        the second at rest (m) and (n,) angle turned in it (rad).
+    """
     if engine == "mujoco":
         from placeit.engine.mujoco_eval import MujocoEvaluator
 
         with MujocoEvaluator(resolved) as mj:
             checked = mj.crosscheck(pos, quat, perturbations)
-        return checked.stays, checked.robust
+        return checked.stays, checked.robust, checked.pos_drift, checked.rot_drift
     from placeit.engine.evaluator import Evaluator
     from placeit.engine.validation import resimulate_drift
 
@@ -180,4 +296,4 @@ def _resimulate(
         robust = None
         if perturbations is not None:
             robust = ev.stability_test(pos, quat, perturbations).robust
-    return drift.within(STAY_DISTANCE, STAY_ANGLE), robust
+    return drift.within(STAY_DISTANCE, STAY_ANGLE), robust, drift.distance, drift.angle

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -69,3 +70,57 @@ def test_a_dataset_without_dr_checks_only_that_poses_stay(tmp_path: Path) -> Non
     assert pa.types.is_boolean(
         pq.read_schema(tmp_path / "d" / "placements.parquet").field("mj_stays").type
     )
+
+
+@pytest.fixture(scope="module")
+def many_placements(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Every success of 2000 random drops is a placement: about 400, no DR."""
+    spec = resolve_job_spec(
+        JobSpec.model_validate(
+            job_spec(
+                method="rand_sample",
+                budget=2000,
+                placements="successes",
+                dr={"trials": 0},
+                crosscheck=False,
+            )
+        )
+    )
+    out = tmp_path_factory.mktemp("physics-many") / "dataset"
+    LocalExecutor().run(spec, out)
+    return out
+
+
+@pytest.mark.slow
+def test_three_poses_lifted_5_cm_fail_by_default_and_are_named(
+    many_placements: Path, tmp_path: Path
+) -> None:
+    lifted = tmp_path / "lifted"
+    shutil.copytree(many_placements, lifted)
+    path = lifted / "placements.parquet"
+    table = pq.read_table(path)
+    n = table.num_rows
+    assert n >= 300  # 3 rows are then within the 1 % the agreement threshold allows
+    moved_rows = [0, n // 2, n - 1]
+    z = table.column("pos_z").to_numpy().copy()
+    z[moved_rows] += 0.05  # 5 cm into the air
+    table = table.set_column(table.schema.get_field_index("pos_z"), "pos_z", pa.array(z))
+    pq.write_table(table, path)
+    moved = {int(table.column("eval_index")[i].as_py()) for i in moved_rows}
+    every_row = ["--physics", "--engine", "bullet", "--sample", str(n)]
+
+    result = runner.invoke(app, ["verify", str(lifted), *every_row, "--json"])
+    assert result.exit_code == 1, result.output
+    report = json.loads(result.stdout)
+    assert report["agreement"] >= report["threshold"]  # the share alone would pass
+    assert report["max_disagreements"] == 0 and report["moved"] == 3 and not report["ok"]
+    rows = {d["eval_index"]: d for d in report["disagreements"]}
+    assert set(rows) == moved
+    for row in rows.values():
+        assert row["differs"] == ["stays"] and row["stored_stays"] and not row["stays"]
+        assert row["moved_m"] > 0.01 and row["moved_beyond_tolerance"]
+
+    result = runner.invoke(app, ["verify", str(lifted), *every_row, "--max-disagreements", "3"])
+    assert result.exit_code == 0, result.output
+    for eval_index in moved:  # named even when they are tolerated
+        assert f"eval_index {eval_index}:" in result.output
