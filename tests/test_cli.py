@@ -271,3 +271,28 @@ def test_qdgp_options_without_qdgp_are_refused(tmp_path: Path) -> None:
     )
     assert result.exit_code == 2
     assert "--qdgp" in result.output
+
+
+def test_keys_create_list_revoke(tmp_path: Path) -> None:
+    data = ["--data-dir", str(tmp_path / "data")]
+    created = runner.invoke(app, ["keys", "create", "alice", "--json", *data])
+    assert created.exit_code == 0, created.output
+    key = json.loads(created.stdout)
+    assert key["name"] == "alice" and key["key"]
+    shown = runner.invoke(app, ["keys", "create", "bob", *data])
+    assert shown.exit_code == 0, shown.output
+    assert shown.stdout.strip().splitlines()[-1] not in ("", key["key"])  # bob's key, once
+    listed = runner.invoke(app, ["keys", "list", "--json", *data])
+    rows = sorted((r["name"], r["revoked_at"]) for r in json.loads(listed.stdout))
+    assert rows == [("alice", None), ("bob", None)]
+    assert key["key"] not in listed.stdout
+    revoked = runner.invoke(app, ["keys", "revoke", "alice", *data])
+    assert revoked.exit_code == 0, revoked.output
+    assert "revoked 'alice' at" in revoked.output
+    table = runner.invoke(app, ["keys", "list", *data])
+    assert table.exit_code == 0 and "alice" in table.stdout and "bob" in table.stdout
+    missing = runner.invoke(app, ["keys", "revoke", "carol", *data])
+    assert missing.exit_code == 2
+    assert "no API key named or with id 'carol'" in missing.output
+    taken = runner.invoke(app, ["keys", "create", "bob", "--json", *data])
+    assert taken.exit_code == 2 and "error:" in taken.output

@@ -7,9 +7,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from placeit.cli.output import (
-    fail,
-)
+from placeit.cli.output import fail
 
 
 @contextlib.contextmanager

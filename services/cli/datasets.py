@@ -11,18 +11,8 @@ from rich.table import Table
 
 from placeit.cli.app import app
 from placeit.cli.catalogue import dataset_folder, get_dataset, open_catalogue, short_ids
-from placeit.cli.options import (
-    DatabaseUrlOpt,
-    DataDirOpt,
-    JsonOpt,
-    OverwriteOpt,
-)
-from placeit.cli.output import (
-    console,
-    fail,
-    print_json,
-    stdout,
-)
+from placeit.cli.options import DatabaseUrlOpt, DataDirOpt, JsonOpt, OverwriteOpt
+from placeit.cli.output import console, fail, print_json, stdout
 from placeit.engine.meshes import MeshError
 
 
@@ -296,9 +286,7 @@ def export(
                 except JobNotFound:
                     job = None
             result = export_dataset(dataset, job, dest, overwrite=overwrite, mesh_dir=layout.meshes)
-    except FileExistsError as exc:
-        raise fail(str(exc)) from exc
-    except BundleError as exc:
+    except (FileExistsError, BundleError) as exc:
         raise fail(str(exc)) from exc
     except ValueError as exc:
         raise fail(f"{exc}; run `placeit verify {dataset_id or ident}`") from exc

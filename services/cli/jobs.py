@@ -22,15 +22,10 @@ from placeit.cli.options import (
     DataDirOpt,
     ExecutorOpt,
     JsonOpt,
+    QuietOpt,
     RayAddressOpt,
 )
-from placeit.cli.output import (
-    console,
-    fail,
-    print_json,
-    progress_bar,
-    stdout,
-)
+from placeit.cli.output import console, fail, print_json, progress_bar, stdout
 
 
 @app.command()
@@ -278,7 +273,7 @@ def worker(
     ray_address: RayAddressOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Log warnings only.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """The worker daemon: claim jobs, run them, publish their datasets.
 
@@ -345,7 +340,7 @@ def batch(
     ray_address: RayAddressOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="Log warnings only.")] = False,
+    quiet: QuietOpt = False,
 ) -> None:
     """Run an experiment grid (scenarios × methods × seeds × budgets) on Ray.
 

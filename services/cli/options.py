@@ -8,6 +8,10 @@ from typing import Annotated
 import typer
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print JSON.")]
+QuietOpt = Annotated[bool, typer.Option("--quiet", "-q", help="Log warnings only.")]
+DatasetArg = Annotated[
+    str, typer.Argument(metavar="DATASET", help="A dataset folder, or a dataset/job id.")
+]
 ReportOpt = Annotated[
     bool,
     typer.Option(help="End with the report (OUT/report/report.html: heatmap, modes, renders)."),

@@ -17,18 +17,12 @@ from placeit.cli.catalogue import dataset_folder
 from placeit.cli.options import (
     DatabaseUrlOpt,
     DataDirOpt,
+    DatasetArg,
     JsonOpt,
     OverwriteOpt,
     ReportOpt,
 )
-from placeit.cli.output import (
-    StageBars,
-    console,
-    fail,
-    print_json,
-    print_mesh_event,
-    progress_bar,
-)
+from placeit.cli.output import StageBars, console, fail, print_json, print_mesh_event, progress_bar
 from placeit.cli.scenarios import load_scenario_arg
 from placeit.engine.meshes import MeshError
 from placeit.schemas.search import MethodName
@@ -167,9 +161,7 @@ def _run(
                     grasp_dir=grasp_cache,
                 )
                 write_card(staging)
-        except MeshError as exc:
-            raise fail(str(exc)) from exc
-        except FileExistsError as exc:
+        except (MeshError, FileExistsError) as exc:
             raise fail(str(exc)) from exc
         except OSError as exc:
             raise fail(f"could not write the dataset to {out}: {exc}") from exc
@@ -342,9 +334,7 @@ def run(
 
 @app.command()
 def render(
-    ident: Annotated[
-        str, typer.Argument(metavar="DATASET", help="A dataset folder, or a dataset/job id.")
-    ],
+    ident: DatasetArg,
     out: Annotated[Path, typer.Option("--out", help="The PNG to write.")] = Path("grid.png"),
     n: Annotated[int, typer.Option("--n", min=1, max=400, help="Placements shown.")] = 16,
     robust: Annotated[bool, typer.Option("--robust", help="Only robust placements.")] = False,
@@ -390,9 +380,7 @@ def render(
 
 @app.command()
 def report(
-    ident: Annotated[
-        str, typer.Argument(metavar="DATASET", help="A dataset folder, or a dataset/job id.")
-    ],
+    ident: DatasetArg,
     out: Annotated[Path, typer.Option("--out", help="Folder of report.html and report.json.")],
     pool: Annotated[
         list[str] | None,

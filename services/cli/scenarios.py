@@ -9,10 +9,7 @@ import typer
 from rich.table import Table
 
 from placeit.cli.app import app
-from placeit.cli.output import (
-    fail,
-    stdout,
-)
+from placeit.cli.output import fail, stdout
 from placeit.engine.meshes import MeshError
 
 scenarios_app = typer.Typer(help="The built-in scenario library.", no_args_is_help=True)

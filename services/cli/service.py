@@ -4,36 +4,39 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from pathlib import Path
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
 from placeit.cli.app import app
-from placeit.cli.options import (
-    DatabaseUrlOpt,
-    DataDirOpt,
-    ExecutorOpt,
-    JsonOpt,
-    RayAddressOpt,
-)
-from placeit.cli.output import (
-    console,
-    fail,
-    stdout,
-)
+from placeit.cli.options import DatabaseUrlOpt, DataDirOpt, ExecutorOpt, JsonOpt, RayAddressOpt
+from placeit.cli.output import console, fail, stdout
 
 keys_app = typer.Typer(help="API keys of the REST service.", no_args_is_help=True)
 app.add_typer(keys_app, name="keys")
 
 
-def _keys_call(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+def _keys_command(
+    fn: Callable[..., Any],
+    *args: Any,
+    show: Callable[[Any], None],
+    as_json: bool,
+    data_dir: Path | None,
+    database_url: str | None,
+) -> None:
+    """Run a function of :mod:`placeit.api.keys_cli`: print its result as JSON, or ``show`` it."""
     from placeit.api.keys_cli import KeyCommandError
 
     try:
-        return fn(*args, **kwargs)
+        result = fn(*args, data_dir=data_dir, database_url=database_url)
     except KeyCommandError as exc:
         raise fail(str(exc)) from exc
+    if as_json:
+        typer.echo(json.dumps(result))
+    else:
+        show(result)
 
 
 @keys_app.command("create")
@@ -46,12 +49,13 @@ def keys_create(
     """Create an API key; it is printed once (only its hash is stored)."""
     from placeit.api.keys_cli import create_key
 
-    created = _keys_call(create_key, name, data_dir=data_dir, database_url=database_url)
-    if as_json:
-        typer.echo(json.dumps(created))
-    else:
+    def show(created: dict[str, Any]) -> None:
         console.print(f"API key {name!r} (id {created['id']}), shown once (a Bearer token):")
         typer.echo(created["key"])
+
+    _keys_command(
+        create_key, name, show=show, as_json=as_json, data_dir=data_dir, database_url=database_url
+    )
 
 
 @keys_app.command("list")
@@ -61,14 +65,15 @@ def keys_list(
     """List API keys (names, ids, dates; never the keys)."""
     from placeit.api.keys_cli import list_keys
 
-    rows = _keys_call(list_keys, data_dir=data_dir, database_url=database_url)
-    if as_json:
-        typer.echo(json.dumps(rows))
-        return
-    table = Table("name", "id", "created", "revoked")
-    for r in rows:
-        table.add_row(r["name"], r["id"], r["created_at"], r["revoked_at"] or "")
-    stdout.print(table)
+    def show(rows: list[dict[str, Any]]) -> None:
+        table = Table("name", "id", "created", "revoked")
+        for r in rows:
+            table.add_row(r["name"], r["id"], r["created_at"], r["revoked_at"] or "")
+        stdout.print(table)
+
+    _keys_command(
+        list_keys, show=show, as_json=as_json, data_dir=data_dir, database_url=database_url
+    )
 
 
 @keys_app.command("revoke")
@@ -81,11 +86,12 @@ def keys_revoke(
     """Revoke an API key (requests with it get 401 within PLACEIT_AUTH_CACHE_SECONDS)."""
     from placeit.api.keys_cli import revoke_key
 
-    revoked = _keys_call(revoke_key, name, data_dir=data_dir, database_url=database_url)
-    if as_json:
-        typer.echo(json.dumps(revoked))
-    else:
+    def show(revoked: dict[str, Any]) -> None:
         console.print(f"revoked {revoked['name']!r} at {revoked['revoked_at']}")
+
+    _keys_command(
+        revoke_key, name, show=show, as_json=as_json, data_dir=data_dir, database_url=database_url
+    )
 
 
 @app.command()
