@@ -19,6 +19,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from placeit.datasets import analysis
+from placeit.datasets.analysis.heatmap import _SampleVoxels
 from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.datasets.files import with_metadata
 from placeit.engine.drops import MEASURE_DIM
@@ -289,7 +290,7 @@ def test_the_voxel_filter_keeps_every_point_near_a_sample() -> None:
     rng = np.random.default_rng(0)
     samples = rng.uniform(-0.1, 0.1, size=(3000, 3)) * [1.0, 1.0, 0.1]  # a thin slab
     points = rng.uniform(-0.15, 0.15, size=(20000, 3))
-    voxels = analysis._SampleVoxels(samples, 0.01)
+    voxels = _SampleVoxels(samples, 0.01)
     for distance in (0.004, 0.01):
         near = cKDTree(samples).query(points, distance_upper_bound=distance)[0] <= distance
         kept = voxels.may_hold(points, distance)
