@@ -24,10 +24,12 @@ import io
 import json
 import logging
 import math
-from collections.abc import Callable, Sequence
+import re
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -54,6 +56,8 @@ from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
+
+    from placeit.engine.scene import ResolvedScenario
 
 logger = logging.getLogger(__name__)
 
@@ -104,13 +108,17 @@ def _figure(width: float, height: float) -> Figure:
     return Figure(figsize=(width, height), dpi=100)
 
 
-def _save(fig: Figure, path: Path) -> Path:
+def _png(fig: Figure) -> bytes:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     FigureCanvasAgg(fig)
     png = io.BytesIO()
     fig.savefig(png, format="png", dpi=100)
-    write_atomic(path, (png.getvalue(),))
+    return png.getvalue()
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    write_atomic(path, (_png(fig),))
     return path
 
 
@@ -542,6 +550,127 @@ def _qdgp_figure(section: dict[str, Any]) -> Figure:
 
 
 @dataclass(frozen=True)
+class ReportSection:
+    """One section of the report page: a heading, a navigation link and its HTML.
+
+    The report's own sections are built by :func:`render_report`; a caller (e.g. a job
+    stage) adds its own by appending one to :attr:`ReportData.extra_sections` or by
+    passing it to :func:`write_report` as ``extra_sections``; they follow the report's
+    own sections, in order.
+
+    Attributes:
+        anchor: the heading's ``id`` (letters, digits, ``-``, ``_``), unique in the page.
+        title: the heading's text (escaped).
+        html: the section's body after its heading, trusted HTML (escape what it quotes;
+            embed a figure with :func:`figure_uri`).
+        nav: the navigation link's text (default: ``title``).
+        figures: figure name → PNG bytes, written to ``figures/<name>.png`` and listed in
+            ``report.json`` (names unique in the report).
+        numbers: JSON-ready numbers of the section, in ``report.json`` under
+            ``sections.<anchor>``.
+    """
+
+    anchor: str
+    title: str
+    html: str
+    nav: str = ""
+    figures: Mapping[str, bytes] = field(default_factory=dict)
+    numbers: Mapping[str, Any] | None = None
+
+
+_BUILTIN_SECTIONS = (
+    ("scenario", "Scenario", "Scenario"),
+    ("statistics", "Statistics", "Statistics"),
+    ("coverage", "Coverage", "Coverage"),
+    ("heatmap", "Contact heatmap", "Heatmap"),
+    ("histogram", "Resistance to local perturbations", "Perturbations"),
+    ("modes", "Placement modes", "Pose modes"),
+    ("examples", "Example solutions", "Examples"),
+    ("qdgp", "Grasp and place (QDGP)", "QDGP"),
+    ("crosscheck", "Second-engine cross-check", "Cross-check"),
+)
+"""The report's own sections, in page order: anchor (and template
+``templates/report_<anchor>.html.j2``), title, navigation text."""
+
+_NAME = re.compile(r"^[A-Za-z0-9_-]+$")
+_FIGURE_FOLDER = "figures"
+
+
+@dataclass(frozen=True)
+class ModeSamples:
+    """The placements of one pose or variance mode the report renders.
+
+    Attributes:
+        key: figure name, ``pose_mode_<k>`` or ``variance_mode_<k>``.
+        title: the figure's title.
+        placements: the placements the rows refer to.
+        rows: rows rendered.
+        edge: whether each row is marked as an edge pose.
+    """
+
+    key: str
+    title: str
+    placements: PlacementSet
+    rows: list[int]
+    edge: list[bool]
+
+
+@dataclass(frozen=True)
+class ReportData:
+    """What a report shows, read and computed from the dataset (:func:`gather_report`).
+
+    Attributes:
+        dataset_dir: the dataset.
+        analysis: every analysis of it.
+        resolved: its scenario, meshes loaded (for the renders).
+        mesh_dir: uploaded-mesh store.
+        examples: ``{"random": rows, "robust": rows}`` of the examples figure (Fig. 4);
+            empty without placements.
+        examples_per_row: tiles per row of the examples figure.
+        mode_samples: the render strips, pose modes first.
+        samples_per_mode: tiles per row of a mode strip.
+        qdgp: the QDGP section's numbers (``present`` False when QDGP did not run).
+        cross: the cross-check section's numbers (``present`` False when absent).
+        extra_sections: sections added after the report's own (append to it).
+    """
+
+    dataset_dir: Path
+    analysis: DatasetAnalysis
+    resolved: ResolvedScenario
+    mesh_dir: Path | None
+    examples: dict[str, list[int]]
+    examples_per_row: int
+    mode_samples: tuple[ModeSamples, ...]
+    samples_per_mode: int
+    qdgp: dict[str, Any]
+    cross: dict[str, Any]
+    extra_sections: list[ReportSection] = field(default_factory=list)
+
+    def renders(self) -> int:
+        """Placements to render: examples and mode strips."""
+        return sum(len(r) for r in self.examples.values()) + sum(
+            len(m.rows) for m in self.mode_samples
+        )
+
+
+@dataclass(frozen=True)
+class RenderedReport:
+    """A report ready to be written (:func:`render_report`).
+
+    Attributes:
+        figures: figure name → PNG bytes, in ``report.json`` order.
+        heatmap: the heatmap, written as ``heatmap.parquet`` / ``.ply`` / ``.glb``.
+        numbers: ``report.json`` but for its ``files`` key.
+        html: ``report.html``.
+    """
+
+    figures: dict[str, bytes]
+    heatmap: Heatmap
+    numbers: dict[str, Any]
+    html: str
+
+
+@dataclass(frozen=True)
 class ReportPaths:
     """What :func:`write_report` wrote.
 
@@ -562,8 +691,9 @@ class ReportPaths:
         return [self.html, self.json, *self.figures.values(), *self.heatmap.values()]
 
 
-def _data_uri(path: Path) -> str:
-    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+def figure_uri(png: bytes) -> str:
+    """A PNG as a ``data:`` URI, for an ``<img src>`` of a self-contained page."""
+    return "data:image/png;base64," + base64.b64encode(png).decode("ascii")
 
 
 def _viewer_payload(heatmap: Heatmap) -> dict[str, Any]:
@@ -591,8 +721,17 @@ def _viewer_payload(heatmap: Heatmap) -> dict[str, Any]:
     }
 
 
-def _template() -> str:
-    path = resources.files("placeit.datasets") / "templates" / "report.html.j2"
+def _jinja() -> ModuleType:
+    """The ``jinja2`` module, or a RuntimeError that says how to install it."""
+    try:
+        import jinja2
+    except ImportError as exc:  # pragma: no cover - jinja2 is in the service extra
+        raise RuntimeError("the report needs jinja2: pip install 'placeit[service]'") from exc
+    return jinja2
+
+
+def _template(name: str) -> str:
+    path = resources.files("placeit.datasets") / "templates" / name
     return path.read_text(encoding="utf-8")
 
 
@@ -600,6 +739,306 @@ def _parameters(meta: dict[str, Any]) -> dict[str, Any]:
     return {
         k: meta.get(k) for k in ("method", "seed", "budget", "search", "sim", "dr") if k in meta
     }
+
+
+def _check_sections(sections: Sequence[ReportSection]) -> None:
+    """Raises ValueError for an extra section whose anchor or figure names clash or are bad."""
+    anchors = {a for a, _, _ in _BUILTIN_SECTIONS}
+    figures: set[str] = set()
+    for s in sections:
+        if not _NAME.match(s.anchor) or s.anchor in anchors:
+            raise ValueError(
+                f"report section {s.title!r}: anchor {s.anchor!r} must be letters, digits, "
+                f"'-' or '_' and not one of {sorted(anchors)}"
+            )
+        anchors.add(s.anchor)
+        for name in s.figures:
+            if not _NAME.match(name) or name in figures:
+                raise ValueError(
+                    f"report section {s.anchor!r}: figure name {name!r} must be letters, "
+                    "digits, '-' or '_' and unique in the report's extra sections"
+                )
+            figures.add(name)
+
+
+def gather_report(
+    dataset_dir: str | Path,
+    *,
+    pooled: Sequence[str | Path] = (),
+    references: Sequence[str | Path] = (),
+    mesh_dir: Path | None = None,
+    examples: int = 6,
+    samples_per_mode: int = 4,
+    exclude_edges: bool = False,
+    seed: int = 0,
+    extra_sections: Sequence[ReportSection] = (),
+    on_progress: Callable[[str, int, int], None] | None = None,
+) -> ReportData:
+    """Read a dataset and compute what its report shows (no file is written).
+
+    Args: as :func:`write_report`; ``on_progress`` sees the stage ``analysis``.
+
+    Raises:
+        AnalysisError: not a dataset, or its scenario cannot be found.
+        MeshError: a mesh cannot be loaded.
+        ValueError: an extra section's anchor or figure names clash or are malformed.
+    """
+    _check_sections(extra_sections)
+    progress = on_progress or (lambda stage, done, total: None)
+    dataset_dir = Path(dataset_dir)
+    seeds = np.random.SeedSequence(seed).spawn(3)
+    progress("analysis", 0, 1)
+    analysis = analyse_dataset(
+        dataset_dir,
+        pooled=pooled,
+        references=references,
+        mesh_dir=mesh_dir,
+        exclude_edges=exclude_edges,
+        seed=int(seeds[0].generate_state(1)[0]),
+    )
+    progress("analysis", 1, 1)
+    p = analysis.placements
+    spec = scenario_of(dataset_dir, mesh_dir)
+    resolved = resolve_scenario(spec, mesh_dir=mesh_dir)
+    rng = np.random.default_rng(seeds[1])
+    example_rows: dict[str, list[int]] = {}
+    if len(p):
+        # Fig. 4: random placements (top) and robust ones (bottom).
+        rand = np.sort(rng.choice(len(p), size=min(examples, len(p)), replace=False))
+        robust_rows = np.flatnonzero(p.robust & p.dr_ran)
+        rob = (
+            np.sort(rng.choice(robust_rows, size=min(examples, len(robust_rows)), replace=False))
+            if len(robust_rows)
+            else np.zeros(0, dtype=np.int64)
+        )
+        example_rows = {"random": rand.tolist(), "robust": rob.tolist()}
+    strips: list[ModeSamples] = []
+    for kind, modes in (
+        ("pose", analysis.pose_modes.modes),
+        ("variance", analysis.histogram.modes),
+    ):
+        hist_set = p if kind == "pose" else _histogram_placements(analysis)
+        for m in modes:
+            rows = [int(r) for r in m.samples[:samples_per_mode]]
+            if not rows:
+                continue
+            label = (
+                m.name
+                if kind == "pose"
+                else f"{_mode_mark(m.index)} σ_DR ≈ 10^{m.peak:.1f} m² + rad²"
+            )
+            strips.append(
+                ModeSamples(
+                    key=f"{kind}_mode_{m.index}",
+                    title=f"{'pose' if kind == 'pose' else 'variance'} mode {m.index}: {label}",
+                    placements=hist_set,
+                    rows=rows,
+                    edge=[kind == "pose" and bool(analysis.edge[r]) for r in rows],
+                )
+            )
+    return ReportData(
+        dataset_dir=dataset_dir,
+        analysis=analysis,
+        resolved=resolved,
+        mesh_dir=mesh_dir,
+        examples=example_rows,
+        examples_per_row=examples,
+        mode_samples=tuple(strips),
+        samples_per_mode=samples_per_mode,
+        qdgp=_qdgp_section(dataset_dir, p),
+        cross=_cross_check_section(p),
+        extra_sections=list(extra_sections),
+    )
+
+
+def _render_figures(
+    data: ReportData, *, tile: int, progress: Callable[[str, int, int], None]
+) -> dict[str, bytes]:
+    """Every figure of the report's own sections, PNG, in ``report.json`` order."""
+    analysis = data.analysis
+    p = analysis.placements
+    figures: dict[str, bytes] = {"coverage": _png(_coverage_figure(analysis))}
+    if len(analysis.heatmap.vertices):
+        images, captions = heatmap_views(analysis.heatmap)
+        figures["heatmap"] = _png(_heatmap_figure(images, captions, analysis.heatmap))
+    if analysis.histogram.placements:
+        figures["histogram"] = _png(_histogram_figure(analysis))
+    if analysis.pose_modes.modes:
+        figures["modes"] = _png(_modes_figure(analysis))
+    total = data.renders()
+    done = 0
+
+    def rendered(k: int) -> None:
+        nonlocal done
+        done += k
+        progress("renders", done, total)
+
+    progress("renders", 0, total)
+    with scene_renderer(data.resolved, mesh_dir=data.mesh_dir) as renderer:
+        if data.examples:
+            rand, rob = data.examples["random"], data.examples["robust"]
+            rows = [*rand, *rob]
+            imgs = _render_rows(renderer, p, rows, tile=tile)
+            rendered(len(rows))
+            caps = [_caption(p, i, bool(analysis.edge[i])) for i in rows]
+            padded_imgs, padded_caps = _pad_rows(
+                [imgs[: len(rand)], imgs[len(rand) :]],
+                [caps[: len(rand)], caps[len(rand) :]],
+                data.examples_per_row,
+            )
+            figures["examples"] = _png(
+                _tiles_figure(
+                    padded_imgs,
+                    [c[0] for c in padded_caps],
+                    [c[1] for c in padded_caps],
+                    columns=data.examples_per_row,
+                    title="Example solutions: random (top) and robust (bottom) placements",
+                    row_titles=["random"] + (["robust"] if rob else []),
+                )
+            )
+        # A render strip per pose mode and per variance mode.
+        for strip in data.mode_samples:
+            imgs = _render_rows(renderer, strip.placements, strip.rows, tile=tile)
+            rendered(len(strip.rows))
+            caps = [
+                _caption(strip.placements, r, e)
+                for r, e in zip(strip.rows, strip.edge, strict=True)
+            ]
+            figures[strip.key] = _png(
+                _tiles_figure(
+                    imgs,
+                    [c[0] for c in caps],
+                    [c[1] for c in caps],
+                    columns=data.samples_per_mode,
+                    title=strip.title,
+                )
+            )
+    qdgp = data.qdgp
+    if qdgp["present"] and ("valid_grasps" in qdgp or "pairs_per_placement" in qdgp):
+        figures["qdgp"] = _png(_qdgp_figure(qdgp))
+    if data.cross["present"]:
+        figures["cross_check"] = _png(_cross_check_figure(data.cross))
+    return figures
+
+
+def _numbers(data: ReportData) -> dict[str, Any]:
+    """``report.json`` but for its ``files`` key."""
+    p = data.analysis.placements
+    meta = data.analysis.metadata
+    numbers = data.analysis.to_dict()
+    numbers["scenario_record"] = meta.get("scenario")
+    numbers["parameters"] = _parameters(meta)
+    numbers["examples"] = {k: p.pose_dicts(v) for k, v in data.examples.items()}
+    numbers["mode_renders"] = {m.key: m.rows for m in data.mode_samples}
+    numbers["qdgp"] = data.qdgp
+    numbers["cross_check"] = data.cross
+    extra = {s.anchor: dict(s.numbers) for s in data.extra_sections if s.numbers is not None}
+    if extra:
+        numbers["sections"] = extra
+    return numbers
+
+
+def render_report(
+    data: ReportData,
+    *,
+    interactive: bool = True,
+    tile: int = 220,
+    on_progress: Callable[[str, int, int], None] | None = None,
+) -> RenderedReport:
+    """Draw the figures and renders and build ``report.json`` and ``report.html``.
+
+    Args: as :func:`write_report`; ``on_progress`` sees the stage ``renders``.
+
+    Raises:
+        ValueError: an extra section's anchor or figure names clash or are malformed.
+    """
+    from markupsafe import Markup
+
+    jinja2 = _jinja()
+    _check_sections(data.extra_sections)
+    progress = on_progress or (lambda stage, done, total: None)
+    analysis = data.analysis
+    meta = analysis.metadata
+    figures = _render_figures(data, tile=tile, progress=progress)
+    numbers = _numbers(data)
+    env = jinja2.Environment(
+        autoescape=jinja2.select_autoescape(default=True), undefined=jinja2.StrictUndefined
+    )
+    context: dict[str, Any] = {
+        "title": f"Placeit report: {analysis.scene.name}",
+        "dataset": str(data.dataset_dir),
+        "meta": meta,
+        "scenario": meta.get("scenario", {}),
+        "parameters_json": json.dumps(_parameters(meta), indent=1, default=_json_default),
+        "stats": numbers["statistics"],
+        "coverage": analysis.coverage,
+        "references": analysis.references,
+        "heatmap": analysis.heatmap,
+        "histogram": analysis.histogram,
+        "pose_modes": analysis.pose_modes.modes,
+        "figures": {k: figure_uri(v) for k, v in figures.items()},
+        "mode_mark": _mode_mark,
+        "qdgp": data.qdgp,
+        "cross": data.cross,
+        "viewer": json.dumps(_viewer_payload(analysis.heatmap))
+        if interactive and len(analysis.heatmap.vertices)
+        else "",
+        "fmt_pct": _pct,
+    }
+    sections = [
+        ReportSection(
+            anchor=anchor,
+            title=title,
+            nav=nav,
+            html=env.from_string(_template(f"report_{anchor}.html.j2")).render(context),
+        )
+        for anchor, title, nav in _BUILTIN_SECTIONS
+    ]
+    sections += data.extra_sections
+    for s in data.extra_sections:
+        figures.update(s.figures)
+    page = env.from_string(_template("report.html.j2")).render(
+        context,
+        sections=[
+            {"anchor": s.anchor, "title": s.title, "nav": s.nav or s.title, "html": Markup(s.html)}
+            for s in sections
+        ],
+    )
+    return RenderedReport(figures=figures, heatmap=analysis.heatmap, numbers=numbers, html=page)
+
+
+def write_rendered(rendered: RenderedReport, out_dir: str | Path) -> ReportPaths:
+    """Write a rendered report: figures, heatmap files, ``report.json``, ``report.html``.
+
+    Each file is written atomically (:func:`~placeit.engine.atomic_files.write_atomic`),
+    the page last.
+
+    Returns:
+        The files written, under ``out_dir`` as given.
+
+    Raises:
+        OSError: a file could not be written (no partial file is visible).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: dict[str, Path] = {}
+    for name, png in rendered.figures.items():
+        figures[name] = out / _FIGURE_FOLDER / f"{name}.png"
+        write_atomic(figures[name], (png,))
+    heat_paths = write_heatmap(rendered.heatmap, out)
+    numbers = {
+        **rendered.numbers,
+        "files": {
+            "figures": {k: str(v.relative_to(out)) for k, v in figures.items()},
+            "heatmap": {k: str(v.relative_to(out)) for k, v in heat_paths.items()},
+        },
+    }
+    json_path = out / "report.json"
+    text = json.dumps(numbers, indent=1, allow_nan=False, default=_json_default)
+    write_atomic(json_path, (text.encode("utf-8"),))
+    html_path = out / "report.html"
+    write_atomic(html_path, (rendered.html.encode("utf-8"),))
+    return ReportPaths(html=html_path, json=json_path, figures=figures, heatmap=heat_paths)
 
 
 def write_report(
@@ -615,9 +1054,13 @@ def write_report(
     interactive: bool = True,
     seed: int = 0,
     tile: int = 220,
+    extra_sections: Sequence[ReportSection] = (),
     on_progress: Callable[[str, int, int], None] | None = None,
 ) -> ReportPaths:
     """Write a dataset's report (``placeit report DATASET --out DIR``).
+
+    Three steps: :func:`gather_report` (read and compute), :func:`render_report`
+    (figures, renders, HTML), :func:`write_rendered` (the files).
 
     Args:
         dataset_dir: the dataset folder.
@@ -631,6 +1074,7 @@ def write_report(
         interactive: add the inline WebGL view of the heatmap.
         seed: seeds every random choice of placements.
         tile: render size, px.
+        extra_sections: sections added after the report's own (:class:`ReportSection`).
         on_progress: called as ``(stage, done, total)`` with the stages
             ``analysis``, ``renders`` (one step per placement rendered) and ``write``
             (for a progress bar).
@@ -641,182 +1085,32 @@ def write_report(
     Raises:
         AnalysisError: not a dataset, or its scenario cannot be found.
         MeshError: a mesh cannot be loaded.
+        ValueError: an extra section's anchor or figure names clash or are malformed.
+        OSError: a file could not be written.
     """
-    try:
-        import jinja2
-    except ImportError as exc:  # pragma: no cover - jinja2 is in the service extra
-        raise RuntimeError("the report needs jinja2: pip install 'placeit[service]'") from exc
+    _jinja()  # before the work, not after it
     progress = on_progress or (lambda stage, done, total: None)
-    dataset_dir = Path(dataset_dir)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    seeds = np.random.SeedSequence(seed).spawn(3)
-    progress("analysis", 0, 1)
-    analysis = analyse_dataset(
+    data = gather_report(
         dataset_dir,
         pooled=pooled,
         references=references,
         mesh_dir=mesh_dir,
+        examples=examples,
+        samples_per_mode=samples_per_mode,
         exclude_edges=exclude_edges,
-        seed=int(seeds[0].generate_state(1)[0]),
+        seed=seed,
+        extra_sections=extra_sections,
+        on_progress=progress,
     )
-    progress("analysis", 1, 1)
-    p = analysis.placements
-    meta = analysis.metadata
-    spec = scenario_of(dataset_dir, mesh_dir)
-    resolved = resolve_scenario(spec, mesh_dir=mesh_dir)
-    figures: dict[str, Path] = {}
-    fig_dir = out / "figures"
-
-    figures["coverage"] = _save(_coverage_figure(analysis), fig_dir / "coverage.png")
-    heat_paths = write_heatmap(analysis.heatmap, out)
-    if len(analysis.heatmap.vertices):
-        images, captions = heatmap_views(analysis.heatmap)
-        figures["heatmap"] = _save(
-            _heatmap_figure(images, captions, analysis.heatmap), fig_dir / "heatmap.png"
-        )
-    if analysis.histogram.placements:
-        figures["histogram"] = _save(_histogram_figure(analysis), fig_dir / "histogram.png")
-    if analysis.pose_modes.modes:
-        figures["modes"] = _save(_modes_figure(analysis), fig_dir / "modes.png")
-
-    rng = np.random.default_rng(seeds[1])
-    example_rows: dict[str, list[int]] = {}
-    mode_rows: dict[str, list[int]] = {}
-    n_robust = int((p.robust & p.dr_ran).sum())
-    total = min(examples, len(p)) + min(examples, n_robust)
-    total += sum(min(samples_per_mode, len(m.samples)) for m in analysis.pose_modes.modes)
-    total += sum(min(samples_per_mode, len(m.samples)) for m in analysis.histogram.modes)
-    done = 0
-
-    def rendered(k: int) -> None:
-        nonlocal done
-        done += k
-        progress("renders", done, total)
-
-    progress("renders", 0, total)
-    with scene_renderer(resolved, mesh_dir=mesh_dir) as renderer:
-        # Fig. 4: random placements (top) and robust ones (bottom).
-        if len(p):
-            rand = np.sort(rng.choice(len(p), size=min(examples, len(p)), replace=False))
-            robust_rows = np.flatnonzero(p.robust & p.dr_ran)
-            rob = (
-                np.sort(
-                    rng.choice(robust_rows, size=min(examples, len(robust_rows)), replace=False)
-                )
-                if len(robust_rows)
-                else np.zeros(0, dtype=np.int64)
-            )
-            example_rows = {"random": rand.tolist(), "robust": rob.tolist()}
-            rows = [*rand.tolist(), *rob.tolist()]
-            imgs = _render_rows(renderer, p, rows, tile=tile)
-            rendered(len(rows))
-            caps = [_caption(p, i, bool(analysis.edge[i])) for i in rows]
-            titles = ["random"] + (["robust"] if len(rob) else [])
-            padded_imgs, padded_caps = _pad_rows(
-                [imgs[: len(rand)], imgs[len(rand) :]],
-                [caps[: len(rand)], caps[len(rand) :]],
-                examples,
-            )
-            figures["examples"] = _save(
-                _tiles_figure(
-                    padded_imgs,
-                    [c[0] for c in padded_caps],
-                    [c[1] for c in padded_caps],
-                    columns=examples,
-                    title="Example solutions: random (top) and robust (bottom) placements",
-                    row_titles=titles,
-                ),
-                fig_dir / "examples.png",
-            )
-        # A render strip per pose mode and per variance mode.
-        for kind, modes in (
-            ("pose", analysis.pose_modes.modes),
-            ("variance", analysis.histogram.modes),
-        ):
-            hist_set = p if kind == "pose" else _histogram_placements(analysis)
-            for m in modes:
-                rows = [int(r) for r in m.samples[:samples_per_mode]]
-                if not rows:
-                    continue
-                imgs = _render_rows(renderer, hist_set, rows, tile=tile)
-                rendered(len(rows))
-                caps = [
-                    _caption(hist_set, r, kind == "pose" and bool(analysis.edge[r])) for r in rows
-                ]
-                label = (
-                    m.name
-                    if kind == "pose"
-                    else f"{_mode_mark(m.index)} σ_DR ≈ 10^{m.peak:.1f} m² + rad²"
-                )
-                key = f"{kind}_mode_{m.index}"
-                figures[key] = _save(
-                    _tiles_figure(
-                        imgs,
-                        [c[0] for c in caps],
-                        [c[1] for c in caps],
-                        columns=samples_per_mode,
-                        title=f"{'pose' if kind == 'pose' else 'variance'} mode {m.index}: {label}",
-                    ),
-                    fig_dir / f"{key}.png",
-                )
-                mode_rows[key] = rows
-
-    qdgp = _qdgp_section(dataset_dir, p)
-    if qdgp["present"] and ("valid_grasps" in qdgp or "pairs_per_placement" in qdgp):
-        figures["qdgp"] = _save(_qdgp_figure(qdgp), fig_dir / "qdgp.png")
-    cross = _cross_check_section(p)
-    if cross["present"]:
-        figures["cross_check"] = _save(_cross_check_figure(cross), fig_dir / "cross_check.png")
-
-    numbers = analysis.to_dict()
-    numbers["scenario_record"] = meta.get("scenario")
-    numbers["parameters"] = _parameters(meta)
-    numbers["examples"] = {k: p.pose_dicts(v) for k, v in example_rows.items()}
-    numbers["mode_renders"] = mode_rows
-    numbers["qdgp"] = qdgp
-    numbers["cross_check"] = cross
-    numbers["files"] = {
-        "figures": {k: str(v.relative_to(out)) for k, v in figures.items()},
-        "heatmap": {k: str(v.relative_to(out)) for k, v in heat_paths.items()},
-    }
+    rendered = render_report(data, interactive=interactive, tile=tile, on_progress=progress)
     progress("write", 0, 1)
-    json_path = out / "report.json"
-    text = json.dumps(numbers, indent=1, allow_nan=False, default=_json_default)
-    write_atomic(json_path, (text.encode("utf-8"),))
-
-    env = jinja2.Environment(
-        autoescape=jinja2.select_autoescape(default=True), undefined=jinja2.StrictUndefined
-    )
-    page = env.from_string(_template()).render(
-        title=f"Placeit report: {analysis.scene.name}",
-        dataset=str(dataset_dir),
-        meta=meta,
-        scenario=meta.get("scenario", {}),
-        parameters_json=json.dumps(_parameters(meta), indent=1, default=_json_default),
-        stats=numbers["statistics"],
-        coverage=analysis.coverage,
-        references=analysis.references,
-        heatmap=analysis.heatmap,
-        histogram=analysis.histogram,
-        pose_modes=analysis.pose_modes.modes,
-        figures={k: _data_uri(v) for k, v in figures.items()},
-        mode_mark=_mode_mark,
-        qdgp=qdgp,
-        cross=cross,
-        viewer=json.dumps(_viewer_payload(analysis.heatmap))
-        if interactive and len(analysis.heatmap.vertices)
-        else "",
-        fmt_pct=_pct,
-    )
-    html_path = out / "report.html"
-    write_atomic(html_path, (page.encode("utf-8"),))
+    paths = write_rendered(rendered, out_dir)
     progress("write", 1, 1)
     logger.info(
         "report written",
-        extra={"action": "report", "path": str(html_path), "figures": len(figures)},
+        extra={"action": "report", "path": str(paths.html), "figures": len(paths.figures)},
     )
-    return ReportPaths(html=html_path, json=json_path, figures=figures, heatmap=heat_paths)
+    return paths
 
 
 def _histogram_placements(analysis: DatasetAnalysis) -> PlacementSet:
@@ -868,8 +1162,16 @@ def _json_default(value: object) -> object:
 __all__ = [
     "GRASPS_FILE",
     "GridResult",
+    "ModeSamples",
+    "RenderedReport",
+    "ReportData",
     "ReportPaths",
+    "ReportSection",
+    "figure_uri",
+    "gather_report",
     "heatmap_views",
     "render_grid",
+    "render_report",
+    "write_rendered",
     "write_report",
 ]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import base64
+import io
 import json
 import re
 import shutil
@@ -16,7 +17,15 @@ import pytest
 from PIL import Image
 
 from placeit.datasets import analysis
-from placeit.datasets.report import render_grid, write_report
+from placeit.datasets.report import (
+    ReportSection,
+    figure_uri,
+    gather_report,
+    render_grid,
+    render_report,
+    write_rendered,
+    write_report,
+)
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, METADATA_KEY
 from tests.datasets.test_analysis import make_dataset
 
@@ -207,6 +216,58 @@ def test_report_of_a_dataset_without_dr(datasets: dict[str, Path], tmp_path: Pat
     assert all(m["robust_share"] is None for m in numbers["pose_modes"]["modes"])
     assert "histogram" not in paths.figures
     assert "DR did not run on this dataset" in paths.html.read_text(encoding="utf-8")
+
+
+def _png(colour: tuple[int, int, int]) -> bytes:
+    buffer = io.BytesIO()
+    Image.new("RGB", (8, 6), colour).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def test_a_section_from_outside_joins_the_page_the_json_and_the_figures(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    data = gather_report(datasets["random"], examples=1, samples_per_mode=1)
+    plain = render_report(data, tile=48, interactive=False)
+    png = _png((200, 30, 30))
+    toy = ReportSection(
+        anchor="toy",
+        title="Toy stage <5>",
+        nav="Toy",
+        html=f'<p>toy</p><img src="{figure_uri(png)}" alt="toy">',
+        figures={"toy_stage": png},
+        numbers={"placements_seen": 7},
+    )
+    data.extra_sections.append(toy)
+    rendered = render_report(data, tile=48, interactive=False)
+    link = '<a href="#toy">Toy</a>'
+    block = f'\n\n<h2 id="toy">Toy stage &lt;5&gt;</h2>\n{toy.html}'
+    assert link in rendered.html and block in rendered.html
+    # The report's own sections are untouched: the toy's link and block are all that differ.
+    assert rendered.html.replace(link, "").replace(block, "") == plain.html
+    assert list(rendered.figures) == [*plain.figures, "toy_stage"]
+    paths = write_rendered(rendered, tmp_path / "out")
+    assert paths.figures["toy_stage"].read_bytes() == png
+    numbers = json.loads(paths.json.read_text())
+    assert numbers["sections"] == {"toy": {"placements_seen": 7}}
+    assert numbers["files"]["figures"]["toy_stage"] == "figures/toy_stage.png"
+    assert "sections" not in plain.numbers  # a report without extra sections is as before
+
+
+@pytest.mark.parametrize(
+    "section",
+    [
+        ReportSection(anchor="coverage", title="Mine", html=""),  # the report's own anchor
+        ReportSection(anchor="a b", title="Spaces", html=""),
+        ReportSection(anchor="ok", title="Bad figure", html="", figures={"../x": b""}),
+    ],
+)
+def test_a_bad_extra_section_is_refused_before_anything_is_written(
+    datasets: dict[str, Path], tmp_path: Path, section: ReportSection
+) -> None:
+    with pytest.raises(ValueError, match="report section"):
+        write_report(datasets["random"], tmp_path / "out", extra_sections=[section])
+    assert not (tmp_path / "out").exists()
 
 
 def test_render_grid_selects_what_it_is_asked(datasets: dict[str, Path], tmp_path: Path) -> None:
