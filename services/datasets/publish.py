@@ -1,7 +1,9 @@
 """A finished job's dataset files: the one place a search outcome becomes Parquet.
 
 Every executor's job goes through :func:`write_job_dataset` (via the job pipeline,
-:mod:`placeit.workers.pipeline`), so their datasets agree bit for bit.
+:mod:`placeit.workers.pipeline`), so their datasets agree bit for bit. It also writes
+the job's dataset card (``README.md`` and ``meta/info.json``, :mod:`placeit.datasets.card`):
+every job's dataset carries its card, and its callers need not write one.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from placeit.datasets.card import write_card
 from placeit.datasets.dataset import dataset_metadata, write_dataset
 from placeit.datasets.files import WrittenFile
 from placeit.datasets.qdgp import QdgpTables
@@ -79,8 +82,9 @@ def write_job_dataset(
     crosscheck: CrossCheckResults | None = None,
     qdgp: QdgpTables | None = None,
     extra: dict[str, object] | None = None,
+    dataset_id: str | None = None,
 ) -> list[WrittenFile]:
-    """Write a finished job's ``evaluations.parquet`` and ``placements.parquet``.
+    """Write a finished job's ``evaluations.parquet`` and ``placements.parquet``, then its card.
 
     With ``qdgp``, also ``grasps.parquet`` and ``grasp_place_pairs.parquet``, the
     placements' ``valid_grasps``, and the metadata key ``qdgp`` (options, the hand frame
@@ -97,9 +101,12 @@ def write_job_dataset(
         crosscheck: the placements' second-engine check (MuJoCo), or None.
         qdgp: the QDGP stages' outcome, or None when QDGP did not run.
         extra: more metadata keys (stage facts).
+        dataset_id: the catalogue id the dataset will be published under, for its card
+            (None: a dataset outside a catalogue, e.g. ``placeit run``'s).
 
     Returns:
-        The files, complete on disk.
+        The data files, complete on disk (the card's two files are not among them: the
+        catalogue records the data files).
 
     Raises:
         OSError: a file could not be written (no partial file is visible).
@@ -130,7 +137,7 @@ def write_job_dataset(
             **(extra or {}),
         },
     )
-    return write_dataset(
+    files = write_dataset(
         out_dir,
         scenario_name=scenario.name,
         method=spec.method.value,
@@ -143,3 +150,5 @@ def write_job_dataset(
         qdgp=qdgp,
         grasp_method=None if spec.qdgp is None else spec.qdgp.grasp_method.value,
     )
+    write_card(out_dir, dataset_id=dataset_id)  # the card describes the files just written
+    return files
