@@ -41,12 +41,11 @@ import numpy as np
 import trimesh
 import yaml
 
-from placeit.datasets.card import INFO_FILE, data_files, write_card
-from placeit.datasets.files import read_metadata, replace_folder, sha256_file
+from placeit.datasets.card import INFO_FILE, data_files, placeit_meta, write_card
+from placeit.datasets.files import replace_folder, sha256_file
 from placeit.engine.library import load_builtin, visual_file, ycb_attribution_file
 from placeit.engine.meshes import BodyGeometry, MeshError
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
-from placeit.schemas.datasets import EVALUATIONS_FILE, PLACEMENTS_FILE
 from placeit.schemas.scenario import MeshRef, ScenarioSpec
 
 __all__ = [
@@ -288,13 +287,10 @@ _SCENARIO_HEADER = """\
 
 
 def _parquet_meta(files: Mapping[str, Path]) -> dict[str, Any]:
-    for name in (PLACEMENTS_FILE, EVALUATIONS_FILE, *files):
-        if name in files:
-            try:
-                return dict(read_metadata(files[name]))
-            except ValueError:
-                continue
-    raise BundleError("no dataset file carries placeit metadata: not a placeit dataset")
+    meta = placeit_meta(files)
+    if not meta:
+        raise BundleError("no dataset file carries placeit metadata: not a placeit dataset")
+    return meta
 
 
 def export_bundle(

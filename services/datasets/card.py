@@ -58,6 +58,7 @@ __all__ = [
     "build_info",
     "data_files",
     "front_matter",
+    "placeit_meta",
     "render_card",
     "write_card",
 ]
@@ -149,7 +150,8 @@ def data_files(folder: Path) -> dict[str, Path]:
     return {n: found[n] for n in known + sorted(set(found) - set(known))}
 
 
-def _placeit_meta(files: Mapping[str, Path]) -> dict[str, Any]:
+def placeit_meta(files: Mapping[str, Path]) -> dict[str, Any]:
+    """The ``placeit`` metadata of a dataset's files (placements first), else ``{}``."""
     for name in (PLACEMENTS_FILE, EVALUATIONS_FILE, *files):
         if name in files:
             try:
@@ -230,7 +232,7 @@ def build_info(
     """
     folder = Path(folder)
     files = data_files(folder)
-    meta = _placeit_meta(files)
+    meta = placeit_meta(files)
     catalogue = dict(catalogue or {})
     cat_dataset = dict(catalogue.get("dataset") or {})
     file_rows = []

@@ -37,7 +37,7 @@ from typing import Any, BinaryIO
 import pyarrow.parquet as pq
 
 from placeit.catalog import Dataset, DatasetFileRecord, DatasetRecord, Job
-from placeit.datasets.files import WrittenFile, read_metadata
+from placeit.datasets.files import WrittenFile, fsync_dir, read_metadata
 from placeit.schemas.datasets import (
     EVALUATIONS_SCHEMA,
     FRAMES_DOC,
@@ -69,15 +69,6 @@ __all__ = [
 ]
 
 _HASH_CHUNK = 1 << 20
-
-
-def fsync_dir(folder: Path) -> None:
-    """Flushes a folder's entries (renames, new files) to disk."""
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 def remove_tree(path: Path) -> None:
@@ -347,6 +338,13 @@ def _mismatch(record: DatasetFileRecord, size: int) -> str:
     return f"{record.name} has {size} bytes, the catalogue says {record.bytes}"
 
 
+def _unreadable(
+    record: DatasetFileRecord, exc: OSError, fingerprint: str | None = None
+) -> FileHealth:
+    problem = f"{record.name} cannot be read: {exc.strerror or exc}"
+    return FileHealth(record.name, FileState.CORRUPT, problem, fingerprint)
+
+
 def quick_check(record: DatasetFileRecord) -> FileHealth:
     """The state of a catalogued file from one ``stat`` (never reads it).
 
@@ -357,11 +355,19 @@ def quick_check(record: DatasetFileRecord) -> FileHealth:
     except FileNotFoundError:
         return FileHealth(record.name, FileState.MISSING, f"{record.name} is missing")
     except OSError as exc:
-        problem = f"{record.name} cannot be read: {exc.strerror or exc}"
-        return FileHealth(record.name, FileState.CORRUPT, problem)
+        return _unreadable(record, exc)
     if not stat.S_ISREG(st.st_mode):
         problem = f"{record.name} is not a regular file"
         return FileHealth(record.name, FileState.MISSING, problem)
+    return _stat_verdict(record, st)
+
+
+def _stat_verdict(record: DatasetFileRecord, st: os.stat_result) -> FileHealth:
+    """What a regular file's ``stat`` tells: corrupt, ok or (to be hashed) unverified.
+
+    Corrupt when its size is not the catalogue's, ok when its fingerprint is the one
+    recorded with its sha256, else unverified.
+    """
     fingerprint = file_fingerprint(st)
     if st.st_size != record.bytes:
         return FileHealth(
@@ -392,20 +398,15 @@ def check_open_file(record: DatasetFileRecord, handle: BinaryIO) -> FileHealth:
     try:
         st = os.fstat(handle.fileno())
     except OSError as exc:
-        problem = f"{record.name} cannot be read: {exc.strerror or exc}"
-        return FileHealth(record.name, FileState.CORRUPT, problem)
-    fingerprint = file_fingerprint(st)
-    if st.st_size != record.bytes:
-        return FileHealth(
-            record.name, FileState.CORRUPT, _mismatch(record, st.st_size), fingerprint
-        )
-    if record.fingerprint is not None and fingerprint == record.fingerprint:
-        return FileHealth(record.name, FileState.OK, None, fingerprint)
+        return _unreadable(record, exc)
+    verdict = _stat_verdict(record, st)
+    if verdict.state is not FileState.UNVERIFIED:
+        return verdict
+    fingerprint = verdict.fingerprint
     try:
         size, digest = _hash_handle(handle)
     except OSError as exc:
-        problem = f"{record.name} cannot be read: {exc.strerror or exc}"
-        return FileHealth(record.name, FileState.CORRUPT, problem, fingerprint)
+        return _unreadable(record, exc, fingerprint)
     if size != record.bytes:
         return FileHealth(record.name, FileState.CORRUPT, _mismatch(record, size), fingerprint)
     if digest != record.sha256:

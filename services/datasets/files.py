@@ -61,7 +61,8 @@ def sha256_file(path: Path) -> str:
     return digest.hexdigest()
 
 
-def _fsync_dir(folder: Path) -> None:
+def fsync_dir(folder: Path) -> None:
+    """Flushes a folder's entries (renames, new files) to disk."""
     fd = os.open(folder, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -93,7 +94,7 @@ def write_parquet_atomic(table: pa.Table, path: Path) -> WrittenFile:
         digest = sha256_file(tmp)
         size = tmp.stat().st_size
         tmp.replace(path)
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -190,7 +191,7 @@ def _fsync_tree(folder: Path) -> None:
             with path.open("rb") as fh:
                 os.fsync(fh.fileno())
     for sub in sorted(folders, key=lambda p: len(p.parts), reverse=True):
-        _fsync_dir(sub)
+        fsync_dir(sub)
 
 
 def _remove_tree(path: Path) -> None:
@@ -254,10 +255,10 @@ def swap_folder(staging: Path, target: Path) -> None:
     _fsync_tree(staging)
     if not target.exists() or (target.is_dir() and not any(target.iterdir())):
         os.rename(staging, target)  # replaces an empty folder in one step
-        _fsync_dir(target.parent)
+        fsync_dir(target.parent)
         return
     if exchange_paths(staging, target):
-        _fsync_dir(target.parent)
+        fsync_dir(target.parent)
         _remove_tree(staging)  # now holds the old folder
         return
     old = target.with_name(f".{target.name}{_OLD_TAG}{uuid.uuid4().hex}")
@@ -267,7 +268,7 @@ def swap_folder(staging: Path, target: Path) -> None:
     except BaseException:
         os.rename(old, target)
         raise
-    _fsync_dir(target.parent)
+    fsync_dir(target.parent)
     _remove_tree(old)
 
 
