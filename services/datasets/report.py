@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypedDict, Unpack
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -761,28 +761,62 @@ def _check_sections(sections: Sequence[ReportSection]) -> None:
             figures.add(name)
 
 
+class ReportOptions(TypedDict, total=False):
+    """What a report reads and shows; every key is optional.
+
+    Attributes:
+        pooled: other seeds of the scenario pooled into the DR-variance histogram
+            (default none).
+        references: datasets drawn as reference coverage curves (random sampling;
+            default none).
+        mesh_dir: uploaded-mesh store (default none).
+        examples: placements per row of the random-vs-robust figure (default 6).
+        samples_per_mode: renders per pose mode and per variance mode (default 4).
+        exclude_edges: leave edge poses out of the heatmap and histogram (default no).
+        seed: seeds every random choice of placements (default 0).
+        extra_sections: sections added after the report's own (:class:`ReportSection`;
+            default none).
+    """
+
+    pooled: Sequence[str | Path]
+    references: Sequence[str | Path]
+    mesh_dir: Path | None
+    examples: int
+    samples_per_mode: int
+    exclude_edges: bool
+    seed: int
+    extra_sections: Sequence[ReportSection]
+
+
 def gather_report(
     dataset_dir: str | Path,
     *,
-    pooled: Sequence[str | Path] = (),
-    references: Sequence[str | Path] = (),
-    mesh_dir: Path | None = None,
-    examples: int = 6,
-    samples_per_mode: int = 4,
-    exclude_edges: bool = False,
-    seed: int = 0,
-    extra_sections: Sequence[ReportSection] = (),
     on_progress: Callable[[str, int, int], None] | None = None,
+    **options: Unpack[ReportOptions],
 ) -> ReportData:
     """Read a dataset and compute what its report shows (no file is written).
 
-    Args: as :func:`write_report`; ``on_progress`` sees the stage ``analysis``.
+    Args:
+        dataset_dir: the dataset folder.
+        on_progress: called as ``(stage, done, total)`` with the stage ``analysis``.
+        **options: see :class:`ReportOptions`.
 
     Raises:
         AnalysisError: not a dataset, or its scenario cannot be found.
         MeshError: a mesh cannot be loaded.
+        TypeError: an option that :class:`ReportOptions` does not have.
         ValueError: an extra section's anchor or figure names clash or are malformed.
     """
+    unknown = sorted(set(options) - ReportOptions.__optional_keys__)
+    if unknown:
+        raise TypeError(f"gather_report() got unexpected options {unknown}")
+    pooled = options.get("pooled", ())
+    references = options.get("references", ())
+    mesh_dir = options.get("mesh_dir")
+    examples = options.get("examples", 6)
+    samples_per_mode = options.get("samples_per_mode", 4)
+    seed = options.get("seed", 0)
+    extra_sections = options.get("extra_sections", ())
     _check_sections(extra_sections)
     progress = on_progress or (lambda stage, done, total: None)
     dataset_dir = Path(dataset_dir)
@@ -793,7 +827,7 @@ def gather_report(
         pooled=pooled,
         references=references,
         mesh_dir=mesh_dir,
-        exclude_edges=exclude_edges,
+        exclude_edges=options.get("exclude_edges", False),
         seed=int(seeds[0].generate_state(1)[0]),
     )
     progress("analysis", 1, 1)
@@ -1045,17 +1079,10 @@ def write_report(
     dataset_dir: str | Path,
     out_dir: str | Path,
     *,
-    pooled: Sequence[str | Path] = (),
-    references: Sequence[str | Path] = (),
-    mesh_dir: Path | None = None,
-    examples: int = 6,
-    samples_per_mode: int = 4,
-    exclude_edges: bool = False,
     interactive: bool = True,
-    seed: int = 0,
     tile: int = 220,
-    extra_sections: Sequence[ReportSection] = (),
     on_progress: Callable[[str, int, int], None] | None = None,
+    **options: Unpack[ReportOptions],
 ) -> ReportPaths:
     """Write a dataset's report (``placeit report DATASET --out DIR``).
 
@@ -1065,19 +1092,14 @@ def write_report(
     Args:
         dataset_dir: the dataset folder.
         out_dir: where to write (created).
-        pooled: other seeds of the scenario pooled into the DR-variance histogram.
-        references: datasets drawn as reference coverage curves (random sampling).
-        mesh_dir: uploaded-mesh store.
-        examples: placements per row of the random-vs-robust figure.
-        samples_per_mode: renders per pose mode and per variance mode.
-        exclude_edges: leave edge poses out of the heatmap and histogram.
         interactive: add the inline WebGL view of the heatmap.
-        seed: seeds every random choice of placements.
         tile: render size, px.
-        extra_sections: sections added after the report's own (:class:`ReportSection`).
         on_progress: called as ``(stage, done, total)`` with the stages
             ``analysis``, ``renders`` (one step per placement rendered) and ``write``
             (for a progress bar).
+        **options: what the report reads and shows (:class:`ReportOptions`: pooled,
+            references, mesh_dir, examples, samples_per_mode, exclude_edges, seed,
+            extra_sections).
 
     Returns:
         The files written.
@@ -1085,23 +1107,13 @@ def write_report(
     Raises:
         AnalysisError: not a dataset, or its scenario cannot be found.
         MeshError: a mesh cannot be loaded.
+        TypeError: an option that :class:`ReportOptions` does not have.
         ValueError: an extra section's anchor or figure names clash or are malformed.
         OSError: a file could not be written.
     """
     _jinja()  # before the work, not after it
     progress = on_progress or (lambda stage, done, total: None)
-    data = gather_report(
-        dataset_dir,
-        pooled=pooled,
-        references=references,
-        mesh_dir=mesh_dir,
-        examples=examples,
-        samples_per_mode=samples_per_mode,
-        exclude_edges=exclude_edges,
-        seed=seed,
-        extra_sections=extra_sections,
-        on_progress=progress,
-    )
+    data = gather_report(dataset_dir, on_progress=progress, **options)
     rendered = render_report(data, interactive=interactive, tile=tile, on_progress=progress)
     progress("write", 0, 1)
     paths = write_rendered(rendered, out_dir)
@@ -1165,6 +1177,7 @@ __all__ = [
     "ModeSamples",
     "RenderedReport",
     "ReportData",
+    "ReportOptions",
     "ReportPaths",
     "ReportSection",
     "figure_uri",

@@ -270,6 +270,14 @@ def test_a_bad_extra_section_is_refused_before_anything_is_written(
     assert not (tmp_path / "out").exists()
 
 
+def test_a_misspelt_option_is_refused_before_anything_is_written(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    with pytest.raises(TypeError, match="sample_per_mode"):
+        write_report(datasets["random"], tmp_path / "out", sample_per_mode=1)  # type: ignore[call-arg]
+    assert not (tmp_path / "out").exists()
+
+
 def test_render_grid_selects_what_it_is_asked(datasets: dict[str, Path], tmp_path: Path) -> None:
     ds = datasets["mug"]
     p = analysis.load_placements(ds)
