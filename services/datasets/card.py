@@ -27,7 +27,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import pyarrow as pa
 import pyarrow.compute as pc
@@ -54,6 +54,7 @@ __all__ = [
     "DATA_FILE_ORDER",
     "INFO_FILE",
     "YCB_ATTRIBUTION",
+    "CardFacts",
     "CardFiles",
     "build_info",
     "data_files",
@@ -201,39 +202,54 @@ def _summary(files: Mapping[str, Path], meta: Mapping[str, Any]) -> dict[str, An
 # ----------------------------------------------------------------------- info.json
 
 
-def build_info(
-    folder: Path,
-    *,
-    dataset_id: str | None = None,
-    catalogue: Mapping[str, Any] | None = None,
-    meshes: Mapping[str, Any] | None = None,
-    scenario_file: str | None = None,
-    licence: str | None = None,
-    bundle: bool = False,
-    notes: Sequence[str] = (),
-) -> dict[str, Any]:
-    """The ``meta/info.json`` content of a dataset folder, from its own files.
+class CardFacts(TypedDict, total=False):
+    """What a card says beyond the folder's own files; every key is optional.
 
-    Args:
-        folder: the dataset folder or bundle.
+    Attributes:
         dataset_id: the catalogue id, if the dataset has one.
         catalogue: catalogue rows to record (``{"dataset": {...}, "job": {...}}``:
             the dataset row's ``meta``, ``created_at``, ``owner`` … and the job row).
         meshes: the bundle's mesh manifest (``{"object": {...}, "support": {...}}``).
-        scenario_file: the bundle's scenario YAML (relative to ``folder``).
+        scenario_file: the bundle's scenario YAML (relative to the folder).
         licence: Hugging Face licence id of the data (default: from the meshes — see
             :func:`front_matter`).
         bundle: the folder is an exported bundle (``placeit.bundle/2``) rather than a
-            dataset folder (``placeit.dataset/1``).
+            dataset folder (``placeit.dataset/1``; the default).
         notes: warnings for the reader (e.g. why a bundle carries no meshes).
+    """
+
+    dataset_id: str | None
+    catalogue: Mapping[str, Any] | None
+    meshes: Mapping[str, Any] | None
+    scenario_file: str | None
+    licence: str | None
+    bundle: bool
+    notes: Sequence[str]
+
+
+def build_info(folder: Path, **facts: Unpack[CardFacts]) -> dict[str, Any]:
+    """The ``meta/info.json`` content of a dataset folder, from its own files.
+
+    Args:
+        folder: the dataset folder or bundle.
+        **facts: what else the card says (:class:`CardFacts`).
 
     Raises:
         FileNotFoundError: the folder holds no Parquet file.
+        TypeError: a fact that :class:`CardFacts` does not have.
     """
+    unknown = sorted(set(facts) - CardFacts.__optional_keys__)
+    if unknown:
+        raise TypeError(f"unexpected card facts {unknown}")
+    dataset_id = facts.get("dataset_id")
+    meshes = facts.get("meshes")
+    scenario_file = facts.get("scenario_file")
+    licence = facts.get("licence")
+    notes = facts.get("notes", ())
     folder = Path(folder)
     files = data_files(folder)
     meta = placeit_meta(files)
-    catalogue = dict(catalogue or {})
+    catalogue = dict(facts.get("catalogue") or {})
     cat_dataset = dict(catalogue.get("dataset") or {})
     file_rows = []
     schema: dict[str, Any] = {"version": meta.get("schema_version", SCHEMA_VERSION)}
@@ -258,7 +274,7 @@ def build_info(
         "summary": summary,
     }
     info: dict[str, Any] = {
-        "bundle_format": "placeit.bundle/2" if bundle else "placeit.dataset/1",
+        "bundle_format": "placeit.bundle/2" if facts.get("bundle") else "placeit.dataset/1",
         "exported_at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "dataset": dataset,
         "job": catalogue.get("job"),
@@ -590,42 +606,25 @@ def render_card(info: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_card(
-    dataset_dir: Path,
-    *,
-    dataset_id: str | None = None,
-    catalogue: Mapping[str, Any] | None = None,
-    meshes: Mapping[str, Any] | None = None,
-    scenario_file: str | None = None,
-    licence: str | None = None,
-    bundle: bool = False,
-    notes: Sequence[str] = (),
-) -> CardFiles:
+def write_card(dataset_dir: Path, **facts: Unpack[CardFacts]) -> CardFiles:
     """Write ``README.md`` and ``meta/info.json`` into a dataset folder or bundle.
 
     Works from the folder's own Parquet files and their ``placeit`` metadata; every
-    argument beyond the folder is optional (see :func:`build_info`). Call it on the
-    staging folder before it is swapped in or published, so the card appears with the
-    data. Existing card files are replaced.
+    fact beyond the folder is optional (:class:`CardFacts`). Call it on the staging
+    folder before it is swapped in or published, so the card appears with the data
+    (a job's dataset gets its card from :func:`placeit.datasets.publish.write_job_dataset`).
+    Existing card files are replaced.
 
     Returns:
         The two files.
 
     Raises:
         FileNotFoundError: the folder holds no Parquet file.
+        TypeError: a fact that :class:`CardFacts` does not have.
         OSError: a file could not be written.
     """
     folder = Path(dataset_dir)
-    info = build_info(
-        folder,
-        dataset_id=dataset_id,
-        catalogue=catalogue,
-        meshes=meshes,
-        scenario_file=scenario_file,
-        licence=licence,
-        bundle=bundle,
-        notes=notes,
-    )
+    info = build_info(folder, **facts)
     info_path = folder / INFO_FILE
     text = json.dumps(info, indent=2, sort_keys=True, default=str) + "\n"
     write_atomic(info_path, (text.encode("utf-8"),))
