@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 import numpy as np
 import pyarrow as pa
@@ -19,19 +20,41 @@ def _nullable(values: np.ndarray, valid: np.ndarray) -> pa.Array:
     return pa.array(values, mask=~valid)
 
 
-def _columns(
-    scenario: str,
-    method: str,
-    seed: int,
-    eval_index: np.ndarray,
-    genomes: np.ndarray,
-    drops: DropResults,
-    cells: np.ndarray,
-    stability: StabilityResults | None,
-) -> dict[str, pa.Array]:
+@dataclass(frozen=True)
+class EvaluationRows:
+    """Evaluations of one job, as the rows of a dataset table.
+
+    Attributes:
+        scenario: scenario name.
+        method: search method name.
+        seed: job seed.
+        eval_index: (n,) evaluation indices.
+        genomes: (n, d) genomes.
+        drops: the n outcomes.
+        cells: (n,) measurement-archive cells (-1 when none).
+
+    Raises:
+        ValueError: the arrays do not have one row per outcome.
+    """
+
+    scenario: str
+    method: str
+    seed: int
+    eval_index: np.ndarray
+    genomes: np.ndarray
+    drops: DropResults
+    cells: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.drops)
+        if not (len(self.eval_index) == len(self.genomes) == len(self.cells) == n):
+            raise ValueError("eval_index, genomes, cells and drops must have the same length")
+
+
+def _columns(rows: EvaluationRows, stability: StabilityResults | None) -> dict[str, pa.Array]:
+    scenario, method, seed = rows.scenario, rows.method, rows.seed
+    eval_index, genomes, drops, cells = rows.eval_index, rows.genomes, rows.drops, rows.cells
     n = len(drops)
-    if not (len(eval_index) == len(genomes) == len(cells) == n):
-        raise ValueError("eval_index, genomes, cells and drops must have the same length")
     simulated = np.isfinite(drops.variance)
     cols: dict[str, pa.Array] = {
         "scenario": pa.array([scenario] * n, pa.string()),
@@ -70,39 +93,15 @@ def _columns(
     return cols
 
 
-def evaluations_table(
-    scenario: str,
-    method: str,
-    seed: int,
-    eval_index: np.ndarray,
-    genomes: np.ndarray,
-    drops: DropResults,
-    cells: np.ndarray,
-) -> pa.Table:
-    """Every evaluation with its status (``EVALUATIONS_SCHEMA``).
-
-    Args:
-        scenario: scenario name.
-        method: search method name.
-        seed: job seed.
-        eval_index: (n,) evaluation indices.
-        genomes: (n, d) genomes.
-        drops: the n outcomes.
-        cells: (n,) measurement-archive cells (-1 when none).
-    """
-    cols = _columns(scenario, method, seed, eval_index, genomes, drops, cells, None)
-    cols["status"] = pa.array(drops.status_names(), pa.string())
+def evaluations_table(rows: EvaluationRows) -> pa.Table:
+    """Every evaluation with its status (``EVALUATIONS_SCHEMA``), one row per evaluation."""
+    cols = _columns(rows, None)
+    cols["status"] = pa.array(rows.drops.status_names(), pa.string())
     return pa.Table.from_pydict(cols, schema=EVALUATIONS_SCHEMA)
 
 
 def placements_table(
-    scenario: str,
-    method: str,
-    seed: int,
-    eval_index: np.ndarray,
-    genomes: np.ndarray,
-    drops: DropResults,
-    cells: np.ndarray,
+    rows: EvaluationRows,
     stability: StabilityResults | None,
     crosscheck: CrossCheckColumns | None = None,
     valid_grasps: pa.Array | None = None,
@@ -110,20 +109,14 @@ def placements_table(
     """One row per placement with its DR and cross-check statistics (``PLACEMENTS_SCHEMA``).
 
     Args:
-        scenario: scenario name.
-        method: search method name.
-        seed: job seed.
-        eval_index: (k,) evaluation indices of the placements.
-        genomes: (k, d) their genomes.
-        drops: their k outcomes.
-        cells: (k,) their measurement-archive cells.
+        rows: the k placements' evaluations.
         stability: their DR results (None: DR did not run).
         crosscheck: their second-engine columns (``mj_*``; None: not run).
         valid_grasps: (k,) int64 valid grasp–place pairs per placement, null where not
             paired (None: QDGP did not run; all null).
     """
-    cols = _columns(scenario, method, seed, eval_index, genomes, drops, cells, stability)
-    k = len(drops)
+    cols = _columns(rows, stability)
+    k = len(rows.drops)
     cols["dr_trials_run"] = (
         pa.nulls(k, pa.int32())
         if stability is None

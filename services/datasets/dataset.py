@@ -8,7 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from placeit.datasets.build import CrossCheckColumns, evaluations_table, placements_table
+from placeit.datasets.build import (
+    CrossCheckColumns,
+    EvaluationRows,
+    evaluations_table,
+    placements_table,
+)
 from placeit.datasets.files import WrittenFile, with_metadata, write_parquet_atomic
 from placeit.datasets.qdgp import QdgpTables, grasps_table, pairs_table, valid_grasps_counts
 from placeit.engine.search import EvaluationLog
@@ -106,17 +111,13 @@ def write_dataset(
         raise ValueError(f"{len(idx)} placements but DR results for {len(stability.robust)}")
     all_idx = np.arange(len(log), dtype=np.int64)
     evaluations = evaluations_table(
-        scenario_name, method, seed, all_idx, log.genomes, log.drops, log.cells
+        EvaluationRows(scenario_name, method, seed, all_idx, log.genomes, log.drops, log.cells)
     )
     chosen = _take(log, idx)
     placements_tab = placements_table(
-        scenario_name,
-        method,
-        seed,
-        idx,
-        chosen.genomes,
-        chosen.drops,
-        chosen.cells,
+        EvaluationRows(
+            scenario_name, method, seed, idx, chosen.genomes, chosen.drops, chosen.cells
+        ),
         stability,
         crosscheck,
         None if qdgp is None else valid_grasps_counts(qdgp, idx),
