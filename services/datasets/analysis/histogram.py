@@ -16,6 +16,7 @@ from placeit.datasets.analysis.segments import (
     sample_rows,
     segment_1d,
     small_sample_factor,
+    with_samples,
 )
 
 #: Bandwidth of the DR-variance density, in decades of σ_DR.
@@ -60,11 +61,8 @@ class VarianceMode:
             "mean_log10_sigma": self.mean_log_sigma,
             "mean_pose": self.mean_pose,
             "pose_modes": self.pose_modes,
-            "sample_rows": self.samples.tolist(),
         }
-        if placements is not None:
-            out["samples"] = placements.pose_dicts(self.samples)
-        return out
+        return with_samples(out, self.samples, placements)
 
 
 @dataclass(frozen=True)

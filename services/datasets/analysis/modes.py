@@ -17,6 +17,7 @@ from placeit.datasets.analysis.segments import (
     sample_rows,
     segment_1d,
     small_sample_factor,
+    with_samples,
 )
 
 _EPS = 1e-9
@@ -69,11 +70,8 @@ class PoseMode:
             "com_height": self.com_height,
             "edge": self.edge,
             "mean_pose": self.mean_pose,
-            "sample_rows": self.samples.tolist(),
         }
-        if placements is not None:
-            out["samples"] = placements.pose_dicts(self.samples)
-        return out
+        return with_samples(out, self.samples, placements)
 
 
 @dataclass(frozen=True)

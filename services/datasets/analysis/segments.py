@@ -123,3 +123,13 @@ def sample_rows(rows: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarra
     if len(rows) <= k:
         return np.sort(rows)
     return np.sort(rng.choice(rows, size=k, replace=False))
+
+
+def with_samples(
+    out: dict[str, Any], samples: np.ndarray, placements: PlacementSet | None
+) -> dict[str, Any]:
+    """A mode's JSON with its sample rows, and their poses when ``placements`` is given."""
+    out["sample_rows"] = samples.tolist()
+    if placements is not None:
+        out["samples"] = placements.pose_dicts(samples)
+    return out
