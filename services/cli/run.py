@@ -141,7 +141,6 @@ def _run(
         raise fail(format_validation_error(exc, "options")) from exc
     if spec.qdgp is not None and grasp_cache is None:
         grasp_cache = out.absolute().parent / GRASP_CACHE_FOLDER
-    from placeit.datasets.card import write_card
     from placeit.datasets.files import check_output_folder, relocated, replace_folder
 
     try:  # refused before any work, not after it
@@ -164,7 +163,6 @@ def _run(
                         grasp_dir=grasp_cache,
                     )
                 )
-                write_card(staging)
         except (MeshError, FileExistsError) as exc:
             raise fail(str(exc)) from exc
         except OSError as exc:

@@ -59,7 +59,6 @@ from placeit.catalog import (
 )
 from placeit.catalog.records import new_id
 from placeit.config import DataLayout
-from placeit.datasets.card import write_card
 from placeit.datasets.catalogue import dataset_record, publish_folder, remove_tree
 from placeit.datasets.files import read_metadata
 from placeit.engine.meshes import MeshError
@@ -590,6 +589,7 @@ class Worker:
                     on_progress=keeper.on_progress,
                     should_cancel=should_cancel,
                     grasp_dir=self.layout.grasps,
+                    dataset_id=dataset_id,
                 ),
             )
         except JobCancelled:
@@ -638,7 +638,6 @@ class Worker:
         attempt = job.attempts
         final = self.layout.dataset_dir(dataset_id)
         try:
-            write_card(partial, dataset_id=dataset_id)  # every dataset carries its card
             (partial / ATTEMPT_MARKER).write_text(
                 json.dumps({"job_id": job.id, "attempt": attempt}), encoding="utf-8"
             )

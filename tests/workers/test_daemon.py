@@ -86,7 +86,9 @@ class InterferingExecutor:
     def run(self, job: JobContext) -> JobSummary:
         summary = self.inner.run(job)
         assert sorted(p.name for p in job.out_dir.iterdir()) == [
+            "README.md",
             "evaluations.parquet",
+            "meta",
             "placements.parquet",
         ]
         self.cat.queue.reap(now=utcnow() + timedelta(seconds=3600))

@@ -16,10 +16,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.schemas.jobs import JobSpec
+from placeit.schemas.layout import stage_seed
 from placeit.workers.checkpoints import StageCheckpoint, job_identity
 from placeit.workers.executors import LocalExecutor, make_executor
 from placeit.workers.jobs import resolve_job_spec
-from placeit.schemas.layout import stage_seed
 from placeit.workers.pipeline import (
     JobCancelled,
     JobContext,
@@ -117,7 +117,9 @@ def test_cancelled_during_the_search_then_resumed_gives_the_reference(
     assert [r.evaluations for r in resumed] == [100]
     assert summary.resumed_from == 100 and summary.evaluations == 200
     tables_equal(reference, tmp_path / "out")
-    assert visible_files(tmp_path / "out") == ["evaluations.parquet", "placements.parquet"]
+    assert visible_files(tmp_path / "out") == [
+        "README.md", "evaluations.parquet", "meta", "meta/info.json", "placements.parquet",
+    ]  # fmt: skip
 
 
 def test_cancelled_during_dr_then_resumed_redoes_no_test(

@@ -41,7 +41,7 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
-from placeit.datasets.sections import ReportSection
+from placeit.datasets.report import ReportSection
 from placeit.workers.pipeline import DatasetPart, Stage, StageContext
 
 FIELD = pa.field("toy_height", pa.float64(), metadata={"doc": "toy: z of the placement, m"})
@@ -65,8 +65,8 @@ def _report(dataset_dir):
 
     heights = pq.read_table(dataset_dir / "placements.parquet").column("toy_height")
     top = max(heights.to_pylist(), default=0.0)
-    return [ReportSection("Toy heights", f"<p>highest placement: {top:.4f} m</p>",
-                          {"highest": top})]
+    return [ReportSection("toy", "Toy heights", f"<p>highest placement: {top:.4f} m</p>",
+                          numbers={"highest": top})]
 
 
 STAGE = Stage(
@@ -173,9 +173,7 @@ def test_a_toy_stage_is_one_module_on_every_executor(
     assert np.array_equal(columns["in-process"], columns["ray"])
 
 
-def test_the_toy_stage_shows_in_the_cli_and_the_report(
-    toy_stage: str, tmp_path: Path
-) -> None:
+def test_the_toy_stage_shows_in_the_cli_and_the_report(toy_stage: str, tmp_path: Path) -> None:
     from placeit.cli import app
 
     out = tmp_path / "mug"
@@ -189,4 +187,5 @@ def test_the_toy_stage_shows_in_the_cli_and_the_report(
     html = (out / "report" / "report.html").read_text(encoding="utf-8")
     assert "Toy heights" in html and "highest placement" in html
     report = json.loads((out / "report" / "report.json").read_text(encoding="utf-8"))
-    assert report["sections"][0]["title"] == "Toy heights"
+    heights = pq.read_table(out / "placements.parquet").column("toy_height").to_numpy()
+    assert report["sections"]["toy"] == {"highest": pytest.approx(float(heights.max()))}

@@ -69,6 +69,8 @@ class JobContext:
             attempt recomputes nothing.
         on_mesh_event: told of the prepare stage's mesh work (a convex decomposition
             starting and ending, validation warnings); they are logged either way.
+        dataset_id: the catalogue's id of the dataset, written on its card (None: a
+            dataset outside a catalogue).
     """
 
     spec: JobSpec
@@ -76,6 +78,7 @@ class JobContext:
     work_dir: Path | None = None
     mesh_dir: Path | None = None
     grasp_dir: Path | None = None
+    dataset_id: str | None = None
     on_progress: ProgressFn | None = field(default=None, compare=False)
     should_cancel: CancelFn | None = field(default=None, compare=False)
     should_stop: CancelFn | None = field(default=None, compare=False)

@@ -96,6 +96,7 @@ def run_job(
         columns=part.columns,
         tables=part.tables,
         extra={"stage_seed_keys": registry.seed_keys(), **part.metadata},
+        dataset_id=job.dataset_id,
     )
     for stage in (s for s in stages if s.after_dataset):
         ctx.results[stage.name] = stage.run(ctx.for_stage(stage), stage.options(spec))

@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from placeit.datasets.sections import ReportSection
+from placeit.datasets.report import ReportSection
 from placeit.engine.scene import ResolvedScenario
 from placeit.engine.search import SearchOutcome, SearchProgress
 from placeit.schemas.jobs import JobSpec

@@ -32,7 +32,7 @@ def _run(ctx: StageContext, options: bool) -> Path:
     sections = ctx.registry.report_sections(ctx.spec, out_dir)
     write_report(
         out_dir, out_dir / REPORT_FOLDER, mesh_dir=ctx.job.mesh_dir, seed=ctx.spec.seed,
-        on_progress=on_report, sections=sections,
+        on_progress=on_report, extra_sections=sections,
     )  # fmt: skip
     return out_dir / REPORT_FOLDER
 
