@@ -18,10 +18,12 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import placeit.api
+import placeit.engine.textures
 from placeit.catalog import errors as catalog_errors
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 API_DIR = Path(placeit.api.__file__).resolve().parent
+TEXTURES = Path(placeit.engine.textures.__file__).resolve()
 CODE_RE = re.compile(r"^[a-z][a-z0-9_]*[a-z0-9]$")
 
 CODE_ARG = {"ApiError": 1, "error_response": 1, "MeshRejected": 1, "_reject": 0, "_unauthorized": 0}
@@ -116,6 +118,11 @@ def emitted_codes() -> set[str]:
     codes: set[str] = set()
     for path in sorted(API_DIR.rglob("*.py")):
         codes.update(_codes_in(ast.parse(path.read_text(encoding="utf-8"), str(path))))
+    # The upload check raises the engine's TextureError with its code (textures.py).
+    textures = ast.parse(TEXTURES.read_text(encoding="utf-8"), str(TEXTURES))
+    for node in ast.walk(textures):
+        if isinstance(node, ast.Call) and getattr(node.func, "id", "") == "TextureError":
+            codes.update(_strings(node.args[0]))
     for value in vars(catalog_errors).values():
         is_kind = isinstance(value, type) and issubclass(value, catalog_errors.NotFound)
         if is_kind and value is not catalog_errors.NotFound:
@@ -152,6 +159,7 @@ def test_the_collector_finds_codes_of_every_kind() -> None:
         "job_not_found",  # the catalogue's NotFound kinds
         "range_not_satisfiable",
         "dataset_inconsistent",
+        "texture_too_large",  # the engine's TextureError, raised by the upload check
     }
     assert expected <= codes, sorted(expected - codes)
     assert "api_key_not_found" not in codes
