@@ -10,11 +10,13 @@ server paths or other tenants' data. Every model has an example for the OpenAPI 
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from placeit.schemas.jobs import MAX_BUDGET, JobOptions, JsonInt
+from placeit.schemas.jobs import MAX_BUDGET, JobOptions, QdgpRequestChoice
+from placeit.schemas.numbers import JsonFloat, JsonInt
+from placeit.schemas.references import SHA256_PATTERN, MeshReference
 from placeit.schemas.scenario import DRParams, Friction, Pose, SimParams
 
 __all__ = [
@@ -45,7 +47,6 @@ __all__ = [
     "SupportCreate",
 ]
 
-SHA256_PATTERN = r"^[0-9a-f]{64}$"
 ID_PATTERN = r"^[0-9a-f]{32}$"
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 
@@ -208,19 +209,24 @@ class MeshPublic(_Public):
 # -------------------------------------------------------------------- scenarios
 
 
+_UploadedMeshId = Annotated[str, MeshReference(accepts_paths=False)]
+_BuiltinMeshName = Annotated[str, MeshReference(accepts_paths=False)]
+
+
 class _BodyRefCreate(_Strict):
-    mesh_id: str | None = Field(
+    mesh_id: _UploadedMeshId | None = Field(
         default=None,
         pattern=SHA256_PATTERN,
         description="Id of a mesh uploaded with POST /v1/meshes.",
     )
-    builtin: str | None = Field(
+    builtin: _BuiltinMeshName | None = Field(
         default=None,
         min_length=1,
         max_length=64,
+        pattern=NAME_PATTERN,
         description="Name of a built-in mesh (see GET /v1/scenarios/builtin).",
     )
-    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
 
     @model_validator(mode="after")
     def _one_source(self) -> Self:
@@ -236,7 +242,7 @@ class _BodyRefCreate(_Strict):
 class ObjectCreate(_BodyRefCreate):
     """The object that is placed: an uploaded or built-in mesh with its physics."""
 
-    mass: float | None = Field(
+    mass: JsonFloat | None = Field(
         default=None,
         gt=0.0,
         le=1000.0,
@@ -285,8 +291,8 @@ class ScenarioCreate(_Strict):
     support: SupportCreate
     sim: SimParams | None = Field(default=None, description="Simulation overrides.")
     dr: DRParams | None = Field(default=None, description="Domain-randomisation overrides.")
-    release_height: float | None = Field(default=None, ge=0.0, le=20.0)
-    measure_resolution: tuple[int, int, int, int, int, int] | None = Field(
+    release_height: JsonFloat | None = Field(default=None, ge=0.0, le=20.0)
+    measure_resolution: tuple[JsonInt, JsonInt, JsonInt, JsonInt, JsonInt, JsonInt] | None = Field(
         default=None,
         description="Cells per measure dimension; at most 100 000 cells in all through the API.",
     )
@@ -441,7 +447,12 @@ class JobCreate(JobOptions):
         default=None,
         min_length=1,
         max_length=200,
-        description="Alternatively, the name of a built-in scenario (not a path).",
+        description="Alternatively, a built-in scenario's name (GET /v1/scenarios/builtin).",
+    )
+    qdgp: QdgpRequestChoice = Field(
+        default=None,
+        description="Grasp–place pairs (QDGP): false (default), true (all defaults), or "
+        "QDGP options; a hand's meshes are uploaded mesh ids or built-in hand meshes.",
     )
     budget: JsonInt = Field(
         ge=1,

@@ -24,15 +24,27 @@ from __future__ import annotations
 import math
 from enum import StrEnum
 from types import MappingProxyType
-from typing import Literal, Self
+from typing import Annotated, Any, Literal, Self
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    PlainSerializer,
+    PlainValidator,
+    field_validator,
+    model_validator,
+)
 
+from placeit.schemas.numbers import JsonFloat, JsonInt
+from placeit.schemas.references import MESH_ID_PREFIX, MeshReference, uploaded_mesh_id
 from placeit.schemas.scenario import Friction
 from placeit.schemas.search import OptimizerName, SearchParams
 
 __all__ = [
     "BUILTIN_HANDS",
+    "BUILTIN_HAND_MESHES",
     "BUILTIN_HAND_NAMES",
     "GRASP_MEASURE_DIM",
     "GRASP_STATUS_CODES",
@@ -40,10 +52,14 @@ __all__ = [
     "GraspEvalParams",
     "GraspSpaceName",
     "GraspStatus",
+    "HandMeshName",
+    "HandMeshPath",
+    "HandRequest",
     "HandSpec",
     "PairParams",
     "PairStatus",
     "QdgpOptions",
+    "QdgpRequest",
     "grasp_status_code",
     "pair_status_code",
 ]
@@ -53,6 +69,38 @@ __all__ = [
 GRASP_MEASURE_DIM = 5
 
 _PYBULLET_DATA = "pybullet_data:"
+PANDA_PALM_MESH = _PYBULLET_DATA + "franka_panda/meshes/collision/hand.obj"
+PANDA_FINGER_MESH = _PYBULLET_DATA + "franka_panda/meshes/collision/finger.obj"
+
+#: The meshes of the built-in hands: the only hand meshes besides uploads that an API
+#: request may name.
+BUILTIN_HAND_MESHES: tuple[str, ...] = (PANDA_PALM_MESH, PANDA_FINGER_MESH)
+
+_API_HAND_MESH_RULE = (
+    f"a hand mesh is '{MESH_ID_PREFIX}<id>' of a mesh uploaded with this API key "
+    f"(POST /v1/meshes) or a built-in hand mesh ({', '.join(BUILTIN_HAND_MESHES)}); "
+    "file paths are not accepted"
+)
+
+
+def _api_hand_mesh(value: str) -> str:
+    """Refuses every hand mesh but an upload id or a built-in one, with one message.
+
+    The message is the same for every refused value and never repeats it, so it says
+    nothing about which server paths exist.
+    """
+    if uploaded_mesh_id(value) is None and value not in BUILTIN_HAND_MESHES:
+        raise ValueError(_API_HAND_MESH_RULE)
+    return value
+
+
+HandMeshPath = Annotated[
+    str, MeshReference(accepts_paths=True), Field(min_length=1, max_length=4096)
+]
+"""A hand mesh of a local spec: a file path, ``pybullet_data:<path>`` or ``mesh_id:<id>``."""
+
+HandMeshName = Annotated[str, MeshReference(accepts_paths=False), AfterValidator(_api_hand_mesh)]
+"""A hand mesh of an API request: ``mesh_id:<id>`` or one of :data:`BUILTIN_HAND_MESHES`."""
 
 
 class _Frozen(BaseModel):
@@ -140,77 +188,79 @@ class HandSpec(_Frozen):
     ``right_finger_rotation`` about the joint origin. Each finger's inner pad is at
     the joint coordinate q from the centre plane, so the opening is 2 q.
     Meshes are file paths; ``pybullet_data:`` prefixes a path inside the
-    ``pybullet_data`` package. Defaults: the Franka Emika Panda hand.
+    ``pybullet_data`` package and ``mesh_id:`` names an uploaded mesh (the only form,
+    with the built-in hands' meshes, that :class:`HandRequest` of the API takes).
+    Defaults: the Franka Emika Panda hand.
     """
 
     name: str = Field(
         default="panda", min_length=1, max_length=100, pattern=r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
     )
-    palm_mesh: str = Field(
-        default=_PYBULLET_DATA + "franka_panda/meshes/collision/hand.obj",
+    palm_mesh: HandMeshPath = Field(
+        default=PANDA_PALM_MESH,
         description="Collision mesh of the palm, in the hand frame, m (simulated as its "
         "convex hull).",
     )
-    finger_mesh: str = Field(
-        default=_PYBULLET_DATA + "franka_panda/meshes/collision/finger.obj",
+    finger_mesh: HandMeshPath = Field(
+        default=PANDA_FINGER_MESH,
         description="Collision mesh of the left finger in its link frame, m (convex hull); "
         "its inner pad faces -joint_axis at the link origin.",
     )
-    right_finger_rotation: tuple[float, float, float, float] = Field(
+    right_finger_rotation: tuple[JsonFloat, JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 0.0, 1.0, 0.0),
         description="Rotation of the finger mesh for the right finger (x, y, z, w); "
         "panda.urdf: rpy (0, 0, π).",
     )
-    palm_mass: float = Field(
+    palm_mass: JsonFloat = Field(
         default=0.81, gt=0.0, le=50.0, description="kg (panda.urdf panda_hand)."
     )
-    palm_com: tuple[float, float, float] = Field(
+    palm_com: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 0.0, 0.04), description="Palm centre of mass in the hand frame, m."
     )
-    finger_mass: float = Field(
+    finger_mass: JsonFloat = Field(
         default=0.1, gt=0.0, le=10.0, description="kg per finger (panda.urdf)."
     )
-    finger_com: tuple[float, float, float] = Field(
+    finger_com: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 0.01, 0.02),
         description="Left finger's centre of mass in its link frame, m (mirrored for the "
         "right one).",
     )
-    joint_origin: tuple[float, float, float] = Field(
+    joint_origin: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 0.0, 0.0584),
         description="Origin of both finger joints in the hand frame, m (panda.urdf).",
     )
-    joint_axis: tuple[float, float, float] = Field(
+    joint_axis: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 1.0, 0.0),
         description="Unit axis along which the left finger opens (hand frame); the right "
         "finger opens along its opposite.",
     )
-    finger_travel: float = Field(
+    finger_travel: JsonFloat = Field(
         default=0.04,
         gt=0.0,
         le=0.5,
         description="Largest joint coordinate of each finger, m (panda.urdf limit 0.04: "
         "an opening of 0–0.08 m).",
     )
-    grasp_centre: tuple[float, float, float] = Field(
+    grasp_centre: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         default=(0.0, 0.0, 0.105),
         description="Grasp centre (TCP) in the hand frame, m: between the fingertip pads "
         "(panda.urdf panda_grasptarget).",
     )
-    finger_force: float = Field(
+    finger_force: JsonFloat = Field(
         default=70.0,
         gt=0.0,
         le=10_000.0,
         description="Largest force of each finger's drive, N (Franka Hand datasheet: 70 N "
         "continuous grasping force, 140 N peak).",
     )
-    finger_speed: float = Field(
+    finger_speed: JsonFloat = Field(
         default=0.05,
         gt=0.0,
         le=10.0,
         description="Largest speed of each finger, m/s. Our choice, of the order of the "
         "real Franka Hand's (panda.urdf's 0.2 m/s is a simulation limit, not the hand's).",
     )
-    max_force: float = Field(
+    max_force: JsonFloat = Field(
         default=200.0,
         gt=0.0,
         le=100_000.0,
@@ -223,13 +273,13 @@ class HandSpec(_Frozen):
         description="Friction of the fingers and palm (panda.urdf finger contact: lateral "
         "1.0, spinning 0.1). Bullet multiplies it with the object's.",
     )
-    contact_stiffness: float = Field(
+    contact_stiffness: JsonFloat = Field(
         default=30_000.0,
         ge=0.0,
         le=1e9,
         description="Finger contact stiffness, N/m (panda.urdf); 0 keeps Bullet's rigid contact.",
     )
-    contact_damping: float = Field(
+    contact_damping: JsonFloat = Field(
         default=1_000.0, ge=0.0, le=1e9, description="Finger contact damping, N·s/m (panda.urdf)."
     )
     source: str = Field(
@@ -264,6 +314,65 @@ class HandSpec(_Frozen):
         return self.finger_travel
 
 
+class HandRequest(HandSpec):
+    """A :class:`HandSpec` as the REST API takes it: no mesh is a file path.
+
+    Each mesh is ``mesh_id:<id>`` of a mesh the caller uploaded (its ownership is
+    checked when the job is submitted) or one of :data:`BUILTIN_HAND_MESHES`.
+    """
+
+    palm_mesh: HandMeshName = Field(
+        default=PANDA_PALM_MESH,
+        description="Collision mesh of the palm, in the hand frame, m (its convex hull): "
+        "'mesh_id:<id>' of an uploaded mesh, or a built-in hand mesh.",
+    )
+    finger_mesh: HandMeshName = Field(
+        default=PANDA_FINGER_MESH,
+        description="Collision mesh of the left finger in its link frame, m (its convex "
+        "hull): 'mesh_id:<id>' of an uploaded mesh, or a built-in hand mesh.",
+    )
+
+    def uploaded_meshes(self) -> dict[str, str]:
+        """``{field: upload id}`` of the meshes that name an upload (``palm_mesh``, …)."""
+        out = {}
+        for name in ("palm_mesh", "finger_mesh"):
+            mesh_id = uploaded_mesh_id(getattr(self, name))
+            if mesh_id is not None:
+                out[name] = mesh_id
+        return out
+
+
+def _unchanged(value: object) -> object:
+    return value
+
+
+def _hand_choice(spec_type: type[HandSpec]) -> Any:
+    """The type of a ``hand`` field: a built-in hand name (a string) or a ``spec_type``.
+
+    Not a plain ``str | HandSpec`` union: pydantic would report the string branch's
+    error first (``qdgp.hand.str``) for a bad hand mapping; this names the hand's own
+    field (``qdgp.hand.palm_com.0``). It serializes as the union would.
+    """
+
+    def validate(value: Any) -> str | HandSpec:
+        if isinstance(value, str):
+            return value
+        return spec_type.model_validate(value)
+
+    return Annotated[
+        str | spec_type,
+        PlainValidator(validate, json_schema_input_type=str | spec_type),
+        PlainSerializer(_unchanged, return_type=str | spec_type),
+    ]
+
+
+HandChoice = _hand_choice(HandSpec)
+"""The ``hand`` of :class:`QdgpOptions`: a built-in hand name or a :class:`HandSpec`."""
+
+HandRequestChoice = _hand_choice(HandRequest)
+"""The ``hand`` of :class:`QdgpRequest`: a built-in hand name or a :class:`HandRequest`."""
+
+
 class GraspEvalParams(_Frozen):
     """The grasp test (our defaults): close, gravity on, lift, shake, robustness.
 
@@ -276,7 +385,7 @@ class GraspEvalParams(_Frozen):
     (about the grasp centre, in the hand frame) whose whole test also succeeds.
     """
 
-    dt: float = Field(
+    dt: JsonFloat = Field(
         default=1.0 / 240.0,
         gt=1e-5,
         le=0.02,
@@ -284,16 +393,16 @@ class GraspEvalParams(_Frozen):
         "issue 15): success agrees with 1/480 s on 95–97.5 % of simulated grasps, while "
         "1/120 s agrees with 1/240 s on only 70 % for the 0.9 kg power drill.",
     )
-    solver_iterations: int = Field(default=50, ge=1, le=1000)
-    gravity: float = Field(default=9.81, gt=0.0, le=100.0, description="m/s², world -z.")
-    collision_tolerance: float = Field(
+    solver_iterations: JsonInt = Field(default=50, ge=1, le=1000)
+    gravity: JsonFloat = Field(default=9.81, gt=0.0, le=100.0, description="m/s², world -z.")
+    collision_tolerance: JsonFloat = Field(
         default=2e-4,
         ge=0.0,
         le=0.01,
         description="A start pose overlapping the object deeper than this (m) is a "
         "collision at start.",
     )
-    preshape_gap: float | None = Field(
+    preshape_gap: JsonFloat | None = Field(
         default=0.003,
         ge=0.0,
         le=0.1,
@@ -303,54 +412,54 @@ class GraspEvalParams(_Frozen):
         "no finger can enter the object), then they close at the finger speed. None "
         "closes from the full opening (slower; the floating object is pushed longer).",
     )
-    settle_time: float = Field(
+    settle_time: JsonFloat = Field(
         default=0.05,
         ge=0.0,
         le=5.0,
         description="s simulated after the fingers stopped, before gravity is switched on.",
     )
-    lift_height: float = Field(default=0.1, ge=0.0, le=1.0, description="m, along world +z.")
-    lift_time: float = Field(default=0.3, gt=0.0, le=10.0, description="s.")
-    shake_time: float = Field(
+    lift_height: JsonFloat = Field(default=0.1, ge=0.0, le=1.0, description="m, along world +z.")
+    lift_time: JsonFloat = Field(default=0.3, gt=0.0, le=10.0, description="s.")
+    shake_time: JsonFloat = Field(
         default=0.7, ge=0.0, le=10.0, description="s of shaking after the lift."
     )
-    shake_translation: float = Field(
+    shake_translation: JsonFloat = Field(
         default=0.02, ge=0.0, le=0.5, description="Translation amplitude, m, per world axis."
     )
-    shake_rotation: float = Field(
+    shake_rotation: JsonFloat = Field(
         default=math.radians(20.0),
         ge=0.0,
         le=math.pi,
         description="Rotation amplitude, rad, about each world axis through the grasp centre.",
     )
-    shake_frequency: float = Field(
+    shake_frequency: JsonFloat = Field(
         default=2.0,
         gt=0.0,
         le=20.0,
         description="Hz of the fastest shake sinusoid (the axes use 1, 0.8, 0.6 × it, "
         "so the motion is not planar). 2 cm at 2 Hz is a peak acceleration of 3 m/s².",
     )
-    trials: int = Field(
+    trials: JsonInt = Field(
         default=5,
         ge=5,
         le=100,
         description="K, pose perturbations of a successful grasp tested for its robustness "
         "(issue 15: K ≥ 5).",
     )
-    perturb_translation: float = Field(
+    perturb_translation: JsonFloat = Field(
         default=0.005,
         ge=0.0,
         le=0.05,
         description="Perturbation: translation uniform in ±this per hand axis, m.",
     )
-    perturb_rotation: float = Field(
+    perturb_rotation: JsonFloat = Field(
         default=math.radians(5.0),
         ge=0.0,
         le=0.5,
         description="Perturbation: rotation vector uniform in ±this per hand axis, rad "
         "(about the grasp centre).",
     )
-    lost_distance: float = Field(
+    lost_distance: JsonFloat = Field(
         default=0.05,
         gt=0.0,
         le=1.0,
@@ -362,14 +471,14 @@ class GraspEvalParams(_Frozen):
 class PairParams(_Frozen):
     """Pair validation (our defaults): geometric checks, then the release simulation."""
 
-    collision_tolerance: float = Field(
+    collision_tolerance: JsonFloat = Field(
         default=1e-3,
         ge=0.0,
         le=0.02,
         description="The hand (or the carried object) penetrating the support deeper than "
         "this (m) is a collision. Touching is allowed.",
     )
-    retract_distance: float = Field(
+    retract_distance: JsonFloat = Field(
         default=0.10,
         ge=0.0,
         le=1.0,
@@ -385,17 +494,17 @@ class PairParams(_Frozen):
         "peg (1.5 mm clearance, 4 cm deep) with 'hand' needs a grasp whose approach axis "
         "is within ~4° of the hole's (RESULTS, issue 15).",
     )
-    path_step: float = Field(
+    path_step: JsonFloat = Field(
         default=0.005, gt=0.0, le=0.1, description="Spacing of the path's checked poses, m."
     )
-    release_lift: float = Field(
+    release_lift: JsonFloat = Field(
         default=0.003,
         ge=0.0,
         le=0.05,
         description="The release starts with the object this far above the placement "
         "(world +z), m.",
     )
-    release_margin: float = Field(
+    release_margin: JsonFloat = Field(
         default=0.02,
         ge=0.0,
         le=0.2,
@@ -403,11 +512,11 @@ class PairParams(_Frozen):
         "(at most the hand's largest opening); also the opening checked on the retract "
         "path.",
     )
-    hold_time: float = Field(
+    hold_time: JsonFloat = Field(
         default=0.05, ge=0.0, le=5.0, description="s held with gravity before opening."
     )
-    retract_time: float = Field(default=0.5, gt=0.0, le=10.0, description="s to retract.")
-    release_clearance: float = Field(
+    retract_time: JsonFloat = Field(default=0.5, gt=0.0, le=10.0, description="s to retract.")
+    release_clearance: JsonFloat = Field(
         default=0.01,
         ge=0.0,
         le=0.2,
@@ -415,17 +524,17 @@ class PairParams(_Frozen):
         "taken out of the scene and only the object settles; 0 keeps it to the end of "
         "the retract.",
     )
-    settle_time: float = Field(
+    settle_time: JsonFloat = Field(
         default=1.0, ge=0.0, le=20.0, description="s at most for the object to come to rest."
     )
-    position_tolerance: float = Field(
+    position_tolerance: JsonFloat = Field(
         default=0.01,
         gt=0.0,
         le=1.0,
         description="Valid if the object's frame comes to rest within this of the "
         "placement, m (issue 15: 1 cm).",
     )
-    angle_tolerance: float = Field(
+    angle_tolerance: JsonFloat = Field(
         default=math.radians(10.0),
         gt=0.0,
         le=math.pi,
@@ -446,7 +555,7 @@ class QdgpOptions(_Frozen):
         description="Optimiser of the grasp search. Default me_scs: the paper's method of "
         "choice where successes are rare, as they are for grasps.",
     )
-    grasp_budget: int = Field(
+    grasp_budget: JsonInt = Field(
         default=2000,
         ge=1,
         le=1_000_000,
@@ -457,24 +566,24 @@ class QdgpOptions(_Frozen):
         description="Grasp genome space. Default approach (QDG-6DoF's prior: far more "
         "successes per evaluation than naive).",
     )
-    pairs_per_placement: int = Field(
+    pairs_per_placement: JsonInt = Field(
         default=20,
         ge=1,
         le=10_000,
         description="Grasps tried per placement at most, ranked by grasp robustness and "
         "by how much the approach points down (against gravity).",
     )
-    hand: str | HandSpec = Field(
+    hand: HandChoice = Field(
         default="panda", description="A built-in hand name (panda) or a HandSpec."
     )
-    max_placements: int | None = Field(
+    max_placements: JsonInt | None = Field(
         default=None,
         ge=0,
         le=10_000_000,
         description="Placements paired at most, robust ones first (None: every placement). "
         "A placement not paired has valid_grasps null.",
     )
-    grasp_measure_resolution: tuple[int, int, int, int, int] = Field(
+    grasp_measure_resolution: tuple[JsonInt, JsonInt, JsonInt, JsonInt, JsonInt] = Field(
         default=(6, 6, 6, 8, 4),
         description="Cells per grasp measure (centre x, y, z in the object's box; "
         "approach azimuth; approach z): 6912 cells.",
@@ -520,6 +629,21 @@ class QdgpOptions(_Frozen):
         if isinstance(self.hand, HandSpec):
             return self.hand
         return BUILTIN_HANDS[self.hand]
+
+
+class QdgpRequest(QdgpOptions):
+    """:class:`QdgpOptions` as the REST API takes them: the hand is a :class:`HandRequest`."""
+
+    hand: HandRequestChoice = Field(
+        default="panda",
+        description="A built-in hand name (panda) or a HandSpec (HandRequest's rules).",
+    )
+
+    def uploaded_meshes(self) -> dict[str, str]:
+        """``{dotted field: upload id}`` of the hand meshes that name an upload."""
+        if not isinstance(self.hand, HandRequest):
+            return {}
+        return {f"hand.{name}": mesh_id for name, mesh_id in self.hand.uploaded_meshes().items()}
 
 
 #: Built-in hands by name (read-only).

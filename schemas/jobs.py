@@ -47,7 +47,8 @@ from pydantic import (
     model_validator,
 )
 
-from placeit.schemas.grasping import QdgpOptions
+from placeit.schemas.grasping import QdgpOptions, QdgpRequest
+from placeit.schemas.numbers import JsonBool, JsonInt
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams
 
@@ -62,6 +63,8 @@ __all__ = [
     "JobSpec",
     "JsonInt",
     "PlacementChoice",
+    "QdgpChoice",
+    "QdgpRequestChoice",
 ]
 
 MAX_BUDGET = 10_000_000
@@ -83,32 +86,12 @@ _QDGP_DESCRIPTION = (
 )
 
 
-def _json_integer(value: Any) -> Any:
-    """An integer as JSON and YAML write one: ``100`` or ``1e6``, never ``"100"`` or ``true``.
-
-    Strings and booleans are refused instead of being coerced (a client that sends
-    ``"budget": "100"`` has a bug worth hearing about); an integral float such as JSON's
-    ``1e6`` is an integer.
-    """
-    if isinstance(value, bool | str | bytes):
-        raise ValueError(f"must be a number, not {type(value).__name__} {value!r}")
-    if isinstance(value, float):
-        if not value.is_integer():
-            raise ValueError(f"must be a whole number, got {value!r}")
-        return int(value)
-    return value
-
-
-JsonInt = Annotated[int, BeforeValidator(_json_integer)]
-"""An ``int`` field that refuses strings and booleans (see :func:`_json_integer`)."""
-
-
 def _qdgp_options(value: Any) -> Any:
     """``false`` / null → no QDGP; ``true`` → every default; a mapping → its options."""
     if value is None or value is False:
         return None
     if value is True:
-        return QdgpOptions()
+        return {}
     if isinstance(value, int | float | str):
         raise ValueError(f"qdgp must be true, false or a mapping of QDGP options, got {value!r}")
     return value
@@ -123,6 +106,11 @@ QdgpChoice = Annotated[
     QdgpOptions | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
 ]
 """The ``qdgp`` field: ``false`` (none), ``true`` (defaults) or QDGP options."""
+
+QdgpRequestChoice = Annotated[
+    QdgpRequest | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
+]
+"""The API's ``qdgp`` field: as :data:`QdgpChoice`, with no hand mesh a file path."""
 
 PlacementChoice = Literal["elites", "successes"]
 """Which evaluations become the dataset's placements: the optimiser's final archive
@@ -142,7 +130,7 @@ class DROptions(_Strict):
     :class:`~placeit.schemas.scenario.DRParams`.
     """
 
-    enabled: bool = Field(default=True, description="Run the DR filter on the placements.")
+    enabled: JsonBool = Field(default=True, description="Run the DR filter on the placements.")
     trials: JsonInt | None = Field(
         default=None,
         ge=0,
@@ -189,12 +177,12 @@ class JobOptions(_Strict):
         description="Which evaluations become placements: the final archive's elites "
         "(one per cell) or every successful evaluation.",
     )
-    crosscheck: bool = Field(
+    crosscheck: JsonBool = Field(
         default=True,
         description="Check every placement in a second engine (MuJoCo): at rest for 1 s, "
         "then the same DR perturbations; columns mj_* and engines_agree.",
     )
-    report: bool = Field(
+    report: JsonBool = Field(
         default=True,
         description="End with the analysis stage: report/report.html (heatmap, "
         "histogram and pose modes, renders) and report/report.json beside the data.",

@@ -14,10 +14,13 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
+from placeit.schemas.references import MeshReference
 
 _SHA256_HEX_LEN = 64
 
@@ -27,20 +30,24 @@ class _Frozen(BaseModel):
 
 
 class MeshRef(_Frozen):
-    """Where a mesh comes from: exactly one of ``mesh`` (a file), ``builtin`` or ``mesh_id``."""
+    """Where a mesh comes from: exactly one of ``mesh`` (a file), ``builtin`` or ``mesh_id``.
 
-    mesh: str | None = Field(
+    A scenario of a local spec; the REST API builds one from its own request model
+    (``ScenarioCreate``), which has no file path field.
+    """
+
+    mesh: Annotated[str, MeshReference(accepts_paths=True)] | None = Field(
         default=None,
         description="Path of a mesh file any format trimesh reads; relative paths are "
         "relative to the scenario YAML file.",
     )
-    builtin: str | None = Field(
+    builtin: Annotated[str, MeshReference(accepts_paths=False)] | None = Field(
         default=None, description="Name of a built-in mesh (`placeit scenarios meshes`)."
     )
-    mesh_id: str | None = Field(
+    mesh_id: Annotated[str, MeshReference(accepts_paths=False)] | None = Field(
         default=None, description="sha256 of an uploaded mesh's bytes (REST API)."
     )
-    hulls: tuple[str, ...] | None = Field(
+    hulls: tuple[Annotated[str, MeshReference(accepts_paths=True)], ...] | None = Field(
         default=None,
         description="Optional convex decomposition files (paths): what Bullet simulates "
         "for an object (at most 16) and for a concave support with support_collision "
@@ -74,9 +81,9 @@ class MeshRef(_Frozen):
 class Friction(_Frozen):
     """Coulomb friction coefficients as PyBullet uses them (dimensionless)."""
 
-    lateral: float = Field(default=1.0, ge=0.0, le=10.0, description="Sliding friction.")
-    spinning: float = Field(default=0.01, ge=0.0, le=10.0, description="Torsional friction.")
-    rolling: float = Field(default=0.001, ge=0.0, le=10.0, description="Rolling friction.")
+    lateral: JsonFloat = Field(default=1.0, ge=0.0, le=10.0, description="Sliding friction.")
+    spinning: JsonFloat = Field(default=0.01, ge=0.0, le=10.0, description="Torsional friction.")
+    rolling: JsonFloat = Field(default=0.001, ge=0.0, le=10.0, description="Rolling friction.")
 
     @model_validator(mode="before")
     @classmethod
@@ -94,8 +101,8 @@ class Friction(_Frozen):
 class Pose(_Frozen):
     """A rigid transform: position (m) and quaternion ``x, y, z, w``."""
 
-    position: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    quaternion: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    position: tuple[JsonFloat, JsonFloat, JsonFloat] = (0.0, 0.0, 0.0)
+    quaternion: tuple[JsonFloat, JsonFloat, JsonFloat, JsonFloat] = (0.0, 0.0, 0.0, 1.0)
 
     @field_validator("position")
     @classmethod
@@ -124,8 +131,8 @@ class ObjectSpec(_Frozen):
     """The dynamic object ``o`` that is placed."""
 
     mesh: MeshRef
-    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
-    mass: float | None = Field(
+    scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    mass: JsonFloat | None = Field(
         default=None,
         gt=0.0,
         le=1000.0,
@@ -145,7 +152,7 @@ class SupportSpec(_Frozen):
     """The static support ``s``. Its frame is the mesh file's own frame after scale."""
 
     mesh: MeshRef
-    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
     friction: Friction | None = None
     pose: Pose = Field(
         default_factory=Pose,
@@ -173,28 +180,28 @@ def _lift_mesh_ref(value: Any) -> Any:
 class SimParams(_Frozen):
     """Drop simulation parameters (DESIGN.md §4). Defaults are calibrated in RESULTS.md."""
 
-    dt: float = Field(default=1.0 / 240.0, gt=1e-5, le=0.05, description="Time step (s).")
-    max_steps: int = Field(default=480, ge=10, le=100_000, description="T, steps at most.")
-    window: int = Field(
+    dt: JsonFloat = Field(default=1.0 / 240.0, gt=1e-5, le=0.05, description="Time step (s).")
+    max_steps: JsonInt = Field(default=480, ge=10, le=100_000, description="T, steps at most.")
+    window: JsonInt = Field(
         default=60, ge=2, le=10_000, description="δt: steps over which the pose variance is taken."
     )
-    sigma_stable: float = Field(
+    sigma_stable: JsonFloat = Field(
         default=1e-6,
         gt=0.0,
         description="σ_st (m² + rad²): a drop is a success when the pose variance over the "
         "window is below it (and the object touches the support).",
     )
-    early_exit: bool = Field(
+    early_exit: JsonBool = Field(
         default=True, description="Stop as soon as the object is at rest over the window, or fell."
     )
-    early_rest_factor: float = Field(
+    early_rest_factor: JsonFloat = Field(
         default=0.01,
         gt=0.0,
         le=1.0,
         description="Early exit at rest needs σ < early_rest_factor · σ_st (a margin so that "
         "early decisions agree with the full-length simulation).",
     )
-    verify_steps: int = Field(
+    verify_steps: JsonInt = Field(
         default=30,
         ge=0,
         le=10_000,
@@ -203,12 +210,12 @@ class SimParams(_Frozen):
         "and verify_angle, else it is 'unstable' (0 disables). This rejects poses held only "
         "by the solver's warm start, so stored poses are re-placeable.",
     )
-    verify_distance: float = Field(default=5e-4, gt=0.0, le=0.1, description="m.")
-    verify_angle: float = Field(default=math.radians(0.5), gt=0.0, le=1.0, description="rad.")
-    check_every: int = Field(
+    verify_distance: JsonFloat = Field(default=5e-4, gt=0.0, le=0.1, description="m.")
+    verify_angle: JsonFloat = Field(default=math.radians(0.5), gt=0.0, le=1.0, description="rad.")
+    check_every: JsonInt = Field(
         default=10, ge=1, le=1000, description="How often (steps) the early-exit test runs."
     )
-    solver_iterations: int = Field(default=50, ge=1, le=1000)
+    solver_iterations: JsonInt = Field(default=50, ge=1, le=1000)
     support_collision: Literal["hulls", "trimesh"] = Field(
         default="hulls",
         description="How Bullet sees a concave support. 'hulls': the compound of its convex "
@@ -219,7 +226,7 @@ class SimParams(_Frozen):
         "support_max_faces), exact for scanned supports whose decomposition is coarse. "
         "A convex support is one convex shape either way.",
     )
-    support_max_faces: int = Field(
+    support_max_faces: JsonInt = Field(
         default=4000,
         ge=0,
         le=1_000_000,
@@ -241,8 +248,8 @@ class SimParams(_Frozen):
         "(MuJoCo, the same convex parts and rules; RESULTS.md, issue 19). With 'mujoco' "
         "the cross-check stage (a MuJoCo check of Bullet's placements) is skipped.",
     )
-    gravity: float = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
-    overlap_tolerance: float = Field(
+    gravity: JsonFloat = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
+    overlap_tolerance: JsonFloat = Field(
         default=1e-4,
         ge=0.0,
         le=0.01,
@@ -261,31 +268,31 @@ class SimParams(_Frozen):
 class DRParams(_Frozen):
     """Domain-randomisation stability test (paper §III-B, eq. 4). Our defaults."""
 
-    trials: int = Field(default=10, ge=1, le=1000, description="M, perturbations per pose.")
-    steps: int = Field(default=240, ge=10, le=100_000, description="δt_DR, steps per trial.")
-    linear_speed: float = Field(
+    trials: JsonInt = Field(default=10, ge=1, le=1000, description="M, perturbations per pose.")
+    steps: JsonInt = Field(default=240, ge=10, le=100_000, description="δt_DR, steps per trial.")
+    linear_speed: JsonFloat = Field(
         default=0.1,
         gt=0.0,
         le=10.0,
         description="Translational kick (m/s). The impulse is mass × this, so every object "
         "receives a comparable perturbation whatever its mass.",
     )
-    angular_speed: float = Field(
+    angular_speed: JsonFloat = Field(
         default=1.0,
         gt=0.0,
         le=100.0,
         description="Rotational kick (rad/s) about a world axis through the centre of mass; the "
         "angular impulse is the inertia about that axis × this.",
     )
-    sigma_robust: float = Field(
+    sigma_robust: JsonFloat = Field(
         default=1e-3,
         gt=0.0,
         description="σ^DR (m² + rad²): robust when the mean σ_DR over the trials is below it.",
     )
-    return_position: float = Field(
+    return_position: JsonFloat = Field(
         default=0.01, gt=0.0, description="A trial 'came back' within this distance (m)."
     )
-    return_angle: float = Field(
+    return_angle: JsonFloat = Field(
         default=math.radians(10.0), gt=0.0, description="… and within this angle (rad)."
     )
     perturbation: Literal["kick", "paper"] = Field(
@@ -296,46 +303,46 @@ class DRParams(_Frozen):
         "translation of paper_translation · (mass / paper_reference_mass)^(1/3) m or a "
         "rotation of paper_rotation rad about the centre of mass (RESULTS.md, issue 14).",
     )
-    paper_translation: float = Field(
+    paper_translation: JsonFloat = Field(
         default=0.002,
         gt=0.0,
         le=0.1,
         description="'paper': translation (m) of an object of paper_reference_mass; it "
         "scales with the cube root of the mass (∝ size at a fixed density).",
     )
-    paper_rotation: float = Field(
+    paper_rotation: JsonFloat = Field(
         default=math.radians(2.0),
         gt=0.0,
         le=1.0,
         description="'paper': rotation (rad) about a world axis through the centre of mass, "
         "whatever the mass (an angle moves every point by a distance ∝ the object's size).",
     )
-    paper_reference_mass: float = Field(
+    paper_reference_mass: JsonFloat = Field(
         default=0.1, gt=0.0, le=1000.0, description="'paper': the mass (kg) of the reference."
     )
-    early_exit: bool = Field(
+    early_exit: JsonBool = Field(
         default=True,
         description="The fast test: identical trials simulated once, a trial stopped once "
         "the object is at rest (or fell), and a pose decided non-robust as soon as its "
         "trials so far certainly put the mean above sigma_robust. False: every trial runs "
         "all steps (eq. 4 as written; the benchmark's reference).",
     )
-    rest_window: int = Field(
+    rest_window: JsonInt = Field(
         default=10,
         ge=2,
         le=10_000,
         description="Fast test: steps over which a trial's object must be still to end it.",
     )
-    check_every: int = Field(
+    check_every: JsonInt = Field(
         default=5, ge=1, le=1000, description="Fast test: steps between two exit checks."
     )
-    rest_linear_speed: float = Field(
+    rest_linear_speed: JsonFloat = Field(
         default=3e-3, gt=0.0, le=1.0, description="Fast test: at rest below this speed (m/s)."
     )
-    rest_angular_speed: float = Field(
+    rest_angular_speed: JsonFloat = Field(
         default=3e-2, gt=0.0, le=10.0, description="… and this angular speed (rad/s)."
     )
-    rest_variance: float = Field(
+    rest_variance: JsonFloat = Field(
         default=1e-8,
         gt=0.0,
         description="… and σ over the last rest_window steps below this (m² + rad²).",
@@ -359,14 +366,14 @@ class ScenarioSpec(_Frozen):
     support: SupportSpec
     sim: SimParams = Field(default_factory=SimParams)
     dr: DRParams = Field(default_factory=DRParams)
-    release_height: float = Field(
+    release_height: JsonFloat = Field(
         default=1.0,
         ge=0.0,
         le=20.0,
         description="How far above the support's box grown by the object's radius the naive "
         "space may release the object, in object radii (0 = the grown box only).",
     )
-    measure_resolution: tuple[int, int, int, int, int, int] = Field(
+    measure_resolution: tuple[JsonInt, JsonInt, JsonInt, JsonInt, JsonInt, JsonInt] = Field(
         default=(6, 6, 6, 6, 6, 6),
         description="Cells per measure dimension of the fixed measurement archive "
         "(x, y, z normalised to the support box; rotation vector / π).",

@@ -16,6 +16,8 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 
+from placeit.schemas.numbers import JsonFloat, JsonInt
+
 __all__ = [
     "METHOD_PARTS",
     "MethodName",
@@ -142,7 +144,7 @@ class SearchParams(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    batch_size: int = Field(
+    batch_size: JsonInt = Field(
         500,
         ge=1,
         le=100_000,
@@ -153,7 +155,7 @@ class SearchParams(BaseModel):
             "sets how often results are streamed, not the sampling distribution)."
         ),
     )
-    mu: int = Field(
+    mu: JsonInt = Field(
         500,
         ge=1,
         le=100_000,
@@ -162,13 +164,13 @@ class SearchParams(BaseModel):
             "until the archive holds at least one elite. Default: paper appendix A (μ)."
         ),
     )
-    lambda_: int = Field(
+    lambda_: JsonInt = Field(
         500,
         ge=1,
         le=100_000,
         description="MAP-Elites: offspring per batch. Default: paper appendix A (λ).",
     )
-    mutation_prob: float = Field(
+    mutation_prob: JsonFloat = Field(
         0.3,
         ge=0.0,
         le=1.0,
@@ -178,7 +180,7 @@ class SearchParams(BaseModel):
             "0 copies parents unchanged (useful for tests)."
         ),
     )
-    mutation_sigma: float = Field(
+    mutation_sigma: JsonFloat = Field(
         0.1,
         ge=0.0,
         le=2.0,
@@ -188,7 +190,7 @@ class SearchParams(BaseModel):
             "there). Default: paper appendix A (σ = 0.1)."
         ),
     )
-    n_emitters: int = Field(
+    n_emitters: JsonInt = Field(
         15,
         ge=1,
         le=1_000,
@@ -197,7 +199,7 @@ class SearchParams(BaseModel):
             "(15, as in Fontaine et al. 2023)."
         ),
     )
-    emitter_batch: int = Field(
+    emitter_batch: JsonInt = Field(
         36,
         ge=2,
         le=10_000,
@@ -207,7 +209,7 @@ class SearchParams(BaseModel):
             "et al. 2023). At least 2 so that CMA-ES has a parent to select."
         ),
     )
-    sigma0: float = Field(
+    sigma0: JsonFloat = Field(
         0.2,
         gt=0.0,
         le=2.0,
@@ -217,7 +219,7 @@ class SearchParams(BaseModel):
             "Very large values make CMA-ES resample many times to stay in the bounds."
         ),
     )
-    alpha: float = Field(
+    alpha: JsonFloat = Field(
         0.2,
         gt=0.0,
         le=1.0,
@@ -229,7 +231,7 @@ class SearchParams(BaseModel):
             "on six of nine scenarios, mean ratio 0.99), so the paper's value stays."
         ),
     )
-    f_min: float = Field(
+    f_min: JsonFloat = Field(
         -10_000.0,
         lt=0.0,
         ge=-1e12,
@@ -288,7 +290,7 @@ class SearchParams(BaseModel):
             "search space, not the optimiser."
         ),
     )
-    contact_axis: tuple[float, float, float] = Field(
+    contact_axis: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
         (0.0, 0.0, 1.0),
         description=(
             "Contact space, contact_orientation 'cone': the object-frame axis kept within "

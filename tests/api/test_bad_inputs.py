@@ -300,9 +300,15 @@ CASES = [
     ),
     Case(
         "scenario-unknown-builtin",
-        post_json("/v1/scenarios", scenario({"builtin": "../../etc/passwd"})),
+        post_json("/v1/scenarios", scenario({"builtin": "no-such-mesh"})),
         422,
         "unknown_builtin",
+    ),
+    Case(
+        "scenario-builtin-path",
+        post_json("/v1/scenarios", scenario({"builtin": "../../etc/passwd"})),
+        422,
+        "validation_error",
     ),
     Case(
         "scenario-uploaded-object-without-mass",
@@ -397,6 +403,78 @@ CASES = [
         post_json("/v1/jobs", job(qdgp={"grasp_budget": 10**9})),
         422,
         "validation_error",
+    ),
+    # Strict types at every depth (issue 32): nothing nested is converted either.
+    Case(
+        "job-string-grasp-budget",
+        post_json("/v1/jobs", job(qdgp={"grasp_budget": "100"})),
+        422,
+        "validation_error",
+        "qdgp.grasp_budget",
+    ),
+    Case(
+        "job-string-pairs-per-placement",
+        post_json("/v1/jobs", job(qdgp={"pairs_per_placement": "5"})),
+        422,
+        "validation_error",
+        "qdgp.pairs_per_placement",
+    ),
+    Case(
+        "job-string-alpha",
+        post_json("/v1/jobs", job(search={"alpha": "0.01"})),
+        422,
+        "validation_error",
+        "search.alpha",
+    ),
+    Case(
+        "job-string-batch-size",
+        post_json("/v1/jobs", job(search={"batch_size": "36"})),
+        422,
+        "validation_error",
+        "search.batch_size",
+    ),
+    Case(
+        "job-string-crosscheck",
+        post_json("/v1/jobs", job(crosscheck="true")),
+        422,
+        "validation_error",
+        "crosscheck",
+    ),
+    Case(
+        "job-number-crosscheck",
+        post_json("/v1/jobs", job(crosscheck=1)),
+        422,
+        "validation_error",
+        "crosscheck",
+    ),
+    Case(
+        "job-string-report",
+        post_json("/v1/jobs", job(report="no")),
+        422,
+        "validation_error",
+        "report",
+    ),
+    Case(
+        "job-hand-mesh-server-path",
+        post_json("/v1/jobs", job(qdgp={"hand": {"palm_mesh": "/etc/passwd"}})),
+        422,
+        "validation_error",
+        "qdgp.hand.palm_mesh",
+    ),
+    Case(
+        "job-hand-mesh-pybullet-traversal",
+        post_json(
+            "/v1/jobs", job(qdgp={"hand": {"finger_mesh": "pybullet_data:../../../etc/passwd"}})
+        ),
+        422,
+        "validation_error",
+        "qdgp.hand.finger_mesh",
+    ),
+    Case(
+        "job-hand-mesh-unknown-upload",
+        post_json("/v1/jobs", job(qdgp={"hand": {"palm_mesh": "mesh_id:" + "a" * 64}})),
+        404,
+        "mesh_not_found",
     ),
     Case(
         "job-scenario-path",

@@ -23,7 +23,7 @@ from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner, bearer_scheme
 from placeit.api.errors import ApiError, responses
 from placeit.api.views import job_public
-from placeit.catalog import InvalidApiKey, Job, JobStatus, ScenarioNotFound
+from placeit.catalog import InvalidApiKey, Job, JobStatus, MeshNotFound, ScenarioNotFound
 from placeit.schemas.api import JobCreate, JobList, JobPublic, JobStatusName
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.scenario import ScenarioSpec
@@ -77,6 +77,7 @@ def _resolve(ctx: ApiContext, owner: str, body: JobCreate) -> JobSpec:
             "evaluations; split the work into several jobs",
             field="budget",
         )
+    _check_uploaded_meshes(ctx, owner, body)
     if body.scenario_id is not None:
         try:
             stored = ctx.repo.get_scenario(body.scenario_id, owner)
@@ -112,6 +113,27 @@ def _resolve(ctx: ApiContext, owner: str, body: JobCreate) -> JobSpec:
         err = exc.errors()[0]
         field = ".".join(str(p) for p in err.get("loc", ())) or None
         raise ApiError(422, "validation_error", f"{field}: {err['msg']}", field=field) from None
+
+
+def _check_uploaded_meshes(ctx: ApiContext, owner: str, body: JobCreate) -> None:
+    """Every mesh the job names by upload id (a QDGP hand's) was uploaded with this key.
+
+    Raises:
+        ApiError: 404 ``mesh_not_found`` naming the field, as for a scenario's mesh.
+    """
+    if body.qdgp is None:
+        return
+    for field, mesh_id in body.qdgp.uploaded_meshes().items():
+        try:
+            ctx.repo.get_mesh(mesh_id, owner)
+        except MeshNotFound:
+            raise ApiError(
+                404,
+                "mesh_not_found",
+                f"no mesh {mesh_id!r} uploaded with this API key; upload it with "
+                "POST /v1/meshes first",
+                field=f"qdgp.{field}",
+            ) from None
 
 
 def _submit(ctx: ApiContext, owner: str, body: JobCreate, key: str | None) -> Job:

@@ -1,0 +1,133 @@
+"""No field reachable from an API request model accepts a server file path (issue 32 item 1).
+
+The walk reads the models' annotations, so a mesh field added later to any model that
+``JobCreate`` or ``ScenarioCreate`` reaches is checked too: it must carry a
+:class:`MeshReference` that refuses paths, and a string field that speaks of a path or a
+mesh without the marker fails the test.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Annotated
+
+import pytest
+from pydantic import BaseModel, TypeAdapter, ValidationError
+
+from placeit.schemas.api import JobCreate, ScenarioCreate
+from placeit.schemas.grasping import BUILTIN_HAND_MESHES, HandRequest, HandSpec
+from placeit.schemas.jobs import JobSpec
+from placeit.schemas.references import MeshReference
+from placeit.schemas.scenario import ScenarioSpec
+from tests.schemas.schema_walking import Leaf, leaves
+
+API_ROOTS: tuple[type[BaseModel], ...] = (JobCreate, ScenarioCreate)
+SHA = "9f2c4e1b7a3d5f60818293a4b5c6d7e8f90112233445566778899aabbccddeef"
+PATHS = [
+    "/etc/passwd",
+    "../../etc/passwd",
+    f"/srv/placeit/data/meshes/{SHA}.obj",
+    f"meshes/{SHA}.obj",
+    "~/.ssh/id_rsa",
+    "file:///etc/passwd",
+    "pybullet_data:../../../../etc/passwd",
+    "pybullet_data:/etc/passwd",
+    f"mesh_id:{SHA}/../../x",
+    "C:\\Windows\\win.ini",
+]
+SUGGESTS_A_PATH = re.compile(r"path|mesh|file|hull|folder|director|url|uri", re.IGNORECASE)
+
+
+def _str_leaves() -> list[tuple[str, Leaf]]:
+    return [
+        (root.__name__, leaf) for root in API_ROOTS for leaf in leaves(root) if leaf.kind is str
+    ]
+
+
+STRINGS = _str_leaves()
+
+
+def _id(case: tuple[str, Leaf]) -> str:
+    return f"{case[0]}:{case[1].dotted}"
+
+
+def _validator(leaf: Leaf) -> TypeAdapter[str]:
+    return TypeAdapter(Annotated[str, *leaf.metadata])
+
+
+def test_the_walk_reaches_every_mesh_field_of_the_api() -> None:
+    marked = {f"{root}:{leaf.dotted}" for root, leaf in STRINGS if leaf.marker(MeshReference)}
+    assert {
+        "JobCreate:qdgp.hand.palm_mesh",
+        "JobCreate:qdgp.hand.finger_mesh",
+        "ScenarioCreate:object.mesh_id",
+        "ScenarioCreate:object.builtin",
+        "ScenarioCreate:support.mesh_id",
+        "ScenarioCreate:support.builtin",
+    } <= marked
+
+
+@pytest.mark.parametrize("case", STRINGS, ids=_id)
+def test_no_api_string_field_accepts_a_file_path(case: tuple[str, Leaf]) -> None:
+    _, leaf = case
+    marker = leaf.marker(MeshReference)
+    if marker is None:
+        text = f"{leaf.path[-1]} {leaf.field.description or ''}"
+        assert not SUGGESTS_A_PATH.search(text), (
+            f"{leaf.owner.__name__}.{leaf.path[-1]} speaks of a path or mesh but has no "
+            "MeshReference marker: mark it (accepts_paths=False) or use an API type"
+        )
+        return
+    assert marker.accepts_paths is False, f"{leaf.dotted} accepts file paths in an API model"
+    validator = _validator(leaf)
+    for path in PATHS:
+        with pytest.raises(ValidationError):
+            validator.validate_python(path)
+
+
+def test_the_refusal_says_the_same_for_every_path_and_repeats_none() -> None:
+    """A missing and an existing server path get one message, which names neither."""
+    messages = set()
+    for path in ["/etc/passwd", "/nonexistent/x.obj", f"/srv/data/meshes/{SHA}.obj"]:
+        with pytest.raises(ValidationError) as caught:
+            HandRequest.model_validate({"palm_mesh": path})
+        (error,) = caught.value.errors()
+        assert error["loc"] == ("palm_mesh",)
+        assert "/" + path.split("/")[1] not in error["msg"]
+        messages.add(error["msg"])
+    assert len(messages) == 1, messages
+
+
+def test_the_api_hand_takes_upload_ids_and_builtin_meshes() -> None:
+    hand = HandRequest.model_validate(
+        {"palm_mesh": f"mesh_id:{SHA}", "finger_mesh": BUILTIN_HAND_MESHES[1]}
+    )
+    assert hand.uploaded_meshes() == {"palm_mesh": SHA}
+    assert HandRequest().palm_mesh in BUILTIN_HAND_MESHES  # the defaults are built-in
+
+
+def test_local_specs_keep_paths() -> None:
+    """``placeit run FILE`` / ``placeit submit FILE``: hand and scenario meshes are files."""
+    hand = HandSpec.model_validate({"palm_mesh": "/data/hands/palm.obj"})
+    assert hand.palm_mesh == "/data/hands/palm.obj"
+    spec = JobSpec.model_validate(
+        {
+            "scenario": "mug-on-table",
+            "method": "rand_sample",
+            "budget": 10,
+            "qdgp": {"hand": {"finger_mesh": "meshes/finger.obj"}},
+        }
+    )
+    assert spec.qdgp is not None and isinstance(spec.qdgp.hand, HandSpec)
+    assert spec.qdgp.hand.finger_mesh == "meshes/finger.obj"
+    scenario = ScenarioSpec.model_validate(
+        {"name": "s", "object": {"mesh": "a.obj", "mass": 1}, "support": {"builtin": "table"}}
+    )
+    assert scenario.object.mesh.mesh == "a.obj"
+    local = {leaf.dotted for leaf in leaves(JobSpec) if leaf.marker(MeshReference)}
+    assert {"qdgp.hand.palm_mesh", "qdgp.hand.finger_mesh"} <= local
+    assert all(
+        leaf.marker(MeshReference).accepts_paths
+        for leaf in leaves(JobSpec)
+        if leaf.dotted in {"qdgp.hand.palm_mesh", "qdgp.hand.finger_mesh"}
+    )
