@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
 from placeit.schemas.references import MeshReference
+from placeit.schemas.yaml_text import load_yaml
 
 _SHA256_HEX_LEN = 64
 
@@ -400,7 +401,7 @@ class ScenarioSpec(_Frozen):
         path = Path(path)
         text = path.read_text(encoding="utf-8")
         try:
-            data = yaml.safe_load(text)
+            data = load_yaml(text)
         except yaml.YAMLError as exc:
             from placeit.schemas.errors import yaml_error_message
 

@@ -21,6 +21,7 @@ from placeit.catalog import Job, JobQueue
 from placeit.schemas.errors import validation_message, yaml_error_message
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.scenario import ScenarioSpec
+from placeit.schemas.yaml_text import load_yaml
 
 ScenarioLoader = Callable[[str], ScenarioSpec]
 
@@ -42,7 +43,7 @@ def read_yaml_mapping(path: Path, what: str) -> dict[str, Any]:
     except OSError as exc:
         raise InvalidJobSpec(f"cannot read {what} file {path}: {exc}") from exc
     try:
-        data = yaml.safe_load(text)
+        data = load_yaml(text)
     except yaml.YAMLError as exc:
         raise InvalidJobSpec(yaml_error_message(exc, source=path)) from exc
     if not isinstance(data, dict):
