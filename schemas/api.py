@@ -1,10 +1,16 @@
 """REST API contracts (DESIGN.md §6c): request (``*Create``) and response (``*Public``) models.
 
-Request models are strict (``extra="forbid"``: an unknown field is a 422 naming it)
-and accept only what a client may choose: a scenario references meshes by uploaded
-``mesh_id`` or ``builtin`` name — never by a server file path — and a job names its
-scenario by ``scenario_id`` or a built-in scenario name. Response models never carry
-server paths or other tenants' data. Every model has an example for the OpenAPI page.
+Request models are strict at every depth: an unknown field is a 422 naming it
+(``extra="forbid"``), and a number, boolean or float field takes only a JSON number,
+boolean or finite number (:mod:`placeit.schemas.numbers`; ``"100"``, ``1`` for
+``true`` and ``Infinity`` are refused, never converted). They accept only what a
+client may choose: a mesh is named by the id of a mesh the caller uploaded or by a
+built-in name — never by a server file path (:mod:`placeit.schemas.references`): a
+scenario's bodies by ``mesh_id`` or ``builtin``, a QDGP hand's meshes
+(:class:`~placeit.schemas.grasping.HandRequest`) by ``mesh_id:<id>`` or a built-in
+hand mesh. A job names its scenario by ``scenario_id`` or a built-in scenario name.
+Response models never carry server paths or other tenants' data. Every model has an
+example for the OpenAPI page.
 """
 
 from __future__ import annotations
@@ -414,7 +420,9 @@ class BuiltinScenarioList(_Public):
 class JobCreate(JobOptions):
     """A job (DESIGN.md §6c): every job's options, the scenario by id or built-in name.
 
-    The fields are :class:`~placeit.schemas.jobs.JobOptions`; the scenario is named by
+    The fields are :class:`~placeit.schemas.jobs.JobOptions`, with ``qdgp`` a
+    :class:`~placeit.schemas.grasping.QdgpRequest` (no hand mesh is a file path; the
+    route checks that each uploaded one is the caller's); the scenario is named by
     ``scenario_id`` or a built-in name, never a server path. The budget's upper limit
     is the server's (``PLACEIT_MAX_BUDGET``, at most
     :data:`~placeit.schemas.jobs.MAX_BUDGET`), checked by the route with one message.
