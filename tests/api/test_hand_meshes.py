@@ -12,6 +12,7 @@ from __future__ import annotations
 from typing import Any
 
 from placeit.catalog.tables import JobRow
+from placeit.schemas.grasping import HandSpec, QdgpOptions
 from tests.api.api_testing import Harness, cube_obj, error_of
 
 BUILTIN_PALM = "pybullet_data:franka_panda/meshes/collision/hand.obj"
@@ -24,6 +25,12 @@ def _job(hand: dict[str, Any]) -> dict[str, Any]:
         "budget": 100,
         "qdgp": {"grasp_budget": 10, "hand": hand},
     }
+
+
+def _stored_spec(api: Harness, job_id: str) -> dict[str, Any]:
+    with api.ctx.engine.connect() as conn:
+        row = conn.execute(JobRow.__table__.select().where(JobRow.id == job_id)).one()
+    return dict(row.spec)
 
 
 def _alices_mesh(api: Harness) -> str:
@@ -74,3 +81,17 @@ def test_an_owned_upload_id_is_accepted_and_stored_as_an_id(api: Harness) -> Non
     assert hand["palm_mesh"] == f"mesh_id:{mesh_id}"
     assert hand["finger_mesh"] == "pybullet_data:franka_panda/meshes/collision/finger.obj"
     assert str(api.ctx.layout.root) not in str(spec["qdgp"])
+
+
+def test_api_qdgp_options_are_stored_as_the_local_ones_are(api: Harness) -> None:
+    """``qdgp: true`` and a built-in hand: the stored options equal a local spec's."""
+    local = QdgpOptions().model_dump(mode="json")
+    for qdgp in (True, {"hand": "panda"}, {"hand": {}}):
+        body = {"scenario": "mug-on-table", "method": "rand_sample", "budget": 100, "qdgp": qdgp}
+        r = api.client.post("/v1/jobs", headers=api.auth(), json=body)
+        assert r.status_code == 202, r.text
+        stored = _stored_spec(api, r.json()["id"])["qdgp"]
+        if isinstance(qdgp, dict) and isinstance(qdgp["hand"], dict):
+            assert stored == {**local, "hand": HandSpec().model_dump(mode="json")}
+        else:
+            assert stored == local
