@@ -67,22 +67,62 @@ def test_the_walk_reaches_every_mesh_field_of_the_api() -> None:
     } <= marked
 
 
-@pytest.mark.parametrize("case", STRINGS, ids=_id)
-def test_no_api_string_field_accepts_a_file_path(case: tuple[str, Leaf]) -> None:
-    _, leaf = case
+def path_problems(leaf: Leaf) -> list[str]:
+    """Why a string leaf of an API model could take a server file path (none: it cannot)."""
     marker = leaf.marker(MeshReference)
+    where = f"{leaf.owner.__name__}.{leaf.path[-1]} ({leaf.dotted})"
     if marker is None:
         text = f"{leaf.path[-1]} {leaf.field.description or ''}"
-        assert not SUGGESTS_A_PATH.search(text), (
-            f"{leaf.owner.__name__}.{leaf.path[-1]} speaks of a path or mesh but has no "
-            "MeshReference marker: mark it (accepts_paths=False) or use an API type"
-        )
-        return
-    assert marker.accepts_paths is False, f"{leaf.dotted} accepts file paths in an API model"
+        if SUGGESTS_A_PATH.search(text):
+            return [
+                f"{where} speaks of a path or mesh but has no MeshReference marker: mark "
+                "it (accepts_paths=False) with a type that refuses paths"
+            ]
+        return []
+    if marker.accepts_paths:
+        return [f"{where} accepts file paths, in a model the API reaches"]
     validator = _validator(leaf)
+    accepted = []
     for path in PATHS:
-        with pytest.raises(ValidationError):
+        try:
             validator.validate_python(path)
+        except ValidationError:
+            continue
+        accepted.append(path)
+    return [f"{where} is marked API-safe but accepts {p!r}" for p in accepted]
+
+
+@pytest.mark.parametrize("case", STRINGS, ids=_id)
+def test_no_api_string_field_accepts_a_file_path(case: tuple[str, Leaf]) -> None:
+    assert path_problems(case[1]) == []
+
+
+class _Future(BaseModel):
+    """A request model as a careless change could write it."""
+
+    hull_mesh: str = ""
+    decal: Annotated[str, MeshReference(accepts_paths=True)] = ""
+    texture: Annotated[str, MeshReference(accepts_paths=False)] = ""
+    note: str = ""
+
+
+class _FutureRoot(BaseModel):
+    parts: list[_Future | None] = []
+
+
+def test_the_walk_catches_a_future_path_field() -> None:
+    """The check is not vacuous: each kind of free path field, nested in a list, fails."""
+    problems = {leaf.dotted: path_problems(leaf) for leaf in leaves(_FutureRoot)}
+    assert set(problems) == {
+        "parts.0.hull_mesh",
+        "parts.0.decal",
+        "parts.0.texture",
+        "parts.0.note",
+    }
+    assert "no MeshReference marker" in problems["parts.0.hull_mesh"][0]
+    assert "accepts file paths" in problems["parts.0.decal"][0]
+    assert len(problems["parts.0.texture"]) == len(PATHS)
+    assert problems["parts.0.note"] == []
 
 
 def test_the_refusal_says_the_same_for_every_path_and_repeats_none() -> None:
