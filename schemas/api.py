@@ -1,20 +1,28 @@
 """REST API contracts (DESIGN.md §6c): request (``*Create``) and response (``*Public``) models.
 
-Request models are strict (``extra="forbid"``: an unknown field is a 422 naming it)
-and accept only what a client may choose: a scenario references meshes by uploaded
-``mesh_id`` or ``builtin`` name — never by a server file path — and a job names its
-scenario by ``scenario_id`` or a built-in scenario name. Response models never carry
-server paths or other tenants' data. Every model has an example for the OpenAPI page.
+Request models are strict at every depth: an unknown field is a 422 naming it
+(``extra="forbid"``), and a number, boolean or float field takes only a JSON number,
+boolean or finite number (:mod:`placeit.schemas.numbers`; ``"100"``, ``1`` for
+``true`` and ``Infinity`` are refused, never converted). They accept only what a
+client may choose: a mesh is named by the id of a mesh the caller uploaded or by a
+built-in name — never by a server file path (:mod:`placeit.schemas.references`): a
+scenario's bodies by ``mesh_id`` or ``builtin``, a QDGP hand's meshes
+(:class:`~placeit.schemas.grasping.HandRequest`) by ``mesh_id:<id>`` or a built-in
+hand mesh. A job names its scenario by ``scenario_id`` or a built-in scenario name.
+Response models never carry server paths or other tenants' data. Every model has an
+example for the OpenAPI page.
 """
 
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal, Self
+from typing import Annotated, Any, Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from placeit.schemas.jobs import MAX_BUDGET, JobOptions, JsonInt
+from placeit.schemas.jobs import MAX_BUDGET, JobOptions, QdgpRequestChoice
+from placeit.schemas.numbers import JsonFloat, JsonInt
+from placeit.schemas.references import SHA256_PATTERN, MeshReference
 from placeit.schemas.scenario import DRParams, Friction, Pose, SimParams
 
 __all__ = [
@@ -45,7 +53,6 @@ __all__ = [
     "SupportCreate",
 ]
 
-SHA256_PATTERN = r"^[0-9a-f]{64}$"
 ID_PATTERN = r"^[0-9a-f]{32}$"
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 
@@ -208,19 +215,24 @@ class MeshPublic(_Public):
 # -------------------------------------------------------------------- scenarios
 
 
+_UploadedMeshId = Annotated[str, MeshReference(accepts_paths=False)]
+_BuiltinMeshName = Annotated[str, MeshReference(accepts_paths=False)]
+
+
 class _BodyRefCreate(_Strict):
-    mesh_id: str | None = Field(
+    mesh_id: _UploadedMeshId | None = Field(
         default=None,
         pattern=SHA256_PATTERN,
         description="Id of a mesh uploaded with POST /v1/meshes.",
     )
-    builtin: str | None = Field(
+    builtin: _BuiltinMeshName | None = Field(
         default=None,
         min_length=1,
         max_length=64,
+        pattern=NAME_PATTERN,
         description="Name of a built-in mesh (see GET /v1/scenarios/builtin).",
     )
-    scale: float = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
 
     @model_validator(mode="after")
     def _one_source(self) -> Self:
@@ -236,7 +248,7 @@ class _BodyRefCreate(_Strict):
 class ObjectCreate(_BodyRefCreate):
     """The object that is placed: an uploaded or built-in mesh with its physics."""
 
-    mass: float | None = Field(
+    mass: JsonFloat | None = Field(
         default=None,
         gt=0.0,
         le=1000.0,
@@ -285,8 +297,8 @@ class ScenarioCreate(_Strict):
     support: SupportCreate
     sim: SimParams | None = Field(default=None, description="Simulation overrides.")
     dr: DRParams | None = Field(default=None, description="Domain-randomisation overrides.")
-    release_height: float | None = Field(default=None, ge=0.0, le=20.0)
-    measure_resolution: tuple[int, int, int, int, int, int] | None = Field(
+    release_height: JsonFloat | None = Field(default=None, ge=0.0, le=20.0)
+    measure_resolution: tuple[JsonInt, JsonInt, JsonInt, JsonInt, JsonInt, JsonInt] | None = Field(
         default=None,
         description="Cells per measure dimension; at most 100 000 cells in all through the API.",
     )
@@ -408,7 +420,9 @@ class BuiltinScenarioList(_Public):
 class JobCreate(JobOptions):
     """A job (DESIGN.md §6c): every job's options, the scenario by id or built-in name.
 
-    The fields are :class:`~placeit.schemas.jobs.JobOptions`; the scenario is named by
+    The fields are :class:`~placeit.schemas.jobs.JobOptions`, with ``qdgp`` a
+    :class:`~placeit.schemas.grasping.QdgpRequest` (no hand mesh is a file path; the
+    route checks that each uploaded one is the caller's); the scenario is named by
     ``scenario_id`` or a built-in name, never a server path. The budget's upper limit
     is the server's (``PLACEIT_MAX_BUDGET``, at most
     :data:`~placeit.schemas.jobs.MAX_BUDGET`), checked by the route with one message.
@@ -441,7 +455,12 @@ class JobCreate(JobOptions):
         default=None,
         min_length=1,
         max_length=200,
-        description="Alternatively, the name of a built-in scenario (not a path).",
+        description="Alternatively, a built-in scenario's name (GET /v1/scenarios/builtin).",
+    )
+    qdgp: QdgpRequestChoice = Field(
+        default=None,
+        description="Grasp–place pairs (QDGP): false (default), true (all defaults), or "
+        "QDGP options; a hand's meshes are uploaded mesh ids or built-in hand meshes.",
     )
     budget: JsonInt = Field(
         ge=1,

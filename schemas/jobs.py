@@ -47,8 +47,9 @@ from pydantic import (
     model_validator,
 )
 
-from placeit.schemas.grasping import QdgpOptions
+from placeit.schemas.grasping import QdgpOptions, QdgpRequest
 from placeit.schemas.limits import MAX_ATTEMPTS, MAX_BUDGET, MAX_DR_TRIALS, MAX_SEED
+from placeit.schemas.numbers import JsonBool, JsonInt
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams
 
@@ -60,9 +61,12 @@ __all__ = [
     "DROptions",
     "ExperimentSpec",
     "JobOptions",
+    "JobSettings",
     "JobSpec",
     "JsonInt",
     "PlacementChoice",
+    "QdgpChoice",
+    "QdgpRequestChoice",
 ]
 
 _QDGP_DESCRIPTION = (
@@ -72,32 +76,12 @@ _QDGP_DESCRIPTION = (
 )
 
 
-def _json_integer(value: Any) -> Any:
-    """An integer as JSON and YAML write one: ``100`` or ``1e6``, never ``"100"`` or ``true``.
-
-    Strings and booleans are refused instead of being coerced (a client that sends
-    ``"budget": "100"`` has a bug worth hearing about); an integral float such as JSON's
-    ``1e6`` is an integer.
-    """
-    if isinstance(value, bool | str | bytes):
-        raise ValueError(f"must be a number, not {type(value).__name__} {value!r}")
-    if isinstance(value, float):
-        if not value.is_integer():
-            raise ValueError(f"must be a whole number, got {value!r}")
-        return int(value)
-    return value
-
-
-JsonInt = Annotated[int, BeforeValidator(_json_integer)]
-"""An ``int`` field that refuses strings and booleans (see :func:`_json_integer`)."""
-
-
 def _qdgp_options(value: Any) -> Any:
     """``false`` / null → no QDGP; ``true`` → every default; a mapping → its options."""
     if value is None or value is False:
         return None
     if value is True:
-        return QdgpOptions()
+        return {}
     if isinstance(value, int | float | str):
         raise ValueError(f"qdgp must be true, false or a mapping of QDGP options, got {value!r}")
     return value
@@ -112,6 +96,11 @@ QdgpChoice = Annotated[
     QdgpOptions | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
 ]
 """The ``qdgp`` field: ``false`` (none), ``true`` (defaults) or QDGP options."""
+
+QdgpRequestChoice = Annotated[
+    QdgpRequest | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
+]
+"""The API's ``qdgp`` field: as :data:`QdgpChoice`, with no hand mesh a file path."""
 
 PlacementChoice = Literal["elites", "successes"]
 """Which evaluations become the dataset's placements: the optimiser's final archive
@@ -131,7 +120,7 @@ class DROptions(_Strict):
     :class:`~placeit.schemas.scenario.DRParams`.
     """
 
-    enabled: bool = Field(default=True, description="Run the DR filter on the placements.")
+    enabled: JsonBool = Field(default=True, description="Run the DR filter on the placements.")
     trials: JsonInt | None = Field(
         default=None,
         ge=0,
@@ -153,18 +142,13 @@ class DROptions(_Strict):
         return self.enabled and self.trials != 0
 
 
-class JobOptions(_Strict):
-    """What every way of asking for a job shares: the method and its parameters.
+class JobSettings(_Strict):
+    """What a job's options share with an experiment's: everything but the grid's axes.
 
-    :class:`JobSpec` (CLI, catalogue) and the API's ``JobCreate`` add how the scenario
-    is named.
+    :class:`JobOptions` adds the method, the budget and the seed of one job;
+    :class:`ExperimentSpec` adds the lists of them that make a grid.
     """
 
-    method: MethodName = Field(description="One of the ten search methods.")
-    budget: JsonInt = Field(
-        ge=1, le=MAX_BUDGET, description="Evaluations (every status costs one)."
-    )
-    seed: JsonInt = Field(default=0, ge=0, le=MAX_SEED, description="The job seed.")
     dr: DROptions = Field(
         default_factory=DROptions, description="DR filter: false, or {trials: M}."
     )
@@ -178,12 +162,12 @@ class JobOptions(_Strict):
         description="Which evaluations become placements: the final archive's elites "
         "(one per cell) or every successful evaluation.",
     )
-    crosscheck: bool = Field(
+    crosscheck: JsonBool = Field(
         default=True,
         description="Check every placement in a second engine (MuJoCo): at rest for 1 s, "
         "then the same DR perturbations; columns mj_* and engines_agree.",
     )
-    report: bool = Field(
+    report: JsonBool = Field(
         default=True,
         description="End with the analysis stage: report/report.html (heatmap, "
         "histogram and pose modes, renders) and report/report.json beside the data.",
@@ -194,6 +178,20 @@ class JobOptions(_Strict):
         le=MAX_ATTEMPTS,
         description="Claims the job gets (crashes, lost leases, errors) before it fails.",
     )
+
+
+class JobOptions(JobSettings):
+    """What every way of asking for a job shares: the method and its parameters.
+
+    :class:`JobSpec` (CLI, catalogue) and the API's ``JobCreate`` add how the scenario
+    is named.
+    """
+
+    method: MethodName = Field(description="One of the ten search methods.")
+    budget: JsonInt = Field(
+        ge=1, le=MAX_BUDGET, description="Evaluations (every status costs one)."
+    )
+    seed: JsonInt = Field(default=0, ge=0, le=MAX_SEED, description="The job seed.")
 
     def options(self) -> dict[str, Any]:
         """The :class:`JobOptions` fields of this model (to build another model from)."""
@@ -285,8 +283,10 @@ class JobSpec(JobOptions):
         return self.model_dump(mode="json")
 
 
-class ExperimentSpec(_Strict):
+class ExperimentSpec(JobSettings):
     """A batch experiment: the grid scenarios × methods × seeds × budgets.
+
+    Every other field is a :class:`JobSettings` field, shared by every job of the grid.
 
     Example::
 
@@ -311,12 +311,6 @@ class ExperimentSpec(_Strict):
     methods: tuple[MethodName, ...] = Field(min_length=1)
     seeds: tuple[JsonInt, ...] = Field(default=(0,), min_length=1)
     budgets: tuple[JsonInt, ...] = Field(min_length=1)
-    dr: DROptions = Field(default_factory=DROptions)
-    qdgp: QdgpChoice = Field(default=None, description=_QDGP_DESCRIPTION)
-    search: SearchParams = Field(default_factory=SearchParams)
-    crosscheck: bool = Field(default=True, description="Every job's MuJoCo cross-check.")
-    report: bool = Field(default=True, description="Every job's analysis stage (report/).")
-    max_attempts: JsonInt = Field(default=3, ge=1, le=MAX_ATTEMPTS)
     concurrency: JsonInt | None = Field(
         default=None, ge=1, le=1024, description="Jobs run at once; default from the cluster."
     )
@@ -344,19 +338,9 @@ class ExperimentSpec(_Strict):
 
     def job_specs(self) -> list[JobSpec]:
         """The grid as unresolved job specs, in scenario, method, seed, budget order."""
+        shared = {name: getattr(self, name) for name in JobSettings.model_fields}
         return [
-            JobSpec(
-                scenario=scenario,
-                method=method,
-                budget=budget,
-                seed=seed,
-                dr=self.dr,
-                qdgp=self.qdgp,
-                search=self.search,
-                crosscheck=self.crosscheck,
-                report=self.report,
-                max_attempts=self.max_attempts,
-            )
+            JobSpec(scenario=scenario, method=method, budget=budget, seed=seed, **shared)
             for scenario, method, seed, budget in itertools.product(
                 self.scenarios, self.methods, self.seeds, self.budgets
             )
