@@ -176,7 +176,11 @@ class MeshReportPublic(_Public):
 
 
 class MeshPublic(_Public):
-    """An uploaded mesh. Its id is the sha256 of the uploaded bytes."""
+    """An uploaded mesh, as the key that uploaded it sees it.
+
+    Its id is this key's own (64 random hex characters, not derived from the bytes);
+    ``report.sha256`` is the bytes' hash.
+    """
 
     model_config = ConfigDict(
         frozen=True,
@@ -204,7 +208,10 @@ class MeshPublic(_Public):
         },
     )
 
-    id: str = Field(pattern=SHA256_PATTERN, description="sha256 of the file's bytes.")
+    id: str = Field(
+        pattern=SHA256_PATTERN,
+        description="This key's id of the upload (64 hex characters; not the bytes' sha256).",
+    )
     filename: str = Field(description="The name it was uploaded with (display only).")
     format: str = Field(description="File type: obj, stl, ply, off, glb or gltf.")
     bytes: int

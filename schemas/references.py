@@ -52,7 +52,7 @@ def uploaded_mesh_id(reference: str) -> str | None:
             ``"pybullet_data:franka_panda/meshes/collision/hand.obj"``.
 
     Returns:
-        The 64-character sha256, or ``None`` when the reference is not an upload id.
+        The 64-character upload id, or ``None`` when the reference is not an upload id.
     """
     match = _MESH_ID_REF.fullmatch(reference)
     return match.group(1) if match else None

@@ -61,13 +61,17 @@ class MeshRef(_Frozen):
         if len(given) != 1:
             raise ValueError(
                 "give exactly one of 'mesh' (a file path), 'builtin' (a built-in mesh name) "
-                f"or 'mesh_id' (an uploaded mesh's sha256); got {given or 'none'}"
+                "or 'mesh_id' (the id of a mesh uploaded with POST /v1/meshes); "
+                f"got {given or 'none'}"
             )
         if self.mesh_id is not None and (
             len(self.mesh_id) != _SHA256_HEX_LEN
             or any(c not in "0123456789abcdef" for c in self.mesh_id)
         ):
-            raise ValueError("'mesh_id' must be a lowercase 64-character sha256 hex digest")
+            raise ValueError(
+                "'mesh_id' must be the id of a mesh uploaded with POST /v1/meshes "
+                "(64 lowercase hex characters)"
+            )
         return self
 
     def describe(self) -> str:
