@@ -30,19 +30,42 @@ This module does not import PyBullet, directly or through another module.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import mujoco
 import numpy as np
-import trimesh
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.meshes import BodyGeometry, MassProperties, mass_properties, union_of_hulls
+from placeit.engine.body import (
+    ObjectFrames,
+    SceneGeometry,
+    canonical_quat,
+    object_mass_properties,
+    rotate,
+)
+from placeit.engine.meshes import BodyGeometry
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.scenario import Friction, SimParams
 
 logger = logging.getLogger(__name__)
+
+#: The body frame's name of old (one dataclass for both engines now).
+BodyFrames = ObjectFrames
+
+__all__ = [
+    "CONTACT_SENSOR",
+    "OBJECT_BODY",
+    "BodyFrames",
+    "MujocoScene",
+    "MujocoSettings",
+    "canonical_quat",
+    "combined_friction",
+    "object_mass_properties",
+    "rotate",
+    "wxyz_to_xyzw",
+    "xyzw_to_wxyz",
+]
 
 #: Name of the object's body (and its free joint) in the model.
 OBJECT_BODY = "object"
@@ -132,32 +155,6 @@ class MujocoSettings:
             raise ValueError(f"touch_distance must be ≥ 0 m, got {self.touch_distance}")
 
 
-@dataclass(frozen=True)
-class BodyFrames:
-    """The fixed transform between the object frame and its body frame.
-
-    Attributes:
-        com: (3,) centre of mass in the object frame, m.
-        principal: rotation of the principal axes in the object frame.
-        radius: largest distance from the COM to the collision geometry, m.
-    """
-
-    com: np.ndarray
-    principal: Rotation
-    radius: float
-
-
-def object_mass_properties(obj: BodyGeometry, mass: float) -> MassProperties:
-    """Mass properties from the full mesh if it is a closed volume, else from its hulls.
-
-    The rule of the Bullet scene (``simulation._object_mass_properties``): both engines
-    simulate the same body.
-    """
-    if obj.mesh.is_watertight and obj.mesh.is_volume:
-        return mass_properties(obj.mesh, mass)
-    return mass_properties(union_of_hulls(list(obj.hulls)), mass)
-
-
 def combined_friction(obj: Friction, support: Friction) -> np.ndarray:
     """The contact's friction coefficients, combined as Bullet combines them.
 
@@ -175,29 +172,6 @@ def combined_friction(obj: Friction, support: Friction) -> np.ndarray:
     return np.minimum(np.array([sliding, torsional, rolling]), _BULLET_MAX_FRICTION)
 
 
-def rotate(rotation: Rotation, vectors: np.ndarray | list[float]) -> np.ndarray:
-    """R·v for (n,) rotations and (n, 3) or (3,) vectors, the same bits for any batch size.
-
-    The same fixed order of operations as ``simulation.rotate`` (scipy's ``apply``
-    takes another code path for one rotation than for many).
-
-    Returns:
-        (n, 3) rotated vectors.
-    """
-    m = rotation.as_matrix()
-    if m.ndim == 2:
-        m = m[None, :, :]
-    v = np.atleast_2d(np.asarray(vectors, dtype=np.float64))[:, None, :]
-    return m[..., 0] * v[..., 0] + m[..., 1] * v[..., 1] + m[..., 2] * v[..., 2]
-
-
-def canonical_quat(quat: np.ndarray) -> np.ndarray:
-    """Normalise quaternions (…, 4) ``x, y, z, w`` and flip them so that ``w ≥ 0``."""
-    q = np.asarray(quat, dtype=np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    return np.where(q[..., 3:4] < 0, -q, q)
-
-
 def xyzw_to_wxyz(quat: np.ndarray) -> np.ndarray:
     """(…, 4) quaternions ``x, y, z, w`` → MuJoCo's ``w, x, y, z`` (a reordering)."""
     q = np.asarray(quat, dtype=np.float64)
@@ -210,16 +184,7 @@ def wxyz_to_xyzw(quat: np.ndarray) -> np.ndarray:
     return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
 
 
-@dataclass(frozen=True, eq=False)
-class _SupportSolid:
-    """Inside-the-solid test of a concave support (support frame), as the Bullet scene's."""
-
-    convex: bool
-    mesh: trimesh.Trimesh | None
-    hull_planes: tuple[tuple[np.ndarray, np.ndarray], ...] = field(default=())
-
-
-class MujocoScene:
+class MujocoScene(SceneGeometry):
     """A compiled MuJoCo model of a scenario, with its frame conversions.
 
     Args:
@@ -235,20 +200,11 @@ class MujocoScene:
         self.scenario = scenario
         self.sim: SimParams = scenario.spec.sim
         self.settings = settings or MujocoSettings()
-        pose = scenario.spec.support.pose
-        self.support_position = np.asarray(pose.position, dtype=np.float64)
-        self.support_rotation = Rotation.from_quat(pose.quaternion)
-        self.mass_properties = object_mass_properties(scenario.object, scenario.mass)
-        mp = self.mass_properties
-        principal = Rotation.from_quat(mp.principal_quat)
-        hull_vertices = np.concatenate([np.asarray(h.vertices) for h in scenario.object.hulls])
-        radius = float(np.linalg.norm(hull_vertices - mp.com, axis=1).max())
-        self.frames = BodyFrames(com=mp.com, principal=principal, radius=radius)
-        #: Convex parts of the object: vertices (k, 3) in the body frame, and faces.
-        self.object_parts = tuple(
-            rotate(principal.inv(), np.asarray(h.vertices) - mp.com) for h in scenario.object.hulls
+        self._set_geometry(
+            scenario.object, scenario.mass, scenario.support, scenario.spec.support.pose
         )
-        self._object_faces = tuple(np.asarray(h.faces) for h in scenario.object.hulls)
+        #: Convex parts of the object: vertices (k, 3) in the body frame.
+        self.object_parts = self.body.parts
         #: Convex parts of the support: vertices (k, 3) in the support frame, and faces.
         self.support_parts, self._support_faces = _support_parts(scenario.support, self.sim)
         #: (3,) [sliding, torsional, rolling] of every object-support contact.
@@ -264,22 +220,6 @@ class MujocoScene:
         #: Offset of the contact sensor's [found, dist] in ``sensordata``.
         self.contact_address = int(sensor.adr[0])
 
-        # Support geometry in the support frame, for measures and the fall test: the
-        # same quantities as the Bullet scene's.
-        support = scenario.support
-        sup_vertices = np.asarray(support.mesh.vertices, dtype=np.float64)
-        self.support_bounds = np.stack([sup_vertices.min(axis=0), sup_vertices.max(axis=0)])
-        world_vertices = rotate(self.support_rotation, sup_vertices) + self.support_position
-        self.fall_height = float(world_vertices[:, 2].min()) - radius
-        #: (2, 3) world AABB of the support grown by the object's radius.
-        self.reach_box = np.stack(
-            [world_vertices.min(axis=0) - radius, world_vertices.max(axis=0) + radius]
-        )
-        self._solid = _SupportSolid(
-            convex=support.is_convex,
-            mesh=support.mesh if support.mesh.is_watertight else None,
-            hull_planes=tuple(_hull_planes(h) for h in support.hulls),
-        )
         logger.debug(
             "mujoco scene built",
             extra={
@@ -322,9 +262,7 @@ class MujocoScene:
         body.ipos = [0.0, 0.0, 0.0]
         body.iquat = [1.0, 0.0, 0.0, 0.0]
         body.inertia = mp.principal_inertia.tolist()
-        for i, (vertices, faces) in enumerate(
-            zip(self.object_parts, self._object_faces, strict=True)
-        ):
+        for i, (vertices, faces) in enumerate(zip(self.body.parts, self.body.faces, strict=True)):
             mesh = spec.add_mesh(name=f"object_part_{i}")
             mesh.uservert = vertices.ravel().tolist()
             mesh.userface = faces.ravel().tolist()
@@ -391,13 +329,8 @@ class MujocoScene:
             (n, 3) body (COM) positions in the world, m, and (n, 4) orientations
             ``x, y, z, w`` with ``w ≥ 0``.
         """
-        r_so = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        r_wb = self.support_rotation * r_so * self.frames.principal
-        p_wb = self.support_position + rotate(
-            self.support_rotation,
-            np.atleast_2d(np.asarray(position, dtype=np.float64)) + rotate(r_so, self.frames.com),
-        )
-        return p_wb, canonical_quat(r_wb.as_quat())
+        body = self.body_transform_from_object(position, quat)
+        return body.position, body.quat()
 
     def object_from_body_world(
         self, position: np.ndarray, quat: np.ndarray
@@ -411,13 +344,8 @@ class MujocoScene:
         Returns:
             (n, 3) positions, m, and (n, 4) quaternions ``x, y, z, w`` with ``w ≥ 0``.
         """
-        r_wb = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        r_so = self.support_rotation.inv() * r_wb * self.frames.principal.inv()
-        p_so = rotate(
-            self.support_rotation.inv(),
-            np.atleast_2d(np.asarray(position, dtype=np.float64)) - self.support_position,
-        ) - rotate(r_so, self.frames.com)
-        return p_so, canonical_quat(r_so.as_quat())
+        obj = self.object_transform_from_body(position, quat)
+        return obj.position, obj.quat()
 
     def qpos_from_object(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n, 7) free-joint ``qpos`` for object-frame poses (n, 3), (n, 4) in the support frame."""
@@ -442,12 +370,6 @@ class MujocoScene:
         r_wb = Rotation.from_quat(wxyz_to_xyzw(np.atleast_2d(qpos)[:, 3:7]))
         return np.concatenate([np.atleast_2d(linear), rotate(r_wb.inv(), angular)], axis=1)
 
-    def com_in_support(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
-        """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""
-        return np.atleast_2d(position) + rotate(
-            Rotation.from_quat(np.atleast_2d(quat)), self.frames.com
-        )
-
     def com_inside_support(self, com: np.ndarray) -> np.ndarray:
         """(n,) bool: centres of mass (n, 3, support frame) inside a concave support's solid.
 
@@ -455,20 +377,7 @@ class MujocoScene:
         Bullet scene counts it as an overlap by this same test (always False for a
         convex support, whose parts see such a body).
         """
-        com = np.atleast_2d(np.asarray(com, dtype=np.float64))
-        out = np.zeros(len(com), dtype=bool)
-        if self._solid.convex:
-            return out
-        lo, hi = self.support_bounds
-        candidates = np.flatnonzero(np.all((com >= lo) & (com <= hi), axis=1))
-        if len(candidates) == 0:
-            return out
-        if self._solid.mesh is not None:
-            out[candidates] = self._solid.mesh.contains(com[candidates])
-            return out
-        for normals, offsets in self._solid.hull_planes:
-            out[candidates] |= np.all(com[candidates] @ normals.T <= offsets, axis=1)
-        return out
+        return self.support.inside_solid(com)
 
     # -- state --------------------------------------------------------------------
 
@@ -497,11 +406,3 @@ def _support_parts(
     vertices = tuple(np.asarray(h.vertices, dtype=np.float64) for h in support.hulls)
     faces = tuple(np.asarray(h.faces) for h in support.hulls)
     return vertices, faces
-
-
-def _hull_planes(hull: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
-    """Outward face normals (k, 3) and offsets (k,) so that inside ⇔ normals @ x ≤ offsets."""
-    convex = hull.convex_hull
-    normals = np.asarray(convex.face_normals, dtype=np.float64)
-    offsets = np.einsum("ij,ij->i", normals, np.asarray(convex.triangles_center))
-    return normals, offsets

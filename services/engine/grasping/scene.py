@@ -14,76 +14,20 @@ support and dynamic object, gravity along world −z) with the hand added to its
 from __future__ import annotations
 
 import contextlib
-import tempfile
-from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import RigidTransform, canonical_quat, object_body, rotate
 from placeit.engine.bullet import connect_direct, pybullet
 from placeit.engine.grasping.hand import FAR_AWAY, Hand, HandGeometry
 from placeit.engine.meshes import BodyGeometry
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import (
-    _MAX_SHAPE_ARRAY,
-    ObjectFrames,
-    RigidTransform,
-    Simulation,
-    _object_mass_properties,
-    _write_parts,
-    canonical_quat,
-    rotate,
-)
+from placeit.engine.simulation import Simulation, create_object
 from placeit.schemas.grasping import GraspEvalParams
 from placeit.schemas.scenario import Friction
 
 __all__ = ["GraspScene", "PlaceScene"]
-
-
-def _create_object(
-    client: int, obj: BodyGeometry, mass: float, friction: Friction
-) -> tuple[int, ObjectFrames]:
-    """The object as Simulation builds it: its hulls in the body frame, parked far away."""
-    mp = _object_mass_properties(obj, mass)
-    principal = Rotation.from_quat(mp.principal_quat)
-    hull_vertices = np.concatenate([np.asarray(h.vertices) for h in obj.hulls])
-    radius = float(np.linalg.norm(hull_vertices - mp.com, axis=1).max())
-    frames = ObjectFrames(com=mp.com, principal=principal, radius=radius)
-    parts = [rotate(principal.inv(), np.asarray(h.vertices) - mp.com) for h in obj.hulls]
-    if len(parts) > _MAX_SHAPE_ARRAY:
-        raise ValueError(
-            f"the object {obj.source} has {len(parts)} convex parts; PyBullet simulates at "
-            f"most {_MAX_SHAPE_ARRAY} in one rigid body. Give a coarser decomposition"
-        )
-    with tempfile.TemporaryDirectory(prefix="placeit-hulls-") as tmp:
-        files = _write_parts(Path(tmp), parts, obj)
-        shape = pybullet.createCollisionShapeArray(
-            shapeTypes=[pybullet.GEOM_MESH] * len(files), fileNames=files, physicsClientId=client
-        )
-    if shape < 0:
-        raise RuntimeError(f"PyBullet rejected the object's convex hulls ({obj.source})")
-    body = pybullet.createMultiBody(
-        baseMass=mp.mass,
-        baseCollisionShapeIndex=shape,
-        basePosition=FAR_AWAY.tolist(),
-        physicsClientId=client,
-    )
-    pybullet.changeDynamics(
-        body,
-        -1,
-        mass=mass,
-        localInertiaDiagonal=mp.principal_inertia.tolist(),
-        lateralFriction=friction.lateral,
-        spinningFriction=friction.spinning,
-        rollingFriction=friction.rolling,
-        restitution=0.0,
-        collisionMargin=0.0,
-        linearDamping=0.0,
-        angularDamping=0.0,
-        activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING,
-        physicsClientId=client,
-    )
-    return body, frames
 
 
 class GraspScene:
@@ -116,7 +60,11 @@ class GraspScene:
                 physicsClientId=self.client,
             )
             self.set_gravity(on=False)
-            self.object_id, self.frames = _create_object(self.client, obj, mass, friction)
+            body = object_body(obj, mass)
+            self.frames = body.frames
+            self.object_id = create_object(
+                self.client, body, obj.source, friction, FAR_AWAY.tolist()
+            )
             self.hand = Hand(self.client, hand)
         except Exception:
             pybullet.disconnect(self.client)
