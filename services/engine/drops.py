@@ -21,49 +21,32 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import SceneGeometry
 from placeit.engine.bullet import pybullet
+from placeit.engine.labels import (
+    ERROR,
+    FELL,
+    OVERLAP,
+    REST_ANGULAR_SPEED,
+    REST_LINEAR_SPEED,
+    SUCCESS,
+    UNSTABLE,
+    drop_measures,
+    drop_status,
+    fitness,
+    pose_variance,
+    stays_put,
+)
 from placeit.engine.records import RowRecords
 from placeit.engine.simulation import Simulation, canonical_quat
-from placeit.schemas.enums import STATUS_CODES, Status, status_code
+from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import SimParams
 
 logger = logging.getLogger(__name__)
 
 MEASURE_DIM = 6
-_SUCCESS = status_code(Status.SUCCESS)
-_UNSTABLE = status_code(Status.UNSTABLE)
-_NO_CONTACT = status_code(Status.NO_CONTACT)
-_FELL = status_code(Status.FELL)
-_OVERLAP = status_code(Status.OVERLAP)
-_ERROR = status_code(Status.ERROR)
-# At-rest pre-check before the (costlier) variance: body speeds below these.
-_REST_LINEAR_SPEED = 0.005  # m/s
-_REST_ANGULAR_SPEED = 0.05  # rad/s
 
-
-def pose_variance(positions: np.ndarray, quats: np.ndarray) -> float:
-    """σ of a pose trajectory: position variance plus rotation variance.
-
-    The rotation variance is 4 × the total variance of the unit quaternions after
-    aligning their signs with the last one. For the small spreads that decide
-    stability this equals the variance of the rotation vectors about their mean to
-    second order (q ≈ (θ/2 · axis, 1)), without any quaternion composition: it costs
-    ~10 µs instead of ~100 µs with scipy, and this runs inside the simulation loop.
-    For large motions it saturates (at most 4 rad² · …) but stays far above σ_st.
-
-    Args:
-        positions: (k, 3) positions, m.
-        quats: (k, 4) orientations ``x, y, z, w`` (any consistent order works).
-
-    Returns:
-        trace of the position covariance (m²) + rotation variance (rad²).
-    """
-    k = len(positions)
-    dp = positions - positions.sum(axis=0) / k
-    signs = np.where(quats @ quats[-1] < 0.0, -1.0, 1.0)
-    q = quats * signs[:, None]
-    dq = q - q.sum(axis=0) / k
-    return float(((dp * dp).sum() + 4.0 * (dq * dq).sum()) / k)
+__all__ = ["MEASURE_DIM", "DropResults", "DropSimulator", "drop_results", "pose_variance"]
 
 
 @dataclass(frozen=True)
@@ -96,11 +79,56 @@ class DropResults(RowRecords):
     @property
     def success(self) -> np.ndarray:
         """(n,) bool: status is success."""
-        return self.status == _SUCCESS
+        return self.status == SUCCESS
 
     def status_names(self) -> list[str]:
         """Status values as strings."""
         return [STATUS_CODES[int(s)].value for s in self.status]
+
+
+def drop_results(
+    scene: SceneGeometry,
+    measure_box: np.ndarray,
+    init_pos: np.ndarray,
+    init_quat: np.ndarray,
+    final_pos: np.ndarray,
+    final_quat: np.ndarray,
+    status: np.ndarray,
+    variance: np.ndarray,
+    steps: np.ndarray,
+) -> DropResults:
+    """The results of n drops, labelled by the shared rules (either engine's scene).
+
+    Drops that were not simulated (overlap, error) keep their initial pose as final
+    pose (``final_pos`` and ``final_quat`` are changed in place); the fitness is −σ
+    and the measures are those of the final poses.
+
+    Args:
+        scene: the scene (its body frame gives the centres of mass).
+        measure_box: (2, 3) the box the COM measures are normalised to (support frame, m).
+        init_pos: (n, 3) initial positions, m.
+        init_quat: (n, 4) initial orientations ``x, y, z, w``.
+        final_pos: (n, 3) final positions, m.
+        final_quat: (n, 4) final orientations.
+        status: (n,) int8 status codes.
+        variance: (n,) σ, m² + rad² (NaN when not simulated).
+        steps: (n,) int32 steps simulated.
+    """
+    not_simulated = (status == OVERLAP) | (status == ERROR)
+    final_pos[not_simulated] = init_pos[not_simulated]
+    final_quat[not_simulated] = init_quat[not_simulated]
+    com = scene.com_in_support(final_pos, final_quat)
+    return DropResults(
+        init_pos=init_pos,
+        init_quat=init_quat,
+        final_pos=final_pos,
+        final_quat=final_quat,
+        status=status,
+        variance=variance,
+        fitness=fitness(variance),
+        measures=drop_measures(com, final_quat, measure_box),
+        steps=steps,
+    )
 
 
 def _flying_away(
@@ -147,10 +175,7 @@ class DropSimulator:
     def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
         """(n, 6) measures of object-frame poses (n, 3), (n, 4) in the support frame."""
         com = self.simulation.com_in_support(final_pos, final_quat)
-        lo, hi = self.measure_box
-        pos = 2.0 * (com - lo) / (hi - lo) - 1.0
-        rot = Rotation.from_quat(canonical_quat(final_quat)).as_rotvec() / np.pi
-        return np.clip(np.concatenate([pos, rot], axis=1), -1.0, 1.0)
+        return drop_measures(com, final_quat, self.measure_box)
 
     def evaluate(
         self, init_pos: np.ndarray, init_quat: np.ndarray, *, early_exit: bool | None = None
@@ -186,20 +211,16 @@ class DropSimulator:
             status[i], variance[i], steps[i] = code, sigma, k
             body_pos[i], body_quat[i] = pos, quat
         final = self.simulation.object_from_body_world(body_pos, body_quat)
-        final_pos, final_quat = final.position, final.quat()
-        not_simulated = (status == _OVERLAP) | (status == _ERROR)
-        final_pos[not_simulated] = init_pos[not_simulated]
-        final_quat[not_simulated] = init_quat[not_simulated]
-        return DropResults(
-            init_pos=init_pos,
-            init_quat=init_quat,
-            final_pos=final_pos,
-            final_quat=final_quat,
-            status=status,
-            variance=variance,
-            fitness=-variance,
-            measures=self.measures(final_pos, final_quat),
-            steps=steps,
+        return drop_results(
+            self.simulation,
+            self.measure_box,
+            init_pos,
+            init_quat,
+            final.position,
+            final.quat(),
+            status,
+            variance,
+            steps,
         )
 
     def _drop(
@@ -210,7 +231,7 @@ class DropSimulator:
         c, body = sim.client, sim.object_id
         sim.place_body(position, quat)
         if sim.penetrates_support():
-            return _OVERLAP, float("nan"), 0, position, quat
+            return OVERLAP, float("nan"), 0, position, quat
         total, window = prm.max_steps, prm.window
         trajectory = np.empty((total, 7))
         rest_threshold = prm.early_rest_factor * prm.sigma_stable
@@ -238,12 +259,12 @@ class DropSimulator:
             if t % prm.check_every or not early_exit:
                 continue
             if pos[2] < fall_z or _flying_away(pos, x_lo, x_hi, y_lo, y_hi, body, c):
-                return _FELL, float("nan"), t + 1, trajectory[t, :3], trajectory[t, 3:]
+                return FELL, float("nan"), t + 1, trajectory[t, :3], trajectory[t, 3:]
             if t + 1 >= window and gap <= t - window:
                 lin, ang = get_vel(body, physicsClientId=c)
                 if (
-                    lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < _REST_LINEAR_SPEED**2
-                    and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < _REST_ANGULAR_SPEED**2
+                    lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < REST_LINEAR_SPEED**2
+                    and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < REST_ANGULAR_SPEED**2
                 ):
                     tail = trajectory[t + 1 - window : t + 1]
                     if pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold:
@@ -252,19 +273,15 @@ class DropSimulator:
         tail = trajectory[done - window : done]
         last = trajectory[done - 1]
         if not np.all(np.isfinite(tail)):
-            return _ERROR, float("nan"), done, position, quat
+            return ERROR, float("nan"), done, position, quat
         sigma = pose_variance(tail[:, :3], tail[:, 3:])
         # "all": a step of the window without contact; "last": none at the last step.
         lost_contact = gap >= done - window if every_step else not sim.touching_support()
-        if last[2] < fall_z:
-            code = _FELL
-        elif lost_contact:
-            code = _NO_CONTACT
-        elif sigma < prm.sigma_stable:
+        code = drop_status(last[2], fall_z, lost_contact, sigma, prm)
+        if code == SUCCESS:
             done += prm.verify_steps
-            code = _SUCCESS if self._stays_when_replaced(last[:3], last[3:]) else _UNSTABLE
-        else:
-            code = _UNSTABLE
+            if not self._stays_when_replaced(last[:3], last[3:]):
+                code = UNSTABLE
         return code, sigma, done, last[:3].copy(), last[3:].copy()
 
     def _stays_when_replaced(self, position: np.ndarray, quat: np.ndarray) -> bool:
@@ -280,4 +297,4 @@ class DropSimulator:
         moved = float(np.linalg.norm(np.asarray(pos) - position))
         turned = float((Rotation.from_quat(orn) * Rotation.from_quat(quat).inv()).magnitude())
         # Distance of the COM; the mesh origin moves at most radius × angle more.
-        return moved <= prm.verify_distance and turned <= prm.verify_angle
+        return bool(stays_put(np.array([moved]), np.array([turned]), prm)[0])

@@ -62,7 +62,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.bullet import pybullet
-from placeit.engine.drops import pose_variance
+from placeit.engine.labels import dr_labels, pose_variance, returned_to, surely_not_robust
 from placeit.engine.simulation import Simulation, canonical_quat
 from placeit.schemas.scenario import DRParams
 
@@ -250,8 +250,7 @@ class StabilityTester:
         gone = np.ones((n, trials), dtype=bool)
         trials_run = np.zeros(n, dtype=np.int64)
         steps_run = np.zeros(n, dtype=np.int64)
-        mean = np.empty(n)
-        threshold = self.params.sigma_robust
+        totals = np.empty(n)
         for i in range(n):
             done: dict[tuple[int, float], _Trial] = {}
             total = 0.0
@@ -265,15 +264,12 @@ class StabilityTester:
                 sigma[i, j], final[i, j], gone[i, j] = trial.sigma, trial.final, trial.gone
                 total += trial.sigma
                 trials_run[i] = j + 1
-                if fast and total / trials >= threshold:
-                    break  # certainly not robust: the other trials can only add to it
-            mean[i] = total / trials
+                if fast and surely_not_robust(total, trials, self.params):
+                    break  # the other trials can only add to it
+            totals[i] = total
         came_back = self._came_back(position, quat, final, ~gone)
         return StabilityResults(
-            variance_mean=mean,
-            variance_max=np.where(np.isnan(sigma), -np.inf, sigma).max(axis=1),
-            returned=came_back.sum(axis=1) / np.maximum(trials_run, 1),
-            robust=mean < threshold,
+            **dr_labels(totals, sigma, came_back, trials_run, self.params),
             trials=sigma,
             trials_run=trials_run,
             steps_run=steps_run,
@@ -394,11 +390,10 @@ class StabilityTester:
         rows, cols = np.nonzero(counted)
         if len(rows) == 0:
             return came_back
-        prm = self.params
         end = self.simulation.object_from_body_world(final[rows, cols, :3], final[rows, cols, 3:])
         distance = np.linalg.norm(end.position - position[rows], axis=1)
         angle = (end.rotation * Rotation.from_quat(quat[rows]).inv()).magnitude()
-        came_back[rows, cols] = (distance <= prm.return_position) & (angle <= prm.return_angle)
+        came_back[rows, cols] = returned_to(distance, angle, self.params)
         return came_back
 
     def _extrapolate_fall(self, trajectory: np.ndarray, done: int) -> None:
