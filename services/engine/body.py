@@ -39,6 +39,7 @@ __all__ = [
     "SupportGeometry",
     "body_world_from_object",
     "canonical_quat",
+    "check_poses",
     "com_in_support",
     "object_body",
     "object_from_body_world",
@@ -75,6 +76,26 @@ def canonical_quat(quat: np.ndarray) -> np.ndarray:
     q = np.asarray(quat, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def check_poses(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses as float arrays (n, 3), (n, 4) with canonical quaternions.
+
+    Args:
+        position: (n, 3) or (3,) positions, m.
+        quat: (n, 4) or (4,) orientations ``x, y, z, w``.
+
+    Raises:
+        ValueError: the shapes do not match.
+    """
+    position = np.atleast_2d(np.asarray(position, dtype=np.float64))
+    quat = canonical_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
+    if position.shape[1] != 3 or quat.shape[1] != 4 or len(position) != len(quat):
+        raise ValueError(
+            f"expected positions (n, 3) and quaternions (n, 4); got {position.shape} "
+            f"and {quat.shape}"
+        )
+    return position, quat
 
 
 @dataclass(frozen=True)
@@ -354,6 +375,25 @@ class SceneGeometry:
     def com_in_support(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""
         return com_in_support(self.frames, position, quat)
+
+    def measure_box(self) -> np.ndarray:
+        """(2, 3) the support's box grown by the object's radius (support frame, m).
+
+        The box the COM measures are normalised to.
+        """
+        lo, hi = self.support.bounds
+        radius = self.frames.radius
+        return np.stack([lo - radius, hi + radius])
+
+    def release_box(self, release_height: float) -> np.ndarray:
+        """(2, 3) where the naive space puts the COM: :meth:`measure_box` raised at the top.
+
+        Args:
+            release_height: how far the top is raised, in object radii.
+        """
+        box = self.measure_box()
+        box[1, 2] += release_height * self.frames.radius
+        return box
 
     def body_transform_from_object(self, position: np.ndarray, quat: np.ndarray) -> RigidTransform:
         """Body frames in the world of object-frame poses (n, 3), (n, 4) in the support frame."""

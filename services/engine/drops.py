@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.body import SceneGeometry
+from placeit.engine.body import SceneGeometry, check_poses
 from placeit.engine.bullet import pybullet
 from placeit.engine.labels import (
     ERROR,
@@ -38,7 +38,7 @@ from placeit.engine.labels import (
     stays_put,
 )
 from placeit.engine.records import RowRecords
-from placeit.engine.simulation import Simulation, canonical_quat
+from placeit.engine.simulation import Simulation
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import SimParams
 
@@ -190,13 +190,7 @@ class DropSimulator:
         Returns:
             The batch's outcomes, in input order.
         """
-        init_pos = np.atleast_2d(np.asarray(init_pos, dtype=np.float64))
-        init_quat = canonical_quat(np.atleast_2d(np.asarray(init_quat, dtype=np.float64)))
-        if init_pos.shape[1] != 3 or init_quat.shape[1] != 4 or len(init_pos) != len(init_quat):
-            raise ValueError(
-                f"expected positions (n, 3) and quaternions (n, 4); got {init_pos.shape} "
-                f"and {init_quat.shape}"
-            )
+        init_pos, init_quat = check_poses(init_pos, init_quat)
         n = len(init_pos)
         status = np.empty(n, dtype=np.int8)
         variance = np.full(n, np.nan)

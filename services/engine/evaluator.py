@@ -44,17 +44,13 @@ class Evaluator:
             support_pose=spec.support.pose,
             sim=spec.sim,
         )
-        lo, hi = self.simulation.support_bounds
-        radius = self.simulation.frames.radius
         #: (2, 3) the support's box grown by the object's radius (support frame, m).
-        self.box = np.stack([lo - radius, hi + radius])
+        self.box = self.simulation.measure_box()
         self.drops = DropSimulator(self.simulation, self.box)
         self.stability = StabilityTester(self.simulation, spec.dr, mass=scenario.mass)
-        release_box = self.box.copy()
-        release_box[1, 2] += spec.release_height * radius
         #: (2, 3) where the naive space puts the centre of mass: ``box`` raised at the top.
-        self.release_box = release_box
-        self.naive_space = NaiveSpace(release_box, self.simulation.frames.com)
+        self.release_box = self.simulation.release_box(spec.release_height)
+        self.naive_space = NaiveSpace(self.release_box, self.simulation.frames.com)
 
     @classmethod
     def from_spec(
