@@ -18,6 +18,8 @@ import sys
 import tempfile
 from collections.abc import Iterator
 
+from placeit.engine.records import Closing
+
 _LIBC = ctypes.CDLL(None)
 
 #: The start of the line PyBullet prints on import.
@@ -80,4 +82,32 @@ def connect_direct() -> int:
     return client
 
 
-__all__ = ["BANNER_PREFIX", "connect_direct", "filter_banner", "pybullet"]
+class BulletClient(Closing):
+    """Owns one PyBullet DIRECT client (``client``), disconnected by :meth:`close`.
+
+    Args:
+        dt: the fixed time step, s.
+        solver_iterations: the constraint solver's iterations per step.
+
+    Raises:
+        RuntimeError: PyBullet could not start a client.
+    """
+
+    def __init__(self, *, dt: float, solver_iterations: int) -> None:
+        self.client = connect_direct()
+        pybullet.setPhysicsEngineParameter(
+            fixedTimeStep=dt,
+            numSolverIterations=solver_iterations,
+            deterministicOverlappingPairs=1,
+            physicsClientId=self.client,
+        )
+
+    def close(self) -> None:
+        """Disconnect the PyBullet client (idempotent)."""
+        if self.client >= 0:
+            with contextlib.suppress(pybullet.error):  # already disconnected
+                pybullet.disconnect(self.client)
+            self.client = -1
+
+
+__all__ = ["BANNER_PREFIX", "BulletClient", "connect_direct", "filter_banner", "pybullet"]

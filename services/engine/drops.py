@@ -172,11 +172,6 @@ class DropSimulator:
         self.params: SimParams = simulation.sim
         self.measure_box = np.asarray(measure_box, dtype=np.float64)
 
-    def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
-        """(n, 6) measures of object-frame poses (n, 3), (n, 4) in the support frame."""
-        com = self.simulation.com_in_support(final_pos, final_quat)
-        return drop_measures(com, final_quat, self.measure_box)
-
     def evaluate(
         self, init_pos: np.ndarray, init_quat: np.ndarray, *, early_exit: bool | None = None
     ) -> DropResults:

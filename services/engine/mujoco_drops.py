@@ -23,7 +23,6 @@ from placeit.engine.labels import (
     REST_LINEAR_SPEED,
     SUCCESS,
     UNSTABLE,
-    drop_measures,
     drop_status,
     pose_variance,
     stays_put,
@@ -50,11 +49,6 @@ class MujocoDrops:
         self.runner = runner
         self.params: SimParams = scene.sim
         self.measure_box = np.asarray(measure_box, dtype=np.float64)
-
-    def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
-        """(n, 6) measures of object-frame poses (n, 3), (n, 4) in the support frame."""
-        com = self.scene.com_in_support(final_pos, final_quat)
-        return drop_measures(com, final_quat, self.measure_box)
 
     def evaluate(
         self, position: np.ndarray, quat: np.ndarray, *, early_exit: bool | None = None

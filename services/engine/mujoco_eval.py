@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from placeit.engine.body import check_poses
-from placeit.engine.drops import DropResults
+from placeit.engine.evaluator_base import EvaluatorBase
 from placeit.engine.labels import pose_variance
 from placeit.engine.mujoco_drops import MujocoDrops
 from placeit.engine.mujoco_runner import (
@@ -45,7 +45,6 @@ from placeit.engine.mujoco_runner import (
 from placeit.engine.mujoco_scene import MujocoScene, MujocoSettings
 from placeit.engine.mujoco_stability import MujocoStability
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
-from placeit.engine.search_spaces import NaiveSpace, SearchSpace
 from placeit.engine.stability import Perturbations, StabilityResults
 from placeit.schemas.scenario import DRParams, ScenarioSpec, SimParams
 
@@ -169,11 +168,15 @@ class CrossCheckResults:
         )
 
 
-class MujocoEvaluator:
+class MujocoEvaluator(EvaluatorBase):
     """The Bullet :class:`~placeit.engine.evaluator.Evaluator`'s interface, in MuJoCo.
 
     Evaluation is pure given the genome: the same genome gives the same outcome
-    alone, in any batch, in any order and on any number of threads.
+    alone, in any batch, in any order and on any number of threads. The batch
+    interface (``evaluate``, ``evaluate_poses``, ``measures``, ``stability_test``) is
+    :class:`~placeit.engine.evaluator_base.EvaluatorBase`'s, over
+    :class:`~placeit.engine.mujoco_drops.MujocoDrops` and
+    :class:`~placeit.engine.mujoco_stability.MujocoStability`.
 
     Args:
         scenario: a resolved scenario (see :func:`resolve_scenario`).
@@ -200,11 +203,7 @@ class MujocoEvaluator:
         self.sim: SimParams = spec.sim
         self.dr: DRParams = spec.dr
         self.runner = MujocoRunner(self.simulation, threads=threads, block=block)
-        #: (2, 3) the support's box grown by the object's radius (support frame, m).
-        self.box = self.simulation.measure_box()
-        #: (2, 3) where the naive space puts the centre of mass.
-        self.release_box = self.simulation.release_box(spec.release_height)
-        self.naive_space = NaiveSpace(self.release_box, self.simulation.frames.com)
+        self._set_boxes(spec.release_height)
         self.drops = MujocoDrops(self.simulation, self.runner, self.box)
         self.stability = MujocoStability(self.simulation, self.runner, spec.dr, mass=scenario.mass)
 
@@ -221,48 +220,6 @@ class MujocoEvaluator:
         """Resolve the scenario's meshes and build the scene."""
         resolved = resolve_scenario(spec, mesh_dir=mesh_dir, cache_dir=cache_dir)
         return cls(resolved, settings=settings, threads=threads)
-
-    # -- drops (eq. 2-3) and the DR test (eq. 4) -----------------------------------
-
-    def evaluate(
-        self,
-        genomes: np.ndarray,
-        space: SearchSpace | None = None,
-        *,
-        early_exit: bool | None = None,
-    ) -> DropResults:
-        """Evaluate genomes (n, d) in [-1, 1] through a search space (default: naive)."""
-        space = space or self.naive_space
-        position, quat = space.initial_poses(genomes)
-        return self.drops.evaluate(position, quat, early_exit=early_exit)
-
-    def evaluate_poses(
-        self, position: np.ndarray, quat: np.ndarray, *, early_exit: bool | None = None
-    ) -> DropResults:
-        """Drop from initial object-frame poses (n, 3), (n, 4) in the support frame.
-
-        See :meth:`MujocoDrops.evaluate <placeit.engine.mujoco_drops.MujocoDrops.evaluate>`.
-        """
-        return self.drops.evaluate(position, quat, early_exit=early_exit)
-
-    def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
-        """(n, 6) measures of object-frame poses (n, 3), (n, 4): as ``DropSimulator.measures``."""
-        return self.drops.measures(final_pos, final_quat)
-
-    def stability_test(
-        self,
-        position: np.ndarray,
-        quat: np.ndarray,
-        perturbations: Perturbations,
-        *,
-        early_exit: bool | None = None,
-    ) -> StabilityResults:
-        """DR-test object-frame poses (n, 3), (n, 4) with perturbations drawn for n poses.
-
-        See :meth:`MujocoStability.test <placeit.engine.mujoco_stability.MujocoStability.test>`;
-        ``early_exit`` overrides ``DRParams.early_exit`` (False: the full-length test).
-        """
-        return self.stability.test(position, quat, perturbations, early_exit=early_exit)
 
     # -- the cross-check ----------------------------------------------------------
 
@@ -352,33 +309,6 @@ class MujocoEvaluator:
             rot_drift=angle,
             stability=stability,
         )
-
-    def close(self) -> None:
-        """Nothing to release (MuJoCo's batch frees itself); for the Evaluator's interface."""
-
-    def __enter__(self) -> MujocoEvaluator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def _still(params: CrossCheckParams) -> CheckFn:
-    """The cross-check's stillness test (see :class:`CrossCheckParams`)."""
-    window = params.rest_window
-
-    def check(active: np.ndarray, t: int, runs: Runs) -> np.ndarray:
-        vel = runs.qvel[active]
-        slow = ((vel[:, :3] ** 2).sum(axis=1) < params.rest_linear_speed**2) & (
-            (vel[:, 3:] ** 2).sum(axis=1) < params.rest_angular_speed**2
-        )
-        stop = np.zeros(len(active), dtype=bool)
-        for j in np.flatnonzero(slow):
-            tail = runs.qpos[active[j], t - window : t]
-            stop[j] = pose_variance(tail[:, :3], tail[:, 3:]) < params.rest_variance
-        return stop
-
-    return check
 
 
 def _still(params: CrossCheckParams) -> CheckFn:

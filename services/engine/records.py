@@ -1,10 +1,13 @@
-"""Row-wise operations shared by the engine's result records.
+"""Mixins shared across the engine: row-wise result records, and objects closed after use.
 
 A result record (:class:`~placeit.engine.drops.DropResults`,
 :class:`~placeit.engine.grasping.GraspResults`, :class:`~placeit.engine.grasping.PairResults`)
 is a frozen dataclass whose fields are numpy arrays with one row per evaluated item,
 all of the same length ``n`` (shapes ``(n,)`` or ``(n, k)``). Selecting rows and joining
 batches is the same for all of them; :class:`RowRecords` gives it once.
+
+An object holding a resource (a PyBullet client, a MuJoCo batch) releases it in
+``close()``; :class:`Closing` makes it a context manager that calls it.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from typing import Self
 
 import numpy as np
 
-__all__ = ["RowRecords"]
+__all__ = ["Closing", "RowRecords"]
 
 
 class RowRecords:
@@ -38,3 +41,16 @@ class RowRecords:
             raise ValueError(f"{cls.__name__}.concatenate needs at least one part")
         names = [f.name for f in dataclasses.fields(cls)]  # type: ignore[arg-type]
         return cls(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in names})
+
+
+class Closing:
+    """Mixin: ``with obj:`` calls ``obj.close()`` at the end (a subclass defines it)."""
+
+    def close(self) -> None:
+        """Release what the object holds (idempotent); nothing by default."""
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -32,7 +32,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.simulation import canonical_quat, rotate
+from placeit.engine.body import canonical_quat, rotate
 from placeit.schemas.search import SearchParams, SearchSpaceName
 
 if TYPE_CHECKING:

@@ -10,7 +10,6 @@ store — and the body frame in the world — what PyBullet reports.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import tempfile
 from collections.abc import Sequence
@@ -27,8 +26,9 @@ from placeit.engine.body import (
     canonical_quat,
     rotate,
 )
-from placeit.engine.bullet import connect_direct, pybullet
+from placeit.engine.bullet import BulletClient, pybullet
 from placeit.engine.meshes import BodyGeometry
+from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.scenario import Friction, Pose, SimParams
 
 logger = logging.getLogger(__name__)
@@ -47,7 +47,7 @@ __all__ = [
 ]
 
 
-class Simulation(SceneGeometry):
+class Simulation(SceneGeometry, BulletClient):
     """A PyBullet DIRECT client with the scene built once.
 
     Args:
@@ -74,12 +74,25 @@ class Simulation(SceneGeometry):
         sim: SimParams,
     ) -> None:
         self.sim = sim
-        self.client = connect_direct()
+        super().__init__(dt=sim.dt, solver_iterations=sim.solver_iterations)
         try:
             self._build(obj, support, mass, object_friction, support_friction, support_pose)
         except Exception:
-            pybullet.disconnect(self.client)
+            self.close()
             raise
+
+    @classmethod
+    def from_scenario(cls, scenario: ResolvedScenario) -> Simulation:
+        """The placement scene of a resolved scenario (its object, support and physics)."""
+        return cls(
+            scenario.object,
+            scenario.support,
+            mass=scenario.mass,
+            object_friction=scenario.object_friction,
+            support_friction=scenario.support_friction,
+            support_pose=scenario.spec.support.pose,
+            sim=scenario.spec.sim,
+        )
 
     # -- construction -------------------------------------------------------------
 
@@ -94,12 +107,6 @@ class Simulation(SceneGeometry):
     ) -> None:
         c = self.client
         pybullet.setGravity(0.0, 0.0, -self.sim.gravity, physicsClientId=c)
-        pybullet.setPhysicsEngineParameter(
-            fixedTimeStep=self.sim.dt,
-            numSolverIterations=self.sim.solver_iterations,
-            deterministicOverlappingPairs=1,
-            physicsClientId=c,
-        )
         self._set_geometry(obj, mass, support, support_pose)
         #: The support's static bodies: one, or one per 16 convex parts.
         self.support_ids = self._create_support(support)
@@ -187,23 +194,10 @@ class Simulation(SceneGeometry):
 
     # -- frame conversion ---------------------------------------------------------
 
-    def body_world_from_object(self, position: np.ndarray, quat: np.ndarray) -> RigidTransform:
-        """Body frame in the world, from the object frame in the support frame.
-
-        Args:
-            position: (n, 3) object-frame origins in the support frame, m.
-            quat: (n, 4) object-frame orientations in the support frame, ``x, y, z, w``.
-        """
-        return self.body_transform_from_object(position, quat)
-
-    def object_from_body_world(self, position: np.ndarray, quat: np.ndarray) -> RigidTransform:
-        """Object frame in the support frame, from the body frame in the world.
-
-        Args:
-            position: (n, 3) body (COM) positions in the world, m.
-            quat: (n, 4) body orientations in the world, ``x, y, z, w``.
-        """
-        return self.object_transform_from_body(position, quat)
+    #: Body frames in the world of object-frame poses (n, 3), (n, 4) in the support frame.
+    body_world_from_object = SceneGeometry.body_transform_from_object
+    #: Object frames in the support frame of body poses (n, 3), (n, 4) in the world.
+    object_from_body_world = SceneGeometry.object_transform_from_body
 
     # -- state --------------------------------------------------------------------
 
@@ -248,19 +242,6 @@ class Simulation(SceneGeometry):
             pybullet.getContactPoints(self.object_id, support, physicsClientId=self.client)
             for support in self.support_ids
         )
-
-    def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent)."""
-        if self.client >= 0:
-            with contextlib.suppress(pybullet.error):  # already disconnected
-                pybullet.disconnect(self.client)
-            self.client = -1
-
-    def __enter__(self) -> Simulation:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def create_object(

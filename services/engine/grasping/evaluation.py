@@ -33,14 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import GraspScene
 from placeit.engine.grasping.spaces import GraspSpace, grasp_measures
 from placeit.engine.meshes import BodyGeometry
-from placeit.engine.records import RowRecords
+from placeit.engine.records import Closing, RowRecords
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import (
     GRASP_STATUS_CODES,
     GraspEvalParams,
@@ -179,7 +179,7 @@ def _shake_profile(params: GraspEvalParams) -> tuple[np.ndarray, Rotation]:
     return translation, Rotation.from_rotvec(rotvec)
 
 
-class GraspEvaluator:
+class GraspEvaluator(Closing):
     """Evaluates grasps of one object with one hand in a :class:`GraspScene`.
 
     Args:
@@ -398,9 +398,3 @@ class GraspEvaluator:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.scene.close()
-
-    def __enter__(self) -> GraspEvaluator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -32,8 +32,8 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import BUILTIN_HANDS, HandSpec
 
 __all__ = [

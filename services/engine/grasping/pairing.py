@@ -36,12 +36,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import PlaceScene
-from placeit.engine.records import RowRecords
+from placeit.engine.records import Closing, RowRecords
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import (
     PAIR_STATUS_CODES,
     HandSpec,
@@ -261,7 +261,7 @@ class PairResults(RowRecords):
         )
 
 
-class PairValidator:
+class PairValidator(Closing):
     """Validates (placement, grasp) pairs in one scenario's placement scene with the hand.
 
     Validation is pure given the pair: bodies are reset with no contact memory before
@@ -580,12 +580,6 @@ class PairValidator:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.scene.close()
-
-    def __enter__(self) -> PairValidator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def validate_ranked(

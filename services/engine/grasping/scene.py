@@ -13,15 +13,14 @@ support and dynamic object, gravity along world −z) with the hand added to its
 
 from __future__ import annotations
 
-import contextlib
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import RigidTransform, canonical_quat, object_body, rotate
-from placeit.engine.bullet import connect_direct, pybullet
+from placeit.engine.bullet import BulletClient, pybullet
 from placeit.engine.grasping.hand import FAR_AWAY, Hand, HandGeometry
 from placeit.engine.meshes import BodyGeometry
+from placeit.engine.records import Closing
 from placeit.engine.scene import ResolvedScenario
 from placeit.engine.simulation import Simulation, create_object
 from placeit.schemas.grasping import GraspEvalParams
@@ -30,7 +29,7 @@ from placeit.schemas.scenario import Friction
 __all__ = ["GraspScene", "PlaceScene"]
 
 
-class GraspScene:
+class GraspScene(BulletClient):
     """One PyBullet DIRECT client: the object (mesh frame at the world origin) and the hand.
 
     Args:
@@ -51,14 +50,8 @@ class GraspScene:
         params: GraspEvalParams,
     ) -> None:
         self.params = params
-        self.client = connect_direct()
+        super().__init__(dt=params.dt, solver_iterations=params.solver_iterations)
         try:
-            pybullet.setPhysicsEngineParameter(
-                fixedTimeStep=params.dt,
-                numSolverIterations=params.solver_iterations,
-                deterministicOverlappingPairs=1,
-                physicsClientId=self.client,
-            )
             self.set_gravity(on=False)
             body = object_body(obj, mass)
             self.frames = body.frames
@@ -67,7 +60,7 @@ class GraspScene:
             )
             self.hand = Hand(self.client, hand)
         except Exception:
-            pybullet.disconnect(self.client)
+            self.close()
             raise
         #: (2, 3) the object's axis-aligned box in its own frame, m.
         vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
@@ -101,21 +94,8 @@ class GraspScene:
         p_wo = np.asarray(pos) - rotate(r_wo, self.frames.com)[0]
         return RigidTransform(p_wo[None, :], r_wo)
 
-    def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent)."""
-        if self.client >= 0:
-            with contextlib.suppress(pybullet.error):
-                pybullet.disconnect(self.client)
-            self.client = -1
 
-    def __enter__(self) -> GraspScene:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class PlaceScene:
+class PlaceScene(Closing):
     """The placement scene (support, object, gravity) of a scenario with the hand added.
 
     Args:
@@ -124,17 +104,8 @@ class PlaceScene:
     """
 
     def __init__(self, scenario: ResolvedScenario, hand: HandGeometry) -> None:
-        spec = scenario.spec
         self.scenario = scenario
-        self.simulation = Simulation(
-            scenario.object,
-            scenario.support,
-            mass=scenario.mass,
-            object_friction=scenario.object_friction,
-            support_friction=scenario.support_friction,
-            support_pose=spec.support.pose,
-            sim=spec.sim,
-        )
+        self.simulation = Simulation.from_scenario(scenario)
         try:
             self.hand = Hand(self.simulation.client, hand)
         except Exception:
@@ -160,9 +131,3 @@ class PlaceScene:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.simulation.close()
-
-    def __enter__(self) -> PlaceScene:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

@@ -30,9 +30,9 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.grasping.hand import HandGeometry
 from placeit.engine.search_spaces import _Faces, check_genomes
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import GraspSpaceName
 
 __all__ = [

@@ -1,0 +1,96 @@
+"""What both engines' evaluators share: the boxes, the naive space and the batch interface.
+
+:class:`~placeit.engine.evaluator.Evaluator` (PyBullet) and
+:class:`~placeit.engine.mujoco_eval.MujocoEvaluator` (MuJoCo) each build a scene, a
+drop loop and a DR test; the interface around them — genomes through a search space,
+poses, measures, the DR test, ``with`` — is this one class. No engine is imported.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from placeit.engine.body import SceneGeometry
+from placeit.engine.labels import drop_measures
+from placeit.engine.records import Closing
+from placeit.engine.search_spaces import NaiveSpace, SearchSpace
+
+if TYPE_CHECKING:
+    from placeit.engine.drops import DropResults, DropSimulator
+    from placeit.engine.mujoco_drops import MujocoDrops
+    from placeit.engine.mujoco_stability import MujocoStability
+    from placeit.engine.stability import Perturbations, StabilityResults, StabilityTester
+
+__all__ = ["EvaluatorBase"]
+
+
+class EvaluatorBase(Closing):
+    """The evaluator's interface over an engine's scene, drop loop and DR test.
+
+    A subclass builds ``simulation``, then calls :meth:`_set_boxes`, and sets
+    ``drops`` and ``stability``.
+
+    Attributes:
+        simulation: the scene (its body frame and support).
+        box: (2, 3) the support's box grown by the object's radius (support frame, m).
+        release_box: (2, 3) where the naive space puts the centre of mass: ``box``
+            raised at the top.
+        naive_space: the naive search space over ``release_box``.
+        drops: the drop loop.
+        stability: the DR test.
+    """
+
+    simulation: SceneGeometry
+    box: np.ndarray
+    release_box: np.ndarray
+    naive_space: NaiveSpace
+    drops: DropSimulator | MujocoDrops
+    stability: StabilityTester | MujocoStability
+
+    def _set_boxes(self, release_height: float) -> None:
+        """Set ``box``, ``release_box`` and ``naive_space`` from the scene."""
+        self.box = self.simulation.measure_box()
+        self.release_box = self.simulation.release_box(release_height)
+        self.naive_space = NaiveSpace(self.release_box, self.simulation.frames.com)
+
+    def evaluate(
+        self,
+        genomes: np.ndarray,
+        space: SearchSpace | None = None,
+        *,
+        early_exit: bool | None = None,
+    ) -> DropResults:
+        """Evaluate genomes (n, d) in [-1, 1] through a search space (default: naive)."""
+        space = space or self.naive_space
+        position, quat = space.initial_poses(genomes)
+        return self.drops.evaluate(position, quat, early_exit=early_exit)
+
+    def evaluate_poses(
+        self, position: np.ndarray, quat: np.ndarray, *, early_exit: bool | None = None
+    ) -> DropResults:
+        """Drop from initial object-frame poses in the support frame: (n, 3), (n, 4).
+
+        ``early_exit`` overrides ``SimParams.early_exit`` (the benchmark's naive loop).
+        """
+        return self.drops.evaluate(position, quat, early_exit=early_exit)
+
+    def measures(self, final_pos: np.ndarray, final_quat: np.ndarray) -> np.ndarray:
+        """(n, 6) measures of object-frame poses (n, 3), (n, 4) in the support frame."""
+        com = self.simulation.com_in_support(final_pos, final_quat)
+        return drop_measures(com, final_quat, self.box)
+
+    def stability_test(
+        self,
+        position: np.ndarray,
+        quat: np.ndarray,
+        perturbations: Perturbations,
+        *,
+        early_exit: bool | None = None,
+    ) -> StabilityResults:
+        """DR-test final poses (n, 3), (n, 4); see :mod:`placeit.engine.stability`.
+
+        ``early_exit`` overrides ``DRParams.early_exit`` (False: the full-length test).
+        """
+        return self.stability.test(position, quat, perturbations, early_exit=early_exit)
