@@ -329,48 +329,31 @@ class SceneGeometry:
 
     body: ObjectBody
     support: SupportGeometry
+    #: The object's mass properties (object frame).
+    mass_properties: MassProperties
+    #: The object's body frame.
+    frames: ObjectFrames
+    #: (3,) the support frame's origin in the world, m.
+    support_position: np.ndarray
+    #: The support frame's orientation in the world.
+    support_rotation: Rotation
+    #: (2, 3) the support mesh's box in the support frame, m.
+    support_bounds: np.ndarray
+    #: World z below which the object can no longer touch the support, m.
+    fall_height: float
+    #: (2, 3) world AABB of the support grown by the object's radius, m.
+    reach_box: np.ndarray
 
     def _set_geometry(
         self, obj: BodyGeometry, mass: float, support: BodyGeometry, support_pose: Pose
     ) -> None:
-        """Compute the body (``mass`` kg) and the support at its pose."""
-        self.body = object_body(obj, mass)
-        self.support = support_geometry(support, support_pose, self.body.frames.radius)
-
-    @property
-    def mass_properties(self) -> MassProperties:
-        """The object's mass properties (object frame)."""
-        return self.body.mass_properties
-
-    @property
-    def frames(self) -> ObjectFrames:
-        """The object's body frame."""
-        return self.body.frames
-
-    @property
-    def support_position(self) -> np.ndarray:
-        """(3,) the support frame's origin in the world, m."""
-        return self.support.position
-
-    @property
-    def support_rotation(self) -> Rotation:
-        """The support frame's orientation in the world."""
-        return self.support.rotation
-
-    @property
-    def support_bounds(self) -> np.ndarray:
-        """(2, 3) the support mesh's box in the support frame, m."""
-        return self.support.bounds
-
-    @property
-    def fall_height(self) -> float:
-        """World z below which the object can no longer touch the support, m."""
-        return self.support.fall_height
-
-    @property
-    def reach_box(self) -> np.ndarray:
-        """(2, 3) world AABB of the support grown by the object's radius, m."""
-        return self.support.reach_box
+        """Compute the body (``mass`` kg) and the support at its pose, and their parts."""
+        self.body = body = object_body(obj, mass)
+        self.support = extent = support_geometry(support, support_pose, body.frames.radius)
+        self.mass_properties, self.frames = body.mass_properties, body.frames
+        self.support_position, self.support_rotation = extent.position, extent.rotation
+        self.support_bounds, self.fall_height = extent.bounds, extent.fall_height
+        self.reach_box = extent.reach_box
 
     def com_in_support(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""

@@ -45,10 +45,9 @@ class MujocoDrops:
     """
 
     def __init__(self, scene: MujocoScene, runner: MujocoRunner, measure_box: np.ndarray) -> None:
-        self.scene = scene
-        self.runner = runner
-        self.params: SimParams = scene.sim
+        self.scene, self.runner = scene, runner
         self.measure_box = np.asarray(measure_box, dtype=np.float64)
+        self.params: SimParams = scene.sim
 
     def evaluate(
         self, position: np.ndarray, quat: np.ndarray, *, early_exit: bool | None = None

@@ -26,7 +26,8 @@ import itertools
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal, Protocol
+from enum import StrEnum
+from typing import TYPE_CHECKING, Literal, Protocol, TypeVar
 
 import numpy as np
 import trimesh
@@ -63,6 +64,22 @@ class SearchSpace(Protocol):
     def initial_poses(self, genomes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, genome_dim) genomes in [-1, 1] → positions (n, 3), m, and quats (n, 4)."""
         ...
+
+
+_E = TypeVar("_E", bound=StrEnum)
+
+
+def named(kind: type[_E], name: _E | str, what: str) -> _E:
+    """The member of the string enum ``kind`` called ``name``.
+
+    Raises:
+        ValueError: unknown name (the message names ``what`` and lists the valid ones).
+    """
+    try:
+        return kind(name)
+    except ValueError:
+        valid = ", ".join(s.value for s in kind)
+        raise ValueError(f"unknown {what} {name!r}; valid names are: {valid}") from None
 
 
 def check_genomes(genomes: np.ndarray, genome_dim: int) -> np.ndarray:
@@ -201,11 +218,7 @@ def make_search_space(
     Raises:
         ValueError: unknown name (the message lists the valid ones).
     """
-    try:
-        space = SearchSpaceName(name)
-    except ValueError:
-        valid = ", ".join(s.value for s in SearchSpaceName)
-        raise ValueError(f"unknown search space {name!r}; valid names are: {valid}") from None
+    space = named(SearchSpaceName, name, "search space")
     if space is SearchSpaceName.NAIVE:
         box = geometry.naive_box
         if box is None:

@@ -74,9 +74,10 @@ class Simulation(SceneGeometry, BulletClient):
         sim: SimParams,
     ) -> None:
         self.sim = sim
+        self._set_geometry(obj, mass, support, support_pose)
         super().__init__(dt=sim.dt, solver_iterations=sim.solver_iterations)
         try:
-            self._build(obj, support, mass, object_friction, support_friction, support_pose)
+            self._build(obj, support, object_friction, support_friction)
         except Exception:
             self.close()
             raise
@@ -100,17 +101,15 @@ class Simulation(SceneGeometry, BulletClient):
         self,
         obj: BodyGeometry,
         support: BodyGeometry,
-        mass: float,
-        object_friction: Friction,
+        friction: Friction,
         support_friction: Friction,
-        support_pose: Pose,
     ) -> None:
+        """Gravity, the support's static bodies and the object (``friction`` is the object's)."""
         c = self.client
         pybullet.setGravity(0.0, 0.0, -self.sim.gravity, physicsClientId=c)
-        self._set_geometry(obj, mass, support, support_pose)
         #: The support's static bodies: one, or one per 16 convex parts.
         self.support_ids = self._create_support(support)
-        self.object_id = create_object(c, self.body, obj.source, object_friction, _FAR_AWAY)
+        self.object_id = create_object(c, self.body, obj.source, friction, _FAR_AWAY)
         for body in self.support_ids:
             _set_contact_dynamics(c, body, support_friction)
 

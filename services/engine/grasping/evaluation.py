@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.body import canonical_quat, rotate
+from placeit.engine.body import canonical_quat, check_poses, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import GraspScene
@@ -260,13 +260,7 @@ class GraspEvaluator(Closing):
         Returns:
             The batch's outcomes, in input order.
         """
-        position = np.atleast_2d(np.asarray(position, dtype=np.float64))
-        quat = canonical_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        if position.shape[1] != 3 or quat.shape[1] != 4 or len(position) != len(quat):
-            raise ValueError(
-                f"expected positions (n, 3) and quaternions (n, 4); got {position.shape} "
-                f"and {quat.shape}"
-            )
+        position, quat = check_poses(position, quat)
         n, k = len(position), self.params.trials
         status = np.empty(n, dtype=np.int8)
         width = np.full(n, np.nan)

@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.grasping.hand import HandGeometry
-from placeit.engine.search_spaces import _Faces, check_genomes
+from placeit.engine.search_spaces import _Faces, check_genomes, named
 from placeit.schemas.grasping import GraspSpaceName
 
 __all__ = [
@@ -238,11 +238,7 @@ def make_grasp_space(
     Raises:
         ValueError: unknown name (the message lists the valid ones).
     """
-    try:
-        space = GraspSpaceName(name)
-    except ValueError:
-        valid = ", ".join(s.value for s in GraspSpaceName)
-        raise ValueError(f"unknown grasp space {name!r}; valid names are: {valid}") from None
+    space = named(GraspSpaceName, name, "grasp space")
     if space is GraspSpaceName.NAIVE:
         vertices = np.asarray(mesh.vertices, dtype=np.float64)
         return NaiveGraspSpace(np.stack([vertices.min(axis=0), vertices.max(axis=0)]), hand)
