@@ -37,12 +37,9 @@ __all__ = [
     "RigidTransform",
     "SceneGeometry",
     "SupportGeometry",
-    "body_world_from_object",
     "canonical_quat",
     "check_poses",
-    "com_in_support",
     "object_body",
-    "object_from_body_world",
     "object_mass_properties",
     "rotate",
     "support_geometry",
@@ -182,70 +179,6 @@ def object_body(obj: BodyGeometry, mass: float) -> ObjectBody:
     )
 
 
-# -- frame conversion -----------------------------------------------------------------
-
-
-def body_world_from_object(
-    frames: ObjectFrames,
-    support_position: np.ndarray,
-    support_rotation: Rotation,
-    position: np.ndarray,
-    quat: np.ndarray,
-) -> RigidTransform:
-    """Body frame in the world, from the object frame in the support frame.
-
-    Args:
-        frames: the object's body frame.
-        support_position: (3,) the support frame's origin in the world, m.
-        support_rotation: the support frame's orientation in the world.
-        position: (n, 3) object-frame origins in the support frame, m.
-        quat: (n, 4) object-frame orientations in the support frame, ``x, y, z, w``.
-
-    Returns:
-        (n,) body (COM) poses in the world.
-    """
-    r_so = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-    r_wb = support_rotation * r_so * frames.principal
-    p_wb = support_position + rotate(
-        support_rotation,
-        np.atleast_2d(np.asarray(position, dtype=np.float64)) + rotate(r_so, frames.com),
-    )
-    return RigidTransform(p_wb, r_wb)
-
-
-def object_from_body_world(
-    frames: ObjectFrames,
-    support_position: np.ndarray,
-    support_rotation: Rotation,
-    position: np.ndarray,
-    quat: np.ndarray,
-) -> RigidTransform:
-    """Object frame in the support frame, from the body frame in the world.
-
-    Args:
-        frames: the object's body frame.
-        support_position: (3,) the support frame's origin in the world, m.
-        support_rotation: the support frame's orientation in the world.
-        position: (n, 3) body (COM) positions in the world, m.
-        quat: (n, 4) body orientations in the world, ``x, y, z, w``.
-
-    Returns:
-        (n,) object-frame poses in the support frame.
-    """
-    r_wb = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-    r_so = support_rotation.inv() * r_wb * frames.principal.inv()
-    p_so = rotate(
-        support_rotation.inv(),
-        np.atleast_2d(np.asarray(position, dtype=np.float64)) - support_position,
-    ) - rotate(r_so, frames.com)
-    return RigidTransform(p_so, r_so)
-
-
-def com_in_support(frames: ObjectFrames, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
-    """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""
-    return np.atleast_2d(position) + rotate(Rotation.from_quat(np.atleast_2d(quat)), frames.com)
-
-
 # -- the support ----------------------------------------------------------------------
 
 
@@ -357,7 +290,8 @@ class SceneGeometry:
 
     def com_in_support(self, position: np.ndarray, quat: np.ndarray) -> np.ndarray:
         """(n, 3) centre of mass in the support frame for object-frame poses (n, 3), (n, 4)."""
-        return com_in_support(self.frames, position, quat)
+        r_so = Rotation.from_quat(np.atleast_2d(quat))
+        return np.atleast_2d(position) + rotate(r_so, self.frames.com)
 
     def measure_box(self) -> np.ndarray:
         """(2, 3) the support's box grown by the object's radius (support frame, m).
@@ -379,16 +313,37 @@ class SceneGeometry:
         return box
 
     def body_transform_from_object(self, position: np.ndarray, quat: np.ndarray) -> RigidTransform:
-        """Body frames in the world of object-frame poses (n, 3), (n, 4) in the support frame."""
-        return body_world_from_object(
-            self.frames, self.support.position, self.support.rotation, position, quat
-        )
+        """Body frame in the world, from the object frame in the support frame.
+
+        Args:
+            position: (n, 3) object-frame origins in the support frame, m.
+            quat: (n, 4) object-frame orientations in the support frame, ``x, y, z, w``.
+
+        Returns:
+            (n,) body (COM) poses in the world.
+        """
+        r_ws = self.support_rotation
+        r_so = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
+        p_so = np.atleast_2d(np.asarray(position, dtype=np.float64))
+        p_wb = self.support_position + rotate(r_ws, p_so + rotate(r_so, self.frames.com))
+        return RigidTransform(p_wb, r_ws * r_so * self.frames.principal)
 
     def object_transform_from_body(self, position: np.ndarray, quat: np.ndarray) -> RigidTransform:
-        """Object frames in the support frame of body poses (n, 3), (n, 4) in the world."""
-        return object_from_body_world(
-            self.frames, self.support.position, self.support.rotation, position, quat
-        )
+        """Object frame in the support frame, from the body frame in the world.
+
+        Args:
+            position: (n, 3) body (COM) positions in the world, m.
+            quat: (n, 4) body orientations in the world, ``x, y, z, w``.
+
+        Returns:
+            (n,) object-frame poses in the support frame.
+        """
+        r_sw = self.support_rotation.inv()
+        r_wb = Rotation.from_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
+        r_so = r_sw * r_wb * self.frames.principal.inv()
+        p_wb = np.atleast_2d(np.asarray(position, dtype=np.float64))
+        p_so = rotate(r_sw, p_wb - self.support_position) - rotate(r_so, self.frames.com)
+        return RigidTransform(p_so, r_so)
 
 
 def _hull_planes(hull: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:

@@ -13,20 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from placeit.engine import labels
 from placeit.engine.body import check_poses
 from placeit.engine.drops import DropResults, drop_results
-from placeit.engine.labels import (
-    ERROR,
-    FELL,
-    OVERLAP,
-    REST_ANGULAR_SPEED,
-    REST_LINEAR_SPEED,
-    SUCCESS,
-    UNSTABLE,
-    drop_status,
-    pose_variance,
-    stays_put,
-)
 from placeit.engine.mujoco_runner import CheckFn, MujocoRunner, Runs, angle_between, finite_or
 from placeit.engine.mujoco_scene import MujocoScene, wxyz_to_xyzw
 from placeit.schemas.scenario import SimParams
@@ -95,7 +84,7 @@ class MujocoDrops:
         found, dist = runner.contacts(qpos0)
         com = scene.com_in_support(init_pos, init_quat)
         overlap = ((found > 0) & (dist < -prm.overlap_tolerance)) | scene.com_inside_support(com)
-        status[overlap] = OVERLAP
+        status[overlap] = labels.OVERLAP
         live = np.flatnonzero(~overlap)
         if len(live):
             fell_early = np.zeros(len(live), dtype=bool)
@@ -124,26 +113,26 @@ class MujocoDrops:
                 done = int(runs.done[k])
                 steps[i] = done
                 if runs.error[k]:
-                    status[i] = ERROR
+                    status[i] = labels.ERROR
                     continue
                 last = runs.qpos[k, done - 1]
                 if fell_early[k]:
-                    status[i], final_qpos[i] = FELL, last
+                    status[i], final_qpos[i] = labels.FELL, last
                     continue
                 tail = runs.qpos[k, done - prm.window : done]
                 if not np.all(np.isfinite(tail)):
-                    status[i] = ERROR
+                    status[i] = labels.ERROR
                     continue
-                sigma = pose_variance(tail[:, :3], tail[:, 3:])
+                sigma = labels.pose_variance(tail[:, :3], tail[:, 3:])
                 variance[i], final_qpos[i] = sigma, last
                 lost = lost_contact(runs.touching[k], done)
-                status[i] = drop_status(last[2], scene.fall_height, lost, sigma, prm)
-                if status[i] == SUCCESS:  # provisional: the re-placement check decides
+                status[i] = labels.drop_status(last[2], scene.fall_height, lost, sigma, prm)
+                if status[i] == labels.SUCCESS:  # provisional: the re-placement check decides
                     verify.append(i)
             if verify:
                 idx = np.array(verify)
                 stays = self._stays_when_replaced(final_qpos[idx])
-                status[idx] = np.where(stays, SUCCESS, UNSTABLE)
+                status[idx] = np.where(stays, labels.SUCCESS, labels.UNSTABLE)
                 steps[idx] += prm.verify_steps
         final_pos, final_quat = scene.object_from_qpos(final_qpos)
         return drop_results(
@@ -182,12 +171,16 @@ class MujocoDrops:
             if t >= prm.window:
                 lin = (vel[:, :3] ** 2).sum(axis=1)
                 ang = (vel[:, 3:] ** 2).sum(axis=1)
-                slow = ~fell & (lin < REST_LINEAR_SPEED**2) & (ang < REST_ANGULAR_SPEED**2)
+                slow = (
+                    ~fell
+                    & (lin < labels.REST_LINEAR_SPEED**2)
+                    & (ang < labels.REST_ANGULAR_SPEED**2)
+                )
                 if every_step:  # wait for a window without a step out of contact
                     slow &= runs.touching[active, t - prm.window : t].all(axis=1)
                 for j in np.flatnonzero(slow):
                     tail = runs.qpos[active[j], t - prm.window : t]
-                    stop[j] = pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold
+                    stop[j] = labels.pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold
             return stop
 
         return check
@@ -205,5 +198,5 @@ class MujocoDrops:
             end = finite_or(runs.qpos[:, 0], q)
             moved = np.linalg.norm(end[:, :3] - q[:, :3], axis=1)
             turned = angle_between(wxyz_to_xyzw(end[:, 3:7]), wxyz_to_xyzw(q[:, 3:7]))
-            stays[i : i + len(q)] = ~bad & stays_put(moved, turned, prm)
+            stays[i : i + len(q)] = ~bad & labels.stays_put(moved, turned, prm)
         return stays
