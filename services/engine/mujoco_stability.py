@@ -17,16 +17,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.body import check_poses
 from placeit.engine.labels import dr_labels, pose_variance, returned_to, surely_not_robust
 from placeit.engine.mujoco_runner import MujocoRunner, Runs, angle_between, finite_or
 from placeit.engine.mujoco_scene import MujocoScene, canonical_quat, wxyz_to_xyzw, xyzw_to_wxyz
-from placeit.engine.stability import Perturbations, StabilityResults, paper_magnitudes
+from placeit.engine.stability import DRBatch, DRTestBase, StabilityResults, paper_magnitudes
 from placeit.schemas.scenario import DRParams
 
 __all__ = ["MujocoStability"]
-
-_AXES = 6
 
 
 @dataclass(frozen=True)
@@ -38,7 +35,7 @@ class _TrialResults:
     steps: np.ndarray
 
 
-class MujocoStability:
+class MujocoStability(DRTestBase):
     """Runs the DR test in a :class:`~placeit.engine.mujoco_scene.MujocoScene`.
 
     Args:
@@ -56,48 +53,16 @@ class MujocoStability:
         self.params = params
         self.mass = float(mass)
 
-    def test(
-        self,
-        position: np.ndarray,
-        quat: np.ndarray,
-        perturbations: Perturbations,
-        *,
-        early_exit: bool | None = None,
-    ) -> StabilityResults:
-        """DR-test object-frame poses (n, 3), (n, 4) with perturbations drawn for n poses.
+    def _test(self, batch: DRBatch) -> StabilityResults:
+        """The test of checked poses, trial for trial the Bullet test's.
 
-        The Bullet test of :mod:`placeit.engine.stability`, trial for trial: the same
-        perturbation (``DRParams.perturbation``: a kick, or the paper's displacement
-        released at rest), the same δt_DR steps and σ_DR, and with
-        ``DRParams.early_exit`` the same fast test — identical trials simulated once,
-        a trial ended at rest (its last pose repeated) or once fallen (the fall
-        extrapolated ballistically), and the sequential decision that stops a pose's
-        trials as soon as their σ_DR sum to M · σ^DR. The trials of all poses run
-        together in the batch, one round per trial index, so that each pose's
-        sequence of trials is the Bullet test's.
-
-        Args:
-            position: (n, 3) positions, m.
-            quat: (n, 4) orientations ``x, y, z, w``.
-            perturbations: from :func:`~placeit.engine.stability.draw_perturbations`
-                with the same n.
-            early_exit: override ``DRParams.early_exit`` (False: the full-length test).
-
-        Raises:
-            ValueError: poses and perturbations of different lengths, or an axis
-                outside 0-5.
+        The trials of all poses run together on the runner, one round per trial
+        index, so that each pose's sequence of trials is the Bullet test's (the
+        sequential decision included).
         """
-        position, quat = check_poses(position, quat)
-        axis = np.asarray(perturbations.axis, dtype=np.int64)
-        sign = np.asarray(perturbations.sign, dtype=np.float64)
+        prm, axis, sign, fast = self.params, batch.axis, batch.sign, batch.fast
         n, trials = axis.shape
-        if len(position) != n:
-            raise ValueError(f"{len(position)} poses but perturbations for {n}")
-        if np.any((axis < 0) | (axis >= _AXES)):
-            raise ValueError(f"perturbation axes must be in 0..{_AXES - 1}, got {axis.min()}")
-        prm = self.params
-        fast = prm.early_exit if early_exit is None else early_exit
-        start = self.scene.qpos_from_object(position, quat)
+        start = self.scene.qpos_from_object(batch.position, batch.quat)
         sigma = np.full((n, trials), np.nan)
         came_back = np.zeros((n, trials), dtype=bool)
         trials_run = np.zeros(n, dtype=np.int64)

@@ -61,12 +61,15 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import check_poses
 from placeit.engine.bullet import pybullet
 from placeit.engine.labels import dr_labels, pose_variance, returned_to, surely_not_robust
 from placeit.engine.simulation import Simulation, canonical_quat
 from placeit.schemas.scenario import DRParams
 
 __all__ = [
+    "DRBatch",
+    "DRTestBase",
     "Perturbations",
     "StabilityResults",
     "StabilityTester",
@@ -182,37 +185,31 @@ class StabilityResults:
 
 
 @dataclass(frozen=True)
-class _Trial:
-    """One trial's outcome.
+class DRBatch:
+    """A DR test's checked input: n poses and their M perturbations each.
 
     Attributes:
-        sigma: σ_DR, m² + rad² (inf when the simulation diverged).
-        final: (7,) the body's last pose in the world (position, quaternion).
-        gone: the object fell, or the simulation diverged: it did not come back.
-        steps: steps simulated.
+        position: (n, 3) object-frame positions in the support frame, m.
+        quat: (n, 4) orientations ``x, y, z, w``, canonical.
+        axis: (n, M) int64 perturbation axes 0-5.
+        sign: (n, M) ±1.
+        fast: run the fast test (``DRParams.early_exit``, or its override).
     """
 
-    sigma: float
-    final: np.ndarray
-    gone: bool
-    steps: int
+    position: np.ndarray
+    quat: np.ndarray
+    axis: np.ndarray
+    sign: np.ndarray
+    fast: bool
 
 
-class StabilityTester:
-    """Runs the DR test in a :class:`Simulation`.
+class DRTestBase:
+    """The DR test's interface, one for both engines: checks the input, then ``_test``.
 
-    Args:
-        simulation: the scene (shared with the drop evaluation).
-        params: DR parameters.
-        mass: the object's mass, kg (sets the ``"paper"`` displacement).
+    A subclass sets ``params`` and implements :meth:`_test`.
     """
 
-    def __init__(self, simulation: Simulation, params: DRParams, *, mass: float) -> None:
-        self.simulation = simulation
-        self.params = params
-        self.mass = float(mass)
-        #: the ``"paper"`` displacement: (translation, m; rotation, rad).
-        self.displacement = paper_magnitudes(self.mass, params)
+    params: DRParams
 
     def test(
         self,
@@ -231,17 +228,65 @@ class StabilityTester:
             position: (n, 3) positions, m.
             quat: (n, 4) orientations ``x, y, z, w``.
             perturbations: from :func:`draw_perturbations` with the same n.
-            early_exit: override ``DRParams.early_exit`` (the benchmark's reference).
+            early_exit: override ``DRParams.early_exit`` (False: the full-length test,
+                the benchmark's reference).
 
         Raises:
-            ValueError: poses and perturbations of different lengths.
+            ValueError: poses and perturbations of different lengths, or an axis
+                outside 0-5.
         """
-        position = np.atleast_2d(np.asarray(position, dtype=np.float64))
-        quat = canonical_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        n, trials = perturbations.axis.shape
-        if len(position) != n or len(quat) != n:
+        position, quat = check_poses(position, quat)
+        axis = np.asarray(perturbations.axis, dtype=np.int64)
+        sign = np.asarray(perturbations.sign, dtype=np.float64)
+        n = len(axis)
+        if len(position) != n:
             raise ValueError(f"{len(position)} poses but perturbations for {n}")
+        if np.any((axis < 0) | (axis >= _AXES)):
+            raise ValueError(f"perturbation axes must be in 0..{_AXES - 1}, got {axis.min()}")
         fast = self.params.early_exit if early_exit is None else early_exit
+        return self._test(DRBatch(position, quat, axis, sign, fast))
+
+    def _test(self, batch: DRBatch) -> StabilityResults:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class _Trial:
+    """One trial's outcome.
+
+    Attributes:
+        sigma: σ_DR, m² + rad² (inf when the simulation diverged).
+        final: (7,) the body's last pose in the world (position, quaternion).
+        gone: the object fell, or the simulation diverged: it did not come back.
+        steps: steps simulated.
+    """
+
+    sigma: float
+    final: np.ndarray
+    gone: bool
+    steps: int
+
+
+class StabilityTester(DRTestBase):
+    """Runs the DR test in a :class:`Simulation`.
+
+    Args:
+        simulation: the scene (shared with the drop evaluation).
+        params: DR parameters.
+        mass: the object's mass, kg (sets the ``"paper"`` displacement).
+    """
+
+    def __init__(self, simulation: Simulation, params: DRParams, *, mass: float) -> None:
+        self.simulation = simulation
+        self.params = params
+        self.mass = float(mass)
+        #: the ``"paper"`` displacement: (translation, m; rotation, rad).
+        self.displacement = paper_magnitudes(self.mass, params)
+
+    def _test(self, batch: DRBatch) -> StabilityResults:
+        """The test of checked poses: each pose's trials in turn, in this client."""
+        position, quat, fast = batch.position, batch.quat, batch.fast
+        n, trials = batch.axis.shape
         start = self.simulation.body_world_from_object(position, quat)
         start_quat = start.quat()
         sigma = np.full((n, trials), np.nan)
@@ -255,7 +300,7 @@ class StabilityTester:
             done: dict[tuple[int, float], _Trial] = {}
             total = 0.0
             for j in range(trials):
-                key = (int(perturbations.axis[i, j]), float(perturbations.sign[i, j]))
+                key = (int(batch.axis[i, j]), float(batch.sign[i, j]))
                 trial = done.get(key) if fast else None
                 if trial is None:
                     trial = self._trial(start.position[i], start_quat[i], *key, fast)
