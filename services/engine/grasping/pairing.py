@@ -32,6 +32,7 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -40,6 +41,7 @@ from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import PlaceScene
+from placeit.engine.labels import REST_ANGULAR_SPEED, REST_LINEAR_SPEED
 from placeit.engine.records import Closing, RowRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import (
@@ -72,8 +74,6 @@ _START_COLLISION = pair_status_code(PairStatus.RELEASE_START_COLLISION)
 _MOVED = pair_status_code(PairStatus.RELEASE_MOVED)
 _ERROR = pair_status_code(PairStatus.ERROR)
 _NOT_TRIED = pair_status_code(PairStatus.NOT_TRIED)
-_REST_LINEAR_SPEED = 0.005  # m/s
-_REST_ANGULAR_SPEED = 0.05  # rad/s
 _REST_STEPS = 30
 _CHECK_EVERY = 5
 # Path checks measure clearances up to this range (m) and skip the poses they prove
@@ -261,6 +261,16 @@ class PairResults(RowRecords):
         )
 
 
+class _Pair(NamedTuple):
+    """One pair in the support frame: placement and hand, (1, 3) m and (1, 4); opening, m."""
+
+    place_pos: np.ndarray
+    place_quat: np.ndarray
+    hand_pos: np.ndarray
+    hand_quat: np.ndarray
+    width: float
+
+
 class PairValidator(Closing):
     """Validates (placement, grasp) pairs in one scenario's placement scene with the hand.
 
@@ -351,8 +361,14 @@ class PairValidator(Closing):
             "steps": np.zeros(n, dtype=np.int32),
         }
         for i in range(n):
-            one = (pp[i : i + 1], place_quat[i : i + 1], hp[i : i + 1], hand_quat[i : i + 1])
-            code, steps, errors = self._validate_one(*one, float(width[i]), run_release)
+            one = _Pair(
+                pp[i : i + 1],
+                place_quat[i : i + 1],
+                hp[i : i + 1],
+                hand_quat[i : i + 1],
+                float(width[i]),
+            )
+            code, steps, errors = self._validate_one(one, run_release)
             out["status"][i], out["steps"][i] = code, steps
             out["collision_free"][i] = code != _HAND_COLLISION
             out["approach_free"][i] = code not in (_HAND_COLLISION, _BLOCKED)
@@ -377,17 +393,10 @@ class PairValidator(Closing):
 
     # -- one pair -------------------------------------------------------------------
 
-    def _validate_one(
-        self,
-        place_pos: np.ndarray,
-        place_quat: np.ndarray,
-        hand_pos: np.ndarray,
-        hand_quat: np.ndarray,
-        width: float,
-        run_release: bool,
-    ) -> tuple[int, int, tuple[float, float]]:
-        """(status, steps, (position error, angle error)) of one pair, (1, ·) arrays."""
+    def _validate_one(self, pair: _Pair, run_release: bool) -> tuple[int, int, tuple[float, float]]:
+        """(status, steps, (position error, angle error)) of one pair."""
         prm, hand = self.params, self.scene.hand
+        place_pos, place_quat, hand_pos, hand_quat, width = pair
         nan2 = (float("nan"), float("nan"))
         # 1. The hand at the placement, fingers at the grasp's opening.
         hand_w = self.scene.world_from_support(hand_pos, hand_quat)
@@ -401,7 +410,7 @@ class PairValidator(Closing):
         if not run_release:
             return _NOT_TRIED, 0, nan2
         # 3. The release.
-        return self._release(place_pos, place_quat, hand_pos, hand_quat, width)
+        return self._release(pair)
 
     def _object_penetrates(self, tolerance: float) -> bool:
         sim = self.scene.simulation
@@ -510,15 +519,10 @@ class PairValidator(Closing):
             and self._sweep_free(carried_object, first=1)
         )
 
-    def _release(
-        self,
-        place_pos: np.ndarray,
-        place_quat: np.ndarray,
-        hand_pos: np.ndarray,
-        hand_quat: np.ndarray,
-        width: float,
-    ) -> tuple[int, int, tuple[float, float]]:
+    def _release(self, pair: _Pair) -> tuple[int, int, tuple[float, float]]:
+        """Hold, open, retract and settle: (status, steps, (position, angle error))."""
         prm, scene, hand = self.params, self.scene, self.scene.hand
+        place_pos, place_quat, hand_pos, hand_quat, width = pair
         sim = scene.simulation
         c, obj = sim.client, sim.object_id
         nan2 = (float("nan"), float("nan"))
@@ -562,8 +566,8 @@ class PairValidator(Closing):
             if k % _CHECK_EVERY:
                 continue
             lin, ang = pybullet.getBaseVelocity(obj, physicsClientId=c)
-            slow = np.dot(lin, lin) < _REST_LINEAR_SPEED**2 and np.dot(ang, ang) < (
-                _REST_ANGULAR_SPEED**2
+            slow = np.dot(lin, lin) < REST_LINEAR_SPEED**2 and np.dot(ang, ang) < (
+                REST_ANGULAR_SPEED**2
             )
             rest = rest + _CHECK_EVERY if slow else 0
             if rest >= _REST_STEPS:
