@@ -638,6 +638,19 @@ def validate_ranked(
     if len(p_idx) == 0:
         return p_idx, g_idx, PairResults.empty()
     hand_pos, hand_quat = hand_in_support(pp[p_idx], pq[p_idx], gp[g_idx], gq[g_idx])
+
+    def validate(rows: slice | np.ndarray, *, run_release: bool) -> PairResults:
+        """Validate the candidate pairs at ``rows``."""
+        place, grasp = p_idx[rows], g_idx[rows]
+        return validator.validate(
+            pp[place],
+            pq[place],
+            hand_pos[rows],
+            hand_quat[rows],
+            width[grasp],
+            run_release=run_release,
+        )
+
     keep = np.zeros(len(p_idx), dtype=bool)
     passed_geometry = np.zeros(len(p_idx), dtype=bool)
     geometry: list[PairResults] = []
@@ -646,15 +659,7 @@ def validate_ranked(
         stop = start + int((p_idx == p).sum())
         passed = 0
         for k in range(start, stop):
-            one = slice(k, k + 1)
-            res = validator.validate(
-                pp[p_idx[one]],
-                pq[p_idx[one]],
-                hand_pos[one],
-                hand_quat[one],
-                width[g_idx[one]],
-                run_release=False,
-            )
+            res = validate(slice(k, k + 1), run_release=False)
             geometry.append(res)
             keep[k] = True
             if res.status[0] == _NOT_TRIED:
@@ -672,13 +677,7 @@ def validate_ranked(
     sim = np.flatnonzero(passed_geometry[checked])
     if len(sim):
         rows = checked[sim]
-        released = validator.validate(
-            pp[p_idx[rows]],
-            pq[p_idx[rows]],
-            hand_pos[rows],
-            hand_quat[rows],
-            width[g_idx[rows]],
-        )
+        released = validate(rows, run_release=True)
         for k in fields:
             merged[k][sim] = getattr(released, k)
     return p_idx[checked], g_idx[checked], PairResults(**merged)
