@@ -37,12 +37,18 @@ __all__ = [
     "surely_not_robust",
 ]
 
-SUCCESS = status_code(Status.SUCCESS)
-UNSTABLE = status_code(Status.UNSTABLE)
-NO_CONTACT = status_code(Status.NO_CONTACT)
-FELL = status_code(Status.FELL)
-OVERLAP = status_code(Status.OVERLAP)
-ERROR = status_code(Status.ERROR)
+#: The drop statuses' int8 codes (``schemas.enums.STATUS_CODES``).
+SUCCESS, UNSTABLE, NO_CONTACT, FELL, OVERLAP, ERROR = (
+    status_code(s)
+    for s in (
+        Status.SUCCESS,
+        Status.UNSTABLE,
+        Status.NO_CONTACT,
+        Status.FELL,
+        Status.OVERLAP,
+        Status.ERROR,
+    )
+)
 
 #: The drop loop's at-rest pre-check before the (costlier) variance: speeds below these.
 REST_LINEAR_SPEED = 0.005  # m/s

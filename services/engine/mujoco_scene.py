@@ -4,10 +4,10 @@ The model is built in memory (``mujoco.MjSpec``, MuJoCo's programmatic MJCF) fro
 :class:`~placeit.engine.scene.ResolvedScenario`, the resolution both engines share:
 
 - the object is one free body whose frame is its *body frame* — origin at the centre
-  of mass, axes along the principal axes of inertia, exactly as in
-  :mod:`placeit.engine.simulation` — with one ``mesh`` geom per convex part (the
-  scenario's hulls), the scenario's mass and the principal moments of the solid's
-  inertia (:func:`object_mass_properties`, the rule the Bullet scene uses);
+  of mass, axes along the principal axes of inertia — with one ``mesh`` geom per
+  convex part (the scenario's hulls), the scenario's mass and the principal moments of
+  the solid's inertia: the body of :mod:`placeit.engine.body`
+  (:func:`~placeit.engine.body.object_body`), the one the Bullet scene simulates;
 - the support is static (geoms of the world body) at its pose: its convex hull when it
   is convex, else one ``mesh`` geom per convex part (``sim.support_collision ==
   "hulls"``; MuJoCo collides meshes as convex hulls, so ``"trimesh"`` has no

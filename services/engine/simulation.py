@@ -3,9 +3,10 @@
 Frames (DESIGN.md §3). The *support frame* is the support mesh's own frame; the
 *object frame* is the object mesh's own frame. PyBullet simulates the object in its
 *body frame*: origin at the centre of mass, axes along the principal axes of inertia
-(so that the inertia tensor is diagonal, as Bullet requires). This module is the only
-place that converts between the object frame in the support frame — what datasets
-store — and the body frame in the world — what PyBullet reports.
+(so that the inertia tensor is diagonal, as Bullet requires). The body, its frames and
+the conversion between the object frame in the support frame — what datasets store —
+and the body frame in the world — what PyBullet reports — are those of
+:mod:`placeit.engine.body`, the same for the MuJoCo scene and the grasp scene.
 """
 
 from __future__ import annotations

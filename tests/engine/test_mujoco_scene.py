@@ -46,16 +46,7 @@ def drill() -> ResolvedScenario:
 
 
 def _bullet(resolved: ResolvedScenario) -> Simulation:
-    spec = resolved.spec
-    return Simulation(
-        resolved.object,
-        resolved.support,
-        mass=resolved.mass,
-        object_friction=resolved.object_friction,
-        support_friction=resolved.support_friction,
-        support_pose=spec.support.pose,
-        sim=spec.sim,
-    )
+    return Simulation.from_scenario(resolved)
 
 
 def _mujoco_geom_points(scene: MujocoScene, data: mujoco.MjData, prefix: str) -> np.ndarray:
