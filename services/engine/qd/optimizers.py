@@ -33,7 +33,7 @@ import pickle
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, Protocol, Self, runtime_checkable
+from typing import Any, ClassVar, Literal, NamedTuple, Protocol, Self, runtime_checkable
 
 import numpy as np
 import ribs
@@ -330,10 +330,20 @@ def optimizer_from_state(blob: bytes) -> _BaseOptimizer:
 # ----------------------------------------------------------------------------------
 
 
+class _Told(NamedTuple):
+    """A told batch, checked: genomes (n, d), fitness (n,), measures (n, m), success (n,)."""
+
+    genomes: np.ndarray
+    fitness: np.ndarray
+    measures: np.ndarray
+    success: np.ndarray
+
+
 class _BaseOptimizer:
     """Shared ask/tell bookkeeping and validation.
 
-    Subclasses implement ``_ask_batch``, ``_tell_batch`` and ``elites``.
+    Subclasses implement ``_setup`` (called last by ``__init__``), ``_ask_batch``,
+    ``_tell_batch`` and ``elites``.
     """
 
     _name: ClassVar[OptimizerName]
@@ -361,6 +371,10 @@ class _BaseOptimizer:
         self._pending: np.ndarray | None = None
         self._evaluations = 0
         self._iterations = 0
+        self._setup()
+
+    def _setup(self) -> None:
+        """Build the archives and the sampler (after the shared fields are set)."""
 
     # -- description -----------------------------------------------------------------
 
@@ -484,7 +498,7 @@ class _BaseOptimizer:
                 "that low"
             )
 
-        self._tell_batch(self._pending, fitness_arr, measures_arr, success_arr)
+        self._tell_batch(_Told(self._pending, fitness_arr, measures_arr, success_arr))
         self._pending = None
         self._evaluations += expected
         self._iterations += 1
@@ -527,13 +541,7 @@ class _BaseOptimizer:
     def _ask_batch(self) -> np.ndarray:
         raise NotImplementedError
 
-    def _tell_batch(
-        self,
-        genomes: np.ndarray,
-        fitness: np.ndarray,
-        measures: np.ndarray,
-        success: np.ndarray,
-    ) -> None:
+    def _tell_batch(self, told: _Told) -> None:
         raise NotImplementedError
 
     def elites(self) -> Elites:
@@ -562,15 +570,7 @@ class RandomSampler(_BaseOptimizer):
 
     _name = OptimizerName.RANDOM
 
-    def __init__(
-        self,
-        genome_dim: int,
-        measure_dim: int,
-        archive_resolution: Sequence[int] | int,
-        params: SearchParams,
-        rng: SeedLike,
-    ) -> None:
-        super().__init__(genome_dim, measure_dim, archive_resolution, params, rng)
+    def _setup(self) -> None:
         sampling_seed, archive_seed = self._seed_seq.spawn(2)
         self._rng = np.random.default_rng(sampling_seed)
         self._archive = _grid_archive(self.genome_dim, self.archive_resolution, archive_seed)
@@ -583,13 +583,8 @@ class RandomSampler(_BaseOptimizer):
     def _ask_batch(self) -> np.ndarray:
         return self._rng.uniform(-1.0, 1.0, size=(self.params.batch_size, self.genome_dim))
 
-    def _tell_batch(
-        self,
-        genomes: np.ndarray,
-        fitness: np.ndarray,
-        measures: np.ndarray,
-        success: np.ndarray,
-    ) -> None:
+    def _tell_batch(self, told: _Told) -> None:
+        genomes, fitness, measures, success = told
         if np.any(success):
             self._archive.add(genomes[success], fitness[success], measures[success])
 
@@ -653,10 +648,13 @@ class MapElites(_BaseOptimizer):
         *,
         selection: Literal["rand", "scs"] = "rand",
     ) -> None:
-        super().__init__(genome_dim, measure_dim, archive_resolution, params, rng)
         if selection not in ("rand", "scs"):
             raise ValueError(f"selection must be 'rand' or 'scs', got {selection!r}")
         self._selection = selection
+        super().__init__(genome_dim, measure_dim, archive_resolution, params, rng)
+
+    def _setup(self) -> None:
+        selection = self._selection
         sampling_seed, archive_seed = self._seed_seq.spawn(2)
         self._rng = np.random.default_rng(sampling_seed)
         extra = (
@@ -708,13 +706,8 @@ class MapElites(_BaseOptimizer):
         self._last_parents = parents
         return np.clip(parents + np.where(mutate, noise, 0.0), -1.0, 1.0)
 
-    def _tell_batch(
-        self,
-        genomes: np.ndarray,
-        fitness: np.ndarray,
-        measures: np.ndarray,
-        success: np.ndarray,
-    ) -> None:
+    def _tell_batch(self, told: _Told) -> None:
+        genomes, fitness, measures, success = told
         if self._selection == "rand":
             if np.any(success):
                 self._archive.add(genomes[success], fitness[success], measures[success])
@@ -840,15 +833,8 @@ class CmaMae(_BaseOptimizer):
 
     _name = OptimizerName.CMA_MAE
 
-    def __init__(
-        self,
-        genome_dim: int,
-        measure_dim: int,
-        archive_resolution: Sequence[int] | int,
-        params: SearchParams,
-        rng: SeedLike,
-    ) -> None:
-        super().__init__(genome_dim, measure_dim, archive_resolution, params, rng)
+    def _setup(self) -> None:
+        params = self.params
         n = params.n_emitters
         x0_seed, archive_seed, result_seed, *rest = self._seed_seq.spawn(3 + 2 * n)
         emitter_seeds, restart_seeds = rest[:n], rest[n:]
@@ -976,13 +962,8 @@ class CmaMae(_BaseOptimizer):
         else:
             logger.debug(message, extra=facts)
 
-    def _tell_batch(
-        self,
-        genomes: np.ndarray,
-        fitness: np.ndarray,
-        measures: np.ndarray,
-        success: np.ndarray,
-    ) -> None:
+    def _tell_batch(self, told: _Told) -> None:
+        genomes, fitness, measures, success = told
         f_min = self.params.f_min
         objective = np.where(success, fitness, f_min)
         told_measures = measures.copy()
