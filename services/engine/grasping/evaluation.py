@@ -59,11 +59,16 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_SUCCESS = grasp_status_code(GraspStatus.SUCCESS)
-_SLIPPED = grasp_status_code(GraspStatus.SLIPPED)
-_NO_CONTACT = grasp_status_code(GraspStatus.NO_CONTACT)
-_COLLISION = grasp_status_code(GraspStatus.COLLISION_AT_START)
-_ERROR = grasp_status_code(GraspStatus.ERROR)
+_SUCCESS, _SLIPPED, _NO_CONTACT, _COLLISION, _ERROR = (
+    grasp_status_code(s)
+    for s in (
+        GraspStatus.SUCCESS,
+        GraspStatus.SLIPPED,
+        GraspStatus.NO_CONTACT,
+        GraspStatus.COLLISION_AT_START,
+        GraspStatus.ERROR,
+    )
+)
 #: Fingers slower than this (m/s) count as stopped.
 _STOPPED_SPEED = 2e-3
 #: A pad opening below this (m) is a full close: nothing between the fingers.

@@ -67,13 +67,18 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_VALID = pair_status_code(PairStatus.VALID)
-_HAND_COLLISION = pair_status_code(PairStatus.HAND_COLLISION)
-_BLOCKED = pair_status_code(PairStatus.APPROACH_BLOCKED)
-_START_COLLISION = pair_status_code(PairStatus.RELEASE_START_COLLISION)
-_MOVED = pair_status_code(PairStatus.RELEASE_MOVED)
-_ERROR = pair_status_code(PairStatus.ERROR)
-_NOT_TRIED = pair_status_code(PairStatus.NOT_TRIED)
+_VALID, _HAND_COLLISION, _BLOCKED, _START_COLLISION, _MOVED, _ERROR, _NOT_TRIED = (
+    pair_status_code(s)
+    for s in (
+        PairStatus.VALID,
+        PairStatus.HAND_COLLISION,
+        PairStatus.APPROACH_BLOCKED,
+        PairStatus.RELEASE_START_COLLISION,
+        PairStatus.RELEASE_MOVED,
+        PairStatus.ERROR,
+        PairStatus.NOT_TRIED,
+    )
+)
 _REST_STEPS = 30
 _CHECK_EVERY = 5
 # Path checks measure clearances up to this range (m) and skip the poses they prove
