@@ -128,7 +128,7 @@ class MujocoDrops:
                 lost = lost_contact(runs.touching[k], done)
                 status[i] = labels.drop_status(last[2], scene.fall_height, lost, sigma, prm)
                 if status[i] == labels.SUCCESS:  # provisional: the re-placement check decides
-                    verify.append(i)
+                    verify.append(int(i))
             if verify:
                 idx = np.array(verify)
                 stays = self._stays_when_replaced(final_qpos[idx])

@@ -164,7 +164,7 @@ class CrossCheckResults:
             stays=np.concatenate([p.stays for p in parts]),
             pos_drift=np.concatenate([p.pos_drift for p in parts]),
             rot_drift=np.concatenate([p.rot_drift for p in parts]),
-            stability=None if any(d is None for d in dr) else StabilityResults.concatenate(dr),  # type: ignore[arg-type]
+            stability=None if any(d is None for d in dr) else StabilityResults.concatenate(dr),
         )
 
 

@@ -776,14 +776,10 @@ def genome_dim(name: SearchSpaceName | str) -> int:
     Raises:
         ValueError: unknown name.
     """
-    classes: dict[SearchSpaceName, type] = {
-        SearchSpaceName.NAIVE: NaiveSpace,
-        SearchSpaceName.CONTACT: ContactSpace,
-        SearchSpaceName.FACE_ALIGNMENT: FaceAlignmentSpace,
-        SearchSpaceName.PCA_ALIGNMENT: PcaAlignmentSpace,
+    dims: dict[SearchSpaceName, int] = {
+        SearchSpaceName.NAIVE: NaiveSpace.genome_dim,
+        SearchSpaceName.CONTACT: ContactSpace.genome_dim,
+        SearchSpaceName.FACE_ALIGNMENT: FaceAlignmentSpace.genome_dim,
+        SearchSpaceName.PCA_ALIGNMENT: PcaAlignmentSpace.genome_dim,
     }
-    try:
-        return int(classes[SearchSpaceName(name)].genome_dim)
-    except ValueError:
-        valid = ", ".join(s.value for s in SearchSpaceName)
-        raise ValueError(f"unknown search space {name!r}; valid names are: {valid}") from None
+    return dims[named(SearchSpaceName, name, "search space")]

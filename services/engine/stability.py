@@ -152,8 +152,8 @@ class StabilityResults:
     returned: np.ndarray
     robust: np.ndarray
     trials: np.ndarray
-    trials_run: np.ndarray = field(default=None)  # type: ignore[assignment]
-    steps_run: np.ndarray = field(default=None)  # type: ignore[assignment]
+    trials_run: np.ndarray = field(default=None)  # type: ignore[arg-type]
+    steps_run: np.ndarray = field(default=None)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.trials_run is None:

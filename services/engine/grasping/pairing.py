@@ -683,8 +683,8 @@ def validate_ranked(
     if len(sim):
         rows = checked[sim]
         released = validate(rows, run_release=True)
-        for k in fields:
-            merged[k][sim] = getattr(released, k)
+        for name in fields:
+            merged[name][sim] = getattr(released, name)
     return p_idx[checked], g_idx[checked], PairResults(**merged)
 
 
