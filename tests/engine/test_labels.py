@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -105,3 +107,16 @@ def test_dr_labels_on_hand_made_trials() -> None:
     # No trial run: returned is 0, not a division by zero.
     none = labels.dr_labels(np.zeros(1), np.full((1, 2), np.nan), np.zeros((1, 2), bool), [0], DR)
     assert none["returned"].tolist() == [0.0] and none["variance_max"].tolist() == [-np.inf]
+
+
+def test_the_shared_rules_and_body_import_no_engine() -> None:
+    # labels, body, the evaluator interface and the MuJoCo scene and runner load
+    # without PyBullet: neither engine's code decides a label.
+    code = (
+        "import sys\n"
+        "import placeit.engine.labels, placeit.engine.body, placeit.engine.evaluator_base\n"
+        "import placeit.engine.mujoco_scene, placeit.engine.mujoco_runner\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pybullet'))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
