@@ -61,12 +61,15 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import check_poses
 from placeit.engine.bullet import pybullet
-from placeit.engine.drops import pose_variance
+from placeit.engine.labels import dr_labels, pose_variance, returned_to, surely_not_robust
 from placeit.engine.simulation import Simulation, canonical_quat
 from placeit.schemas.scenario import DRParams
 
 __all__ = [
+    "DRBatch",
+    "DRTestBase",
     "Perturbations",
     "StabilityResults",
     "StabilityTester",
@@ -149,8 +152,8 @@ class StabilityResults:
     returned: np.ndarray
     robust: np.ndarray
     trials: np.ndarray
-    trials_run: np.ndarray = field(default=None)  # type: ignore[assignment]
-    steps_run: np.ndarray = field(default=None)  # type: ignore[assignment]
+    trials_run: np.ndarray = field(default=None)  # type: ignore[arg-type]
+    steps_run: np.ndarray = field(default=None)  # type: ignore[arg-type]
 
     def __post_init__(self) -> None:
         if self.trials_run is None:
@@ -182,37 +185,31 @@ class StabilityResults:
 
 
 @dataclass(frozen=True)
-class _Trial:
-    """One trial's outcome.
+class DRBatch:
+    """A DR test's checked input: n poses and their M perturbations each.
 
     Attributes:
-        sigma: σ_DR, m² + rad² (inf when the simulation diverged).
-        final: (7,) the body's last pose in the world (position, quaternion).
-        gone: the object fell, or the simulation diverged: it did not come back.
-        steps: steps simulated.
+        position: (n, 3) object-frame positions in the support frame, m.
+        quat: (n, 4) orientations ``x, y, z, w``, canonical.
+        axis: (n, M) int64 perturbation axes 0-5.
+        sign: (n, M) ±1.
+        fast: run the fast test (``DRParams.early_exit``, or its override).
     """
 
-    sigma: float
-    final: np.ndarray
-    gone: bool
-    steps: int
+    position: np.ndarray
+    quat: np.ndarray
+    axis: np.ndarray
+    sign: np.ndarray
+    fast: bool
 
 
-class StabilityTester:
-    """Runs the DR test in a :class:`Simulation`.
+class DRTestBase:
+    """The DR test's interface, one for both engines: checks the input, then ``_test``.
 
-    Args:
-        simulation: the scene (shared with the drop evaluation).
-        params: DR parameters.
-        mass: the object's mass, kg (sets the ``"paper"`` displacement).
+    A subclass sets ``params`` and implements :meth:`_test`.
     """
 
-    def __init__(self, simulation: Simulation, params: DRParams, *, mass: float) -> None:
-        self.simulation = simulation
-        self.params = params
-        self.mass = float(mass)
-        #: the ``"paper"`` displacement: (translation, m; rotation, rad).
-        self.displacement = paper_magnitudes(self.mass, params)
+    params: DRParams
 
     def test(
         self,
@@ -231,17 +228,65 @@ class StabilityTester:
             position: (n, 3) positions, m.
             quat: (n, 4) orientations ``x, y, z, w``.
             perturbations: from :func:`draw_perturbations` with the same n.
-            early_exit: override ``DRParams.early_exit`` (the benchmark's reference).
+            early_exit: override ``DRParams.early_exit`` (False: the full-length test,
+                the benchmark's reference).
 
         Raises:
-            ValueError: poses and perturbations of different lengths.
+            ValueError: poses and perturbations of different lengths, or an axis
+                outside 0-5.
         """
-        position = np.atleast_2d(np.asarray(position, dtype=np.float64))
-        quat = canonical_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        n, trials = perturbations.axis.shape
-        if len(position) != n or len(quat) != n:
+        position, quat = check_poses(position, quat)
+        axis = np.asarray(perturbations.axis, dtype=np.int64)
+        sign = np.asarray(perturbations.sign, dtype=np.float64)
+        n = len(axis)
+        if len(position) != n:
             raise ValueError(f"{len(position)} poses but perturbations for {n}")
+        if np.any((axis < 0) | (axis >= _AXES)):
+            raise ValueError(f"perturbation axes must be in 0..{_AXES - 1}, got {axis.min()}")
         fast = self.params.early_exit if early_exit is None else early_exit
+        return self._test(DRBatch(position, quat, axis, sign, fast))
+
+    def _test(self, batch: DRBatch) -> StabilityResults:
+        raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class _Trial:
+    """One trial's outcome.
+
+    Attributes:
+        sigma: σ_DR, m² + rad² (inf when the simulation diverged).
+        final: (7,) the body's last pose in the world (position, quaternion).
+        gone: the object fell, or the simulation diverged: it did not come back.
+        steps: steps simulated.
+    """
+
+    sigma: float
+    final: np.ndarray
+    gone: bool
+    steps: int
+
+
+class StabilityTester(DRTestBase):
+    """Runs the DR test in a :class:`Simulation`.
+
+    Args:
+        simulation: the scene (shared with the drop evaluation).
+        params: DR parameters.
+        mass: the object's mass, kg (sets the ``"paper"`` displacement).
+    """
+
+    def __init__(self, simulation: Simulation, params: DRParams, *, mass: float) -> None:
+        self.simulation = simulation
+        self.params = params
+        self.mass = float(mass)
+        #: the ``"paper"`` displacement: (translation, m; rotation, rad).
+        self.displacement = paper_magnitudes(self.mass, params)
+
+    def _test(self, batch: DRBatch) -> StabilityResults:
+        """The test of checked poses: each pose's trials in turn, in this client."""
+        position, quat, fast = batch.position, batch.quat, batch.fast
+        n, trials = batch.axis.shape
         start = self.simulation.body_world_from_object(position, quat)
         start_quat = start.quat()
         sigma = np.full((n, trials), np.nan)
@@ -250,13 +295,12 @@ class StabilityTester:
         gone = np.ones((n, trials), dtype=bool)
         trials_run = np.zeros(n, dtype=np.int64)
         steps_run = np.zeros(n, dtype=np.int64)
-        mean = np.empty(n)
-        threshold = self.params.sigma_robust
+        totals = np.empty(n)
         for i in range(n):
             done: dict[tuple[int, float], _Trial] = {}
             total = 0.0
             for j in range(trials):
-                key = (int(perturbations.axis[i, j]), float(perturbations.sign[i, j]))
+                key = (int(batch.axis[i, j]), float(batch.sign[i, j]))
                 trial = done.get(key) if fast else None
                 if trial is None:
                     trial = self._trial(start.position[i], start_quat[i], *key, fast)
@@ -265,15 +309,12 @@ class StabilityTester:
                 sigma[i, j], final[i, j], gone[i, j] = trial.sigma, trial.final, trial.gone
                 total += trial.sigma
                 trials_run[i] = j + 1
-                if fast and total / trials >= threshold:
-                    break  # certainly not robust: the other trials can only add to it
-            mean[i] = total / trials
+                if fast and surely_not_robust(total, trials, self.params):
+                    break  # the other trials can only add to it
+            totals[i] = total
         came_back = self._came_back(position, quat, final, ~gone)
         return StabilityResults(
-            variance_mean=mean,
-            variance_max=np.where(np.isnan(sigma), -np.inf, sigma).max(axis=1),
-            returned=came_back.sum(axis=1) / np.maximum(trials_run, 1),
-            robust=mean < threshold,
+            **dr_labels(totals, sigma, came_back, trials_run, self.params),
             trials=sigma,
             trials_run=trials_run,
             steps_run=steps_run,
@@ -394,11 +435,10 @@ class StabilityTester:
         rows, cols = np.nonzero(counted)
         if len(rows) == 0:
             return came_back
-        prm = self.params
         end = self.simulation.object_from_body_world(final[rows, cols, :3], final[rows, cols, 3:])
         distance = np.linalg.norm(end.position - position[rows], axis=1)
         angle = (end.rotation * Rotation.from_quat(quat[rows]).inv()).magnitude()
-        came_back[rows, cols] = (distance <= prm.return_position) & (angle <= prm.return_angle)
+        came_back[rows, cols] = returned_to(distance, angle, self.params)
         return came_back
 
     def _extrapolate_fall(self, trajectory: np.ndarray, done: int) -> None:

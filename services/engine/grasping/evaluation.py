@@ -33,14 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, check_poses, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import GraspScene
 from placeit.engine.grasping.spaces import GraspSpace, grasp_measures
 from placeit.engine.meshes import BodyGeometry
-from placeit.engine.records import RowRecords
+from placeit.engine.records import Closing, RowRecords
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import (
     GRASP_STATUS_CODES,
     GraspEvalParams,
@@ -59,11 +59,16 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_SUCCESS = grasp_status_code(GraspStatus.SUCCESS)
-_SLIPPED = grasp_status_code(GraspStatus.SLIPPED)
-_NO_CONTACT = grasp_status_code(GraspStatus.NO_CONTACT)
-_COLLISION = grasp_status_code(GraspStatus.COLLISION_AT_START)
-_ERROR = grasp_status_code(GraspStatus.ERROR)
+_SUCCESS, _SLIPPED, _NO_CONTACT, _COLLISION, _ERROR = (
+    grasp_status_code(s)
+    for s in (
+        GraspStatus.SUCCESS,
+        GraspStatus.SLIPPED,
+        GraspStatus.NO_CONTACT,
+        GraspStatus.COLLISION_AT_START,
+        GraspStatus.ERROR,
+    )
+)
 #: Fingers slower than this (m/s) count as stopped.
 _STOPPED_SPEED = 2e-3
 #: A pad opening below this (m) is a full close: nothing between the fingers.
@@ -179,7 +184,7 @@ def _shake_profile(params: GraspEvalParams) -> tuple[np.ndarray, Rotation]:
     return translation, Rotation.from_rotvec(rotvec)
 
 
-class GraspEvaluator:
+class GraspEvaluator(Closing):
     """Evaluates grasps of one object with one hand in a :class:`GraspScene`.
 
     Args:
@@ -260,13 +265,7 @@ class GraspEvaluator:
         Returns:
             The batch's outcomes, in input order.
         """
-        position = np.atleast_2d(np.asarray(position, dtype=np.float64))
-        quat = canonical_quat(np.atleast_2d(np.asarray(quat, dtype=np.float64)))
-        if position.shape[1] != 3 or quat.shape[1] != 4 or len(position) != len(quat):
-            raise ValueError(
-                f"expected positions (n, 3) and quaternions (n, 4); got {position.shape} "
-                f"and {quat.shape}"
-            )
+        position, quat = check_poses(position, quat)
         n, k = len(position), self.params.trials
         status = np.empty(n, dtype=np.int8)
         width = np.full(n, np.nan)
@@ -398,9 +397,3 @@ class GraspEvaluator:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.scene.close()
-
-    def __enter__(self) -> GraspEvaluator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

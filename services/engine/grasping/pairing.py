@@ -32,16 +32,18 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import PlaceScene
-from placeit.engine.records import RowRecords
+from placeit.engine.labels import REST_ANGULAR_SPEED, REST_LINEAR_SPEED
+from placeit.engine.records import Closing, RowRecords
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import canonical_quat, rotate
 from placeit.schemas.grasping import (
     PAIR_STATUS_CODES,
     HandSpec,
@@ -65,15 +67,18 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_VALID = pair_status_code(PairStatus.VALID)
-_HAND_COLLISION = pair_status_code(PairStatus.HAND_COLLISION)
-_BLOCKED = pair_status_code(PairStatus.APPROACH_BLOCKED)
-_START_COLLISION = pair_status_code(PairStatus.RELEASE_START_COLLISION)
-_MOVED = pair_status_code(PairStatus.RELEASE_MOVED)
-_ERROR = pair_status_code(PairStatus.ERROR)
-_NOT_TRIED = pair_status_code(PairStatus.NOT_TRIED)
-_REST_LINEAR_SPEED = 0.005  # m/s
-_REST_ANGULAR_SPEED = 0.05  # rad/s
+_VALID, _HAND_COLLISION, _BLOCKED, _START_COLLISION, _MOVED, _ERROR, _NOT_TRIED = (
+    pair_status_code(s)
+    for s in (
+        PairStatus.VALID,
+        PairStatus.HAND_COLLISION,
+        PairStatus.APPROACH_BLOCKED,
+        PairStatus.RELEASE_START_COLLISION,
+        PairStatus.RELEASE_MOVED,
+        PairStatus.ERROR,
+        PairStatus.NOT_TRIED,
+    )
+)
 _REST_STEPS = 30
 _CHECK_EVERY = 5
 # Path checks measure clearances up to this range (m) and skip the poses they prove
@@ -261,7 +266,17 @@ class PairResults(RowRecords):
         )
 
 
-class PairValidator:
+class _Pair(NamedTuple):
+    """One pair in the support frame: placement and hand, (1, 3) m and (1, 4); opening, m."""
+
+    place_pos: np.ndarray
+    place_quat: np.ndarray
+    hand_pos: np.ndarray
+    hand_quat: np.ndarray
+    width: float
+
+
+class PairValidator(Closing):
     """Validates (placement, grasp) pairs in one scenario's placement scene with the hand.
 
     Validation is pure given the pair: bodies are reset with no contact memory before
@@ -351,8 +366,14 @@ class PairValidator:
             "steps": np.zeros(n, dtype=np.int32),
         }
         for i in range(n):
-            one = (pp[i : i + 1], place_quat[i : i + 1], hp[i : i + 1], hand_quat[i : i + 1])
-            code, steps, errors = self._validate_one(*one, float(width[i]), run_release)
+            one = _Pair(
+                pp[i : i + 1],
+                place_quat[i : i + 1],
+                hp[i : i + 1],
+                hand_quat[i : i + 1],
+                float(width[i]),
+            )
+            code, steps, errors = self._validate_one(one, run_release)
             out["status"][i], out["steps"][i] = code, steps
             out["collision_free"][i] = code != _HAND_COLLISION
             out["approach_free"][i] = code not in (_HAND_COLLISION, _BLOCKED)
@@ -377,17 +398,10 @@ class PairValidator:
 
     # -- one pair -------------------------------------------------------------------
 
-    def _validate_one(
-        self,
-        place_pos: np.ndarray,
-        place_quat: np.ndarray,
-        hand_pos: np.ndarray,
-        hand_quat: np.ndarray,
-        width: float,
-        run_release: bool,
-    ) -> tuple[int, int, tuple[float, float]]:
-        """(status, steps, (position error, angle error)) of one pair, (1, ·) arrays."""
+    def _validate_one(self, pair: _Pair, run_release: bool) -> tuple[int, int, tuple[float, float]]:
+        """(status, steps, (position error, angle error)) of one pair."""
         prm, hand = self.params, self.scene.hand
+        place_pos, place_quat, hand_pos, hand_quat, width = pair
         nan2 = (float("nan"), float("nan"))
         # 1. The hand at the placement, fingers at the grasp's opening.
         hand_w = self.scene.world_from_support(hand_pos, hand_quat)
@@ -401,7 +415,7 @@ class PairValidator:
         if not run_release:
             return _NOT_TRIED, 0, nan2
         # 3. The release.
-        return self._release(place_pos, place_quat, hand_pos, hand_quat, width)
+        return self._release(pair)
 
     def _object_penetrates(self, tolerance: float) -> bool:
         sim = self.scene.simulation
@@ -510,15 +524,10 @@ class PairValidator:
             and self._sweep_free(carried_object, first=1)
         )
 
-    def _release(
-        self,
-        place_pos: np.ndarray,
-        place_quat: np.ndarray,
-        hand_pos: np.ndarray,
-        hand_quat: np.ndarray,
-        width: float,
-    ) -> tuple[int, int, tuple[float, float]]:
+    def _release(self, pair: _Pair) -> tuple[int, int, tuple[float, float]]:
+        """Hold, open, retract and settle: (status, steps, (position, angle error))."""
         prm, scene, hand = self.params, self.scene, self.scene.hand
+        place_pos, place_quat, hand_pos, hand_quat, width = pair
         sim = scene.simulation
         c, obj = sim.client, sim.object_id
         nan2 = (float("nan"), float("nan"))
@@ -562,8 +571,8 @@ class PairValidator:
             if k % _CHECK_EVERY:
                 continue
             lin, ang = pybullet.getBaseVelocity(obj, physicsClientId=c)
-            slow = np.dot(lin, lin) < _REST_LINEAR_SPEED**2 and np.dot(ang, ang) < (
-                _REST_ANGULAR_SPEED**2
+            slow = np.dot(lin, lin) < REST_LINEAR_SPEED**2 and np.dot(ang, ang) < (
+                REST_ANGULAR_SPEED**2
             )
             rest = rest + _CHECK_EVERY if slow else 0
             if rest >= _REST_STEPS:
@@ -580,12 +589,6 @@ class PairValidator:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.scene.close()
-
-    def __enter__(self) -> PairValidator:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
 
 
 def validate_ranked(
@@ -640,6 +643,19 @@ def validate_ranked(
     if len(p_idx) == 0:
         return p_idx, g_idx, PairResults.empty()
     hand_pos, hand_quat = hand_in_support(pp[p_idx], pq[p_idx], gp[g_idx], gq[g_idx])
+
+    def validate(rows: slice | np.ndarray, *, run_release: bool) -> PairResults:
+        """Validate the candidate pairs at ``rows``."""
+        place, grasp = p_idx[rows], g_idx[rows]
+        return validator.validate(
+            pp[place],
+            pq[place],
+            hand_pos[rows],
+            hand_quat[rows],
+            width[grasp],
+            run_release=run_release,
+        )
+
     keep = np.zeros(len(p_idx), dtype=bool)
     passed_geometry = np.zeros(len(p_idx), dtype=bool)
     geometry: list[PairResults] = []
@@ -648,15 +664,7 @@ def validate_ranked(
         stop = start + int((p_idx == p).sum())
         passed = 0
         for k in range(start, stop):
-            one = slice(k, k + 1)
-            res = validator.validate(
-                pp[p_idx[one]],
-                pq[p_idx[one]],
-                hand_pos[one],
-                hand_quat[one],
-                width[g_idx[one]],
-                run_release=False,
-            )
+            res = validate(slice(k, k + 1), run_release=False)
             geometry.append(res)
             keep[k] = True
             if res.status[0] == _NOT_TRIED:
@@ -674,15 +682,9 @@ def validate_ranked(
     sim = np.flatnonzero(passed_geometry[checked])
     if len(sim):
         rows = checked[sim]
-        released = validator.validate(
-            pp[p_idx[rows]],
-            pq[p_idx[rows]],
-            hand_pos[rows],
-            hand_quat[rows],
-            width[g_idx[rows]],
-        )
-        for k in fields:
-            merged[k][sim] = getattr(released, k)
+        released = validate(rows, run_release=True)
+        for name in fields:
+            merged[name][sim] = getattr(released, name)
     return p_idx[checked], g_idx[checked], PairResults(**merged)
 
 

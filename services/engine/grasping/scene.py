@@ -13,80 +13,23 @@ support and dynamic object, gravity along world −z) with the hand added to its
 
 from __future__ import annotations
 
-import contextlib
-import tempfile
-from pathlib import Path
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.bullet import connect_direct, pybullet
+from placeit.engine.body import RigidTransform, canonical_quat, object_body, rotate
+from placeit.engine.bullet import BulletClient, pybullet
 from placeit.engine.grasping.hand import FAR_AWAY, Hand, HandGeometry
 from placeit.engine.meshes import BodyGeometry
+from placeit.engine.records import Closing
 from placeit.engine.scene import ResolvedScenario
-from placeit.engine.simulation import (
-    _MAX_SHAPE_ARRAY,
-    ObjectFrames,
-    RigidTransform,
-    Simulation,
-    _object_mass_properties,
-    _write_parts,
-    canonical_quat,
-    rotate,
-)
+from placeit.engine.simulation import Simulation, create_object
 from placeit.schemas.grasping import GraspEvalParams
 from placeit.schemas.scenario import Friction
 
 __all__ = ["GraspScene", "PlaceScene"]
 
 
-def _create_object(
-    client: int, obj: BodyGeometry, mass: float, friction: Friction
-) -> tuple[int, ObjectFrames]:
-    """The object as Simulation builds it: its hulls in the body frame, parked far away."""
-    mp = _object_mass_properties(obj, mass)
-    principal = Rotation.from_quat(mp.principal_quat)
-    hull_vertices = np.concatenate([np.asarray(h.vertices) for h in obj.hulls])
-    radius = float(np.linalg.norm(hull_vertices - mp.com, axis=1).max())
-    frames = ObjectFrames(com=mp.com, principal=principal, radius=radius)
-    parts = [rotate(principal.inv(), np.asarray(h.vertices) - mp.com) for h in obj.hulls]
-    if len(parts) > _MAX_SHAPE_ARRAY:
-        raise ValueError(
-            f"the object {obj.source} has {len(parts)} convex parts; PyBullet simulates at "
-            f"most {_MAX_SHAPE_ARRAY} in one rigid body. Give a coarser decomposition"
-        )
-    with tempfile.TemporaryDirectory(prefix="placeit-hulls-") as tmp:
-        files = _write_parts(Path(tmp), parts, obj)
-        shape = pybullet.createCollisionShapeArray(
-            shapeTypes=[pybullet.GEOM_MESH] * len(files), fileNames=files, physicsClientId=client
-        )
-    if shape < 0:
-        raise RuntimeError(f"PyBullet rejected the object's convex hulls ({obj.source})")
-    body = pybullet.createMultiBody(
-        baseMass=mp.mass,
-        baseCollisionShapeIndex=shape,
-        basePosition=FAR_AWAY.tolist(),
-        physicsClientId=client,
-    )
-    pybullet.changeDynamics(
-        body,
-        -1,
-        mass=mass,
-        localInertiaDiagonal=mp.principal_inertia.tolist(),
-        lateralFriction=friction.lateral,
-        spinningFriction=friction.spinning,
-        rollingFriction=friction.rolling,
-        restitution=0.0,
-        collisionMargin=0.0,
-        linearDamping=0.0,
-        angularDamping=0.0,
-        activationState=pybullet.ACTIVATION_STATE_DISABLE_SLEEPING,
-        physicsClientId=client,
-    )
-    return body, frames
-
-
-class GraspScene:
+class GraspScene(BulletClient):
     """One PyBullet DIRECT client: the object (mesh frame at the world origin) and the hand.
 
     Args:
@@ -107,19 +50,17 @@ class GraspScene:
         params: GraspEvalParams,
     ) -> None:
         self.params = params
-        self.client = connect_direct()
+        super().__init__(dt=params.dt, solver_iterations=params.solver_iterations)
         try:
-            pybullet.setPhysicsEngineParameter(
-                fixedTimeStep=params.dt,
-                numSolverIterations=params.solver_iterations,
-                deterministicOverlappingPairs=1,
-                physicsClientId=self.client,
-            )
             self.set_gravity(on=False)
-            self.object_id, self.frames = _create_object(self.client, obj, mass, friction)
+            body = object_body(obj, mass)
+            self.frames = body.frames
+            self.object_id = create_object(
+                self.client, body, obj.source, friction, FAR_AWAY.tolist()
+            )
             self.hand = Hand(self.client, hand)
         except Exception:
-            pybullet.disconnect(self.client)
+            self.close()
             raise
         #: (2, 3) the object's axis-aligned box in its own frame, m.
         vertices = np.asarray(obj.mesh.vertices, dtype=np.float64)
@@ -153,21 +94,8 @@ class GraspScene:
         p_wo = np.asarray(pos) - rotate(r_wo, self.frames.com)[0]
         return RigidTransform(p_wo[None, :], r_wo)
 
-    def close(self) -> None:
-        """Disconnect the PyBullet client (idempotent)."""
-        if self.client >= 0:
-            with contextlib.suppress(pybullet.error):
-                pybullet.disconnect(self.client)
-            self.client = -1
 
-    def __enter__(self) -> GraspScene:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-class PlaceScene:
+class PlaceScene(Closing):
     """The placement scene (support, object, gravity) of a scenario with the hand added.
 
     Args:
@@ -176,17 +104,8 @@ class PlaceScene:
     """
 
     def __init__(self, scenario: ResolvedScenario, hand: HandGeometry) -> None:
-        spec = scenario.spec
         self.scenario = scenario
-        self.simulation = Simulation(
-            scenario.object,
-            scenario.support,
-            mass=scenario.mass,
-            object_friction=scenario.object_friction,
-            support_friction=scenario.support_friction,
-            support_pose=spec.support.pose,
-            sim=spec.sim,
-        )
+        self.simulation = Simulation.from_scenario(scenario)
         try:
             self.hand = Hand(self.simulation.client, hand)
         except Exception:
@@ -212,9 +131,3 @@ class PlaceScene:
     def close(self) -> None:
         """Disconnect the PyBullet client (idempotent)."""
         self.simulation.close()
-
-    def __enter__(self) -> PlaceScene:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
