@@ -218,7 +218,7 @@ def visual_file(ref: MeshRef, *, mesh_dir: Path | None = None) -> Path | None:
             return None
         load_builtin(ref.builtin)  # raises the error that lists the names
     if ref.mesh_id is not None:
-        return _uploaded(ref.mesh_id, mesh_dir)
+        return uploaded_mesh_path(ref.mesh_id, mesh_dir)
     return Path(str(ref.mesh))
 
 
@@ -227,7 +227,12 @@ def ycb_attribution_file() -> Path:
     return _assets() / "ycb" / "ATTRIBUTION.md"
 
 
-def _uploaded(mesh_id: str, mesh_dir: Path | None) -> Path:
+def uploaded_mesh_path(mesh_id: str, mesh_dir: Path | None) -> Path:
+    """The file of the uploaded mesh ``mesh_id`` in the mesh store ``mesh_dir``.
+
+    Raises:
+        MeshError: no store, or no upload with that id in it.
+    """
     if mesh_dir is None:
         raise MeshError("a 'mesh_id' needs the server's mesh store (no mesh folder given)")
     matches = sorted(Path(mesh_dir).glob(f"{mesh_id}.*"))
@@ -249,14 +254,18 @@ def load_unscaled(ref: MeshRef, *, mesh_dir: Path | None = None) -> Unscaled:
 
     Args:
         ref: the reference.
-        mesh_dir: folder of uploaded meshes stored as ``<sha256>.<ext>`` (for ``mesh_id``).
+        mesh_dir: folder of uploaded meshes stored as ``<id>.<ext>`` (for ``mesh_id``).
 
     Raises:
         MeshError: the mesh cannot be found or parsed.
     """
     if ref.builtin is not None:
         return load_builtin(ref.builtin)
-    path = _uploaded(ref.mesh_id, mesh_dir) if ref.mesh_id is not None else Path(str(ref.mesh))
+    path = (
+        uploaded_mesh_path(ref.mesh_id, mesh_dir)
+        if ref.mesh_id is not None
+        else Path(str(ref.mesh))
+    )
     mesh, sha = load_mesh_file(path)
     hulls = tuple(load_mesh_file(h)[0] for h in ref.hulls) if ref.hulls else None
     return Unscaled(

@@ -44,14 +44,14 @@ from placeit.engine.grasping import (
     GraspEvaluator,
     GraspResults,
     GraspSpace,
+    HandGeometry,
     PairResults,
     PairValidator,
-    hand_geometry,
     make_grasp_space,
     validate_ranked,
 )
 from placeit.engine.scene import ResolvedScenario
-from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, HandSpec, PairParams
+from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, PairParams
 from placeit.schemas.identity import canonical_sha256
 
 __all__ = [
@@ -132,13 +132,14 @@ class GraspTask:
     """What a grasp evaluation depends on besides the genome (sent with each chunk).
 
     Attributes:
-        hand: the hand.
+        hand: the hand's geometry, loaded once by the job (so that no evaluator reads
+            a mesh file, and an uploaded hand mesh needs no mesh store on a worker).
         params: the grasp test's parameters.
         perturbations: (K, 6) the robustness perturbations of the search.
         space: the grasp space of the genomes.
     """
 
-    hand: HandSpec
+    hand: HandGeometry
     params: GraspEvalParams
     perturbations: np.ndarray
     space: GraspSpaceName
@@ -146,7 +147,7 @@ class GraspTask:
     def key(self) -> tuple[object, ...]:
         """What identifies the evaluator this task needs (equal tasks share one)."""
         return (
-            self.hand.model_dump_json(),
+            _hand_key(self.hand),
             self.params.model_dump_json(),
             np.ascontiguousarray(self.perturbations, dtype=np.float64).tobytes(),
             GraspSpaceName(self.space).value,
@@ -158,7 +159,7 @@ class PairTask:
     """What validating a placement's pairs depends on besides the placement.
 
     Attributes:
-        hand: the hand.
+        hand: the hand's geometry (loaded once by the job, as for :class:`GraspTask`).
         params: pair validation parameters.
         grasp_pos: (g, 3) the grasps (hand frame in the object frame), m.
         grasp_quat: (g, 4) their orientations.
@@ -167,7 +168,7 @@ class PairTask:
         limit: release simulations per placement at most (``pairs_per_placement``).
     """
 
-    hand: HandSpec
+    hand: HandGeometry
     params: PairParams
     grasp_pos: np.ndarray
     grasp_quat: np.ndarray
@@ -177,7 +178,7 @@ class PairTask:
 
     def key(self) -> tuple[str, str]:
         """What identifies the validator this task needs."""
-        return (self.hand.model_dump_json(), self.params.model_dump_json())
+        return (_hand_key(self.hand), self.params.model_dump_json())
 
 
 @dataclass(frozen=True)
@@ -221,6 +222,11 @@ class PlacementPairs:
         )
 
 
+def _hand_key(hand: HandGeometry) -> str:
+    """What identifies a hand: its description and its meshes' bytes."""
+    return f"{hand.spec.model_dump_json()}|{hand.palm_sha256}|{hand.finger_sha256}"
+
+
 def _writable(values: np.ndarray) -> np.ndarray:
     """A float64 copy: arrays from Ray's object store are read-only, scipy needs writable."""
     return np.array(values, dtype=np.float64, copy=True)
@@ -242,11 +248,10 @@ class QdgpBench:
         key = task.key()
         if self._grasp is None or self._grasp[0] != key:
             self.close_grasps()
-            geometry = hand_geometry(task.hand)
             evaluator = GraspEvaluator.from_scenario(
-                self.resolved, geometry, task.params, _writable(task.perturbations)
+                self.resolved, task.hand, task.params, _writable(task.perturbations)
             )
-            space = make_grasp_space(task.space, self.resolved.object.mesh, geometry)
+            space = make_grasp_space(task.space, self.resolved.object.mesh, task.hand)
             self._grasp = (key, evaluator, space)
         return self._grasp[1], self._grasp[2]
 

@@ -34,7 +34,10 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat, rotate
 from placeit.engine.bullet import pybullet
+from placeit.engine.library import uploaded_mesh_path
+from placeit.engine.meshes import MeshError
 from placeit.schemas.grasping import BUILTIN_HANDS, HandSpec
+from placeit.schemas.references import uploaded_mesh_id
 
 __all__ = [
     "FAR_AWAY",
@@ -57,12 +60,23 @@ _LEFT, _RIGHT = 0, 1
 _COUPLING_FORCE = 2000.0
 
 
-def resolve_mesh_path(path: str) -> Path:
-    """A hand mesh path; ``pybullet_data:REL`` is ``REL`` inside the pybullet_data package.
+def resolve_mesh_path(path: str, *, mesh_dir: Path | None = None) -> Path:
+    """A hand mesh's file.
+
+    ``pybullet_data:REL`` is ``REL`` inside the pybullet_data package; ``mesh_id:<id>``
+    is an uploaded mesh in ``mesh_dir`` (the server's mesh store); anything else is a
+    file path (local specs only: the API refuses paths).
 
     Raises:
-        FileNotFoundError: the file does not exist.
+        FileNotFoundError: the file does not exist, or no upload has that id (the
+            message names the reference, never the store's folder).
     """
+    upload = uploaded_mesh_id(path)
+    if upload is not None:
+        try:
+            return uploaded_mesh_path(upload, mesh_dir)
+        except MeshError as exc:
+            raise FileNotFoundError(f"hand mesh {path!r}: {exc}") from None
     if path.startswith(_PYBULLET_DATA):
         import pybullet_data
 
@@ -150,8 +164,15 @@ class HandGeometry:
         return out
 
 
-def hand_geometry(spec: HandSpec) -> HandGeometry:
+def hand_geometry(spec: HandSpec, *, mesh_dir: Path | None = None) -> HandGeometry:
     """Load the hand's meshes and take their convex hulls (what Bullet simulates).
+
+    Only the geometry is read (materials and textures are skipped, so an uploaded mesh's
+    texture is never decoded here).
+
+    Args:
+        spec: the hand.
+        mesh_dir: the server's mesh store, for ``mesh_id:`` meshes.
 
     Raises:
         FileNotFoundError: a mesh file does not exist.
@@ -159,9 +180,9 @@ def hand_geometry(spec: HandSpec) -> HandGeometry:
     """
     parts = {}
     for role, path in (("palm", spec.palm_mesh), ("finger", spec.finger_mesh)):
-        file = resolve_mesh_path(path)
+        file = resolve_mesh_path(path, mesh_dir=mesh_dir)
         data = file.read_bytes()
-        mesh = trimesh.load(file, force="mesh")
+        mesh = trimesh.load(file, force="mesh", skip_materials=True)
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.vertices) < 4:
             raise ValueError(f"hand {spec.name}: {role} mesh {path!r} has no usable geometry")
         parts[role] = (mesh.convex_hull, hashlib.sha256(data).hexdigest())
@@ -174,10 +195,14 @@ def hand_geometry(spec: HandSpec) -> HandGeometry:
     )
 
 
-def hand_frame_convention(spec: HandSpec | None = None) -> dict[str, object]:
-    """The hand frame convention and the hand's description, JSON-ready (dataset metadata)."""
-    spec = spec or HandSpec()
-    geometry = hand_geometry(spec)
+def hand_frame_convention(hand: HandSpec | HandGeometry | None = None) -> dict[str, object]:
+    """The hand frame convention and the hand's description, JSON-ready (dataset metadata).
+
+    Args:
+        hand: the hand, or its loaded geometry (default: the Panda hand).
+    """
+    geometry = hand if isinstance(hand, HandGeometry) else hand_geometry(hand or HandSpec())
+    spec = geometry.spec
     return {
         "hand": spec.name,
         "frame": (

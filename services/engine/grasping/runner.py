@@ -28,7 +28,7 @@ from placeit.engine.grasping.evaluation import (
     GraspResults,
     draw_grasp_perturbations,
 )
-from placeit.engine.grasping.hand import hand_geometry
+from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.spaces import GraspSpace
 from placeit.engine.qd import MeasurementArchive, MeasurementCurve, Optimizer, make_optimizer
 from placeit.engine.scene import ResolvedScenario
@@ -78,15 +78,26 @@ def make_grasp_optimizer(
 
 
 def grasp_cache_identity(
-    scenario: ResolvedScenario, options: QdgpOptions, seed: int
+    scenario: ResolvedScenario,
+    options: QdgpOptions,
+    seed: int,
+    *,
+    hand: HandGeometry | None = None,
 ) -> dict[str, object]:
     """What the grasps of a search depend on, JSON-ready (hash it for a cache key).
 
     The object (mesh sha256, scale, mass, friction), the hand (its description and
     mesh hashes), the grasp search's parameters and the seed — not the support, the
     placements or the pairing parameters.
+
+    Args:
+        scenario: the job's scenario.
+        options: its QDGP options.
+        seed: the job seed.
+        hand: the hand's loaded geometry (default: loaded from ``options``, which
+            cannot name an uploaded mesh).
     """
-    hand = hand_geometry(options.hand_spec())
+    hand = hand or hand_geometry(options.hand_spec())
     return {
         "object": {
             "sha256": scenario.object.sha256,

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from placeit.datasets.qdgp import GraspSet
 from placeit.engine.grasping import (
+    HandGeometry,
     draw_grasp_perturbations,
     grasp_cache_identity,
     grasp_seeds,
@@ -38,6 +39,7 @@ class GraspStageResult:
     """The grasp search's result.
 
     Attributes:
+        hand: the hand's geometry (its meshes loaded once, for the pairs too).
         outcome: the grasp search's outcome.
         grasps: its elites, the grasps placements are paired with.
         key: the grasp cache key (sha256 of ``identity``).
@@ -46,6 +48,7 @@ class GraspStageResult:
         seconds: wall time of the stage, waiting for the cache included.
     """
 
+    hand: HandGeometry
     outcome: SearchOutcome
     grasps: GraspSet
     key: str
@@ -57,12 +60,12 @@ class GraspStageResult:
 def _run(ctx: StageContext, options: QdgpOptions) -> GraspStageResult:
     t0 = time.perf_counter()
     clock = ctx.clock
-    identity = grasp_cache_identity(ctx.resolved, options, ctx.spec.seed)
+    hand = hand_geometry(options.hand_spec(), mesh_dir=ctx.job.mesh_dir)  # uploads too
+    identity = grasp_cache_identity(ctx.resolved, options, ctx.spec.seed, hand=hand)
     key = grasp_cache_key(identity)
     optimizer_seed, rng = grasp_seeds(ctx.seed())
     perturbations = draw_grasp_perturbations(rng, options.grasp_eval)
-    hand = options.hand_spec()
-    space = make_grasp_space(options.grasp_space, ctx.resolved.object.mesh, hand_geometry(hand))
+    space = make_grasp_space(options.grasp_space, ctx.resolved.object.mesh, hand)
     task = GraspTask(hand, options.grasp_eval, perturbations, options.grasp_space)
     clock.enter("grasps", total=options.grasp_budget)  # waiting for the cache counts here
     with contextlib.ExitStack() as stack:  # the cache's lock, then the search
@@ -103,7 +106,9 @@ def _run(ctx: StageContext, options: QdgpOptions) -> GraspStageResult:
         )
     log = outcome.log
     grasps = GraspSet.of(log.drops, log.cells, log.elite_indices())
-    return GraspStageResult(outcome, grasps, key, identity, evaluated, time.perf_counter() - t0)
+    return GraspStageResult(
+        hand, outcome, grasps, key, identity, evaluated, time.perf_counter() - t0
+    )
 
 
 STAGE = Stage(

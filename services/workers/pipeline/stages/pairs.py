@@ -58,7 +58,7 @@ def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
     grasps = grasp.grasps
     pos, quat = search.poses(order)
     task = PairTask(
-        hand=options.hand_spec(),
+        hand=grasp.hand,
         params=options.pairing,
         grasp_pos=grasps.hand_pos,
         grasp_quat=grasps.hand_quat,
