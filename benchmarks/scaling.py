@@ -98,8 +98,10 @@ def shares(
     }
 
 
-def plain_loop(spec: ScenarioSpec, method: MethodName, budget: int, seed: int) -> dict:
-    """The engine loop in this process; its genomes and rate."""
+def plain_loop(
+    spec: ScenarioSpec, method: MethodName, budget: int, seed: int, warm_budget: int = 600
+) -> dict:
+    """The engine loop in this process, after a warm-up of ``warm_budget`` evaluations."""
     optimizer_name, space_name = method_parts(method)
     with Evaluator.from_spec(spec) as ev:
         space = make_search_space(space_name, space_geometry(ev))
@@ -109,7 +111,7 @@ def plain_loop(spec: ScenarioSpec, method: MethodName, budget: int, seed: int) -
             return ev.evaluate(genomes, space)
 
         warm = make_optimizer(optimizer_name, space.genome_dim, MEASURE_DIM, res, None, 99)
-        run_search(warm, evaluate, MeasurementArchive(res, MEASURE_DIM), 600)  # JIT, caches
+        run_search(warm, evaluate, MeasurementArchive(res, MEASURE_DIM), warm_budget)  # JIT
         optimizer = make_optimizer(
             optimizer_name, space.genome_dim, MEASURE_DIM, res, None, stage_seed(seed, "search")
         )
@@ -155,6 +157,11 @@ def ray_run(spec: ScenarioSpec, method: MethodName, budget: int, seed: int, n: i
         summary = executor.run(job, Path(tmp) / "out", work_dir=Path(tmp) / "job")
         table = pq.read_table(Path(tmp) / "out" / "evaluations.parquet", columns=["genome"])
         genomes = np.array(table.column("genome").to_pylist())
+    if len(marks) < 2:
+        raise ValueError(
+            f"--budget {budget} fits in one batch of {method.value}; the rate is timed from "
+            "the first tell to the last, so give it at least two batches"
+        )
     (t0, c0, e0), (t1, c1, e1) = marks
     share = shares(c0, c1, t1 - t0, n, e1 - e0)
     # Of the actors' CPU time, the part inside the engine (the rest: Ray's per-call work).
@@ -168,7 +175,12 @@ def ray_run(spec: ScenarioSpec, method: MethodName, budget: int, seed: int, n: i
 
 
 def measure_rounds(
-    spec: ScenarioSpec, method: MethodName, budget: int, seed: int, repeats: int
+    spec: ScenarioSpec,
+    method: MethodName,
+    budget: int,
+    seed: int,
+    repeats: int,
+    warm_budget: int = 600,
 ) -> list[dict]:
     """``repeats`` rounds of the plain loop and Ray with 1 and 2 actors, interleaved.
 
@@ -182,7 +194,7 @@ def measure_rounds(
         runs: dict[str, dict] = {"order": order}
         for kind in order:
             if kind == "plain":
-                runs[kind] = plain_loop(spec, method, budget, seed)
+                runs[kind] = plain_loop(spec, method, budget, seed, warm_budget)
             else:
                 runs[kind] = ray_run(spec, method, budget, seed, int(kind[-1]))
             print(
@@ -244,13 +256,15 @@ def tell_rate(
             checkpoint_every=checkpoint_every,
             checkpoint_min_interval_s=min_interval_s,
         )
-        actor = ArchiveActor.remote(setup)
+        actor = ArchiveActor.remote()
         try:
             ray.get(actor.warm_up.remote())
+            ray.get(actor.open.remote(setup))
             told, t0 = 0, time.perf_counter()
             while told < budget:
-                genomes = ray.get(actor.ask.remote())
-                told = ray.get(actor.tell.remote(synthetic_drops(rng, len(genomes)))).evaluations
+                genomes = ray.get(actor.call.remote("ask"))
+                drops = synthetic_drops(rng, len(genomes))
+                told = ray.get(actor.call.remote("tell", drops)).evaluations
             return told / (time.perf_counter() - t0)
         finally:
             ray.kill(actor, no_restart=True)
@@ -314,16 +328,24 @@ def main() -> None:
     parser.add_argument(
         "--repeats", type=int, default=3, help="rounds of (plain, Ray ×1, Ray ×2), interleaved"
     )
+    parser.add_argument(
+        "--warm-budget", type=int, default=600, help="evaluations of the plain loop's warm-up"
+    )
+    parser.add_argument(
+        "--num-cpus", type=int, default=None, help="CPUs of the embedded Ray (default: all)"
+    )
     args = parser.parse_args()
 
     spec = load_scenario(args.scenario)
     load_before = os.getloadavg()
     results: dict[str, dict[str, object]] = {}
-    connect()  # the embedded default: one CPU per core, no dashboard
+    connect(num_cpus=args.num_cpus)  # embedded default: one CPU per core, no dashboard
     try:
         for name in args.methods:
             method = MethodName(name)
-            rounds = measure_rounds(spec, method, args.budget, args.seed, args.repeats)
+            rounds = measure_rounds(
+                spec, method, args.budget, args.seed, args.repeats, args.warm_budget
+            )
             plain = rounds[0]["plain"]
             dim = plain["genome_dim"]
             tells = tell_rate(spec, method, dim, args.tell_budget, DEFAULT_CHECKPOINT_EVERY)
