@@ -30,12 +30,15 @@ CHILD = textwrap.dedent(
     from placeit.engine.scenarios import builtin_scenario
     from placeit.schemas.jobs import JobSpec
     from placeit.workers.executors import RayExecutor
+    from placeit.workers.ray_driver import connect
 
     prepared = sys.argv[1] == "prepared"
+    budget = int(sys.argv[2])
+    connect(num_cpus=int(sys.argv[3]) or None)
     executor = RayExecutor(num_evaluators=2)
     prepare_s = executor.prepare() if prepared else 0.0
     spec = JobSpec(scenario=builtin_scenario("mug-on-table"), method="cma_mae",
-                   budget=1080, seed=0, dr={"trials": 0}, crosscheck=False, report=False)
+                   budget=budget, seed=0, dr={"trials": 0}, crosscheck=False, report=False)
     marks = {}
     def on_progress(p):
         if p.stage == "search" and p.evaluations and "first" not in marks:
@@ -48,9 +51,13 @@ CHILD = textwrap.dedent(
 )
 
 
-def measure(mode: str) -> dict:
+def measure(mode: str, budget: int = 1080, num_cpus: int = 0) -> dict:
+    """One fresh process's seconds to the first told batch (``num_cpus`` 0: all)."""
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, mode], capture_output=True, text=True, check=True
+        [sys.executable, "-c", CHILD, mode, str(budget), str(num_cpus)],
+        capture_output=True,
+        text=True,
+        check=True,
     ).stdout
     return json.loads(out.strip().splitlines()[-1])
 
@@ -58,11 +65,15 @@ def measure(mode: str) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--budget", type=int, default=1080, help="evaluations of the job")
+    parser.add_argument(
+        "--num-cpus", type=int, default=0, help="CPUs of each embedded Ray (0: all)"
+    )
     args = parser.parse_args()
     runs: dict[str, list[dict]] = {"cold": [], "prepared": []}
     for _ in range(args.repeats):
         for mode, results in runs.items():  # interleaved, so machine load drifts alike
-            result = measure(mode)
+            result = measure(mode, args.budget, args.num_cpus)
             results.append(result)
             print(f"{mode}: first batch after {result['first_batch_s']:.2f} s", flush=True)
     print(
