@@ -48,11 +48,14 @@ def tracked_files() -> list[str]:
 
 
 def tracked_texts() -> dict[str, str]:
-    """The tracked text files (UTF-8, no NUL byte) and their contents, by path."""
+    """The tracked text files (UTF-8, no NUL byte) and their contents, by path.
+
+    This file is left out: it spells the patterns it looks for.
+    """
     texts = {}
     for rel in tracked_files():
         path = ROOT / rel
-        if not path.is_file():  # deleted in the work tree, not yet committed
+        if rel == THIS or not path.is_file():  # deleted in the work tree: not committed yet
             continue
         data = path.read_bytes()
         if b"\0" in data:
@@ -68,8 +71,6 @@ def outside_citations(texts: dict[str, str]) -> list[str]:
     """``path:line: kind`` for every citation of a document outside the repository."""
     found = []
     for rel, text in texts.items():
-        if rel == THIS:
-            continue  # this file names the patterns it looks for
         for number, line in enumerate(text.splitlines(), start=1):
             for kind, pattern in OUTSIDE_CITATIONS.items():
                 if pattern.search(line):
