@@ -6,7 +6,7 @@ Usage:
 
 Two parts, each with the engine alone (Evaluator, make_optimizer, run_search):
 
-1. *Agreement.* Per scenario: a CMA-MAE search (``--budget`` evaluations, seed
+1. *Agreement.* Per scenario: a CMA-MAE search (``--optimizer``; ``--budget`` evaluations, seed
    ``--seed``); its successful elites (the dataset's placements; at most
    ``--max-placements``, a random subset) are DR-tested twice with the same
    perturbations — the full-length test (``early_exit=False``: every trial all
@@ -44,16 +44,16 @@ from placeit.engine.stability import StabilityResults, draw_perturbations
 
 
 def search_placements(
-    ev: Evaluator, budget: int, seed: int
+    ev: Evaluator, budget: int, seed: int, optimizer_name: str = "cma_mae"
 ) -> tuple[np.ndarray, np.ndarray, float, int]:
-    """A CMA-MAE search of the naive space: (positions, quats, seconds, evaluations).
+    """A search of the naive space: (positions, quats, seconds, evaluations).
 
     The placements are the optimiser's final successful elites, as a job stores them.
     """
     spec = ev.scenario.spec
     space = make_search_space("naive", space_geometry(ev))
     optimizer = make_optimizer(
-        "cma_mae",
+        optimizer_name,
         space.genome_dim,
         MEASURE_DIM,
         spec.measure_resolution,
@@ -116,11 +116,11 @@ def compare(
     }
 
 
-def headline(budget: int, seed: int) -> dict[str, object]:
+def headline(budget: int, seed: int, optimizer_name: str = "cma_mae") -> dict[str, object]:
     """mug-on-table: search then default DR on every placement, one process."""
     with Evaluator.from_spec(builtin_scenario("mug-on-table")) as ev:
         c0 = time.process_time()
-        position, quat, search_s, evaluations = search_placements(ev, budget, seed)
+        position, quat, search_s, evaluations = search_placements(ev, budget, seed, optimizer_name)
         search_cpu = time.process_time() - c0
         trials = ev.scenario.spec.dr.trials
         perturbations = draw_perturbations(np.random.default_rng(seed + 1), len(position), trials)
@@ -129,7 +129,7 @@ def headline(budget: int, seed: int) -> dict[str, object]:
         dr_s, dr_cpu = time.perf_counter() - t0, time.process_time() - c0
     return {
         "scenario": "mug-on-table",
-        "method": "cma_mae",
+        "method": optimizer_name,
         "evaluations": evaluations,
         "placements": len(position),
         "robust_share": round(float(dr.robust.mean()), 4),
@@ -152,6 +152,7 @@ def main() -> None:
     parser.add_argument("--headline-budget", type=int, default=20000)
     parser.add_argument("--no-headline", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--optimizer", default="cma_mae", help="optimiser of every search")
     parser.add_argument(
         "--perturbation", choices=["kick", "paper"], default="kick", help="agreement part only"
     )
@@ -164,7 +165,9 @@ def main() -> None:
             update={"dr": spec.dr.model_copy(update={"perturbation": args.perturbation})}
         )
         with Evaluator.from_spec(spec) as ev:
-            position, quat, search_s, _ = search_placements(ev, args.budget, args.seed)
+            position, quat, search_s, _ = search_placements(
+                ev, args.budget, args.seed, args.optimizer
+            )
             if len(position) > args.max_placements:
                 keep = np.sort(
                     np.random.default_rng(args.seed).choice(
@@ -192,7 +195,7 @@ def main() -> None:
         "agreement": min(float(r["agreement"]) for r in per_scenario.values()),
     }
     if not args.no_headline:
-        head = headline(args.headline_budget, args.seed)
+        head = headline(args.headline_budget, args.seed, args.optimizer)
         print(
             f"headline: search {head['search_seconds']} s, DR {head['dr_seconds']} s "
             f"({head['placements']} placements), DR/search {head['dr_over_search']}",

@@ -24,6 +24,10 @@ Usage:
    with one described example each, and for mug-on-table the robust rate per
    resting mode (upright, side, flipped: the paper's Fig. 6 artefact).
 
+``--optimizer`` replaces CMA-MAE in parts 2 and 3 and in the warm-up search
+(``--warm-up-budget`` evaluations before anything is timed; 0 skips it): small runs
+that check the script, not its figures.
+
 ``--study``: drift of resting boxes and mugs, creep on a slope, sliding above the
 friction limit, Bullet-successful mug poses that stay in MuJoCo, DR agreement and
 MuJoCo evals/s, per solver/contact setting (how ``MujocoSettings`` was chosen).
@@ -175,9 +179,12 @@ def compare_evaluators(spec: ScenarioSpec, n: int, seed: int) -> dict:
 
 
 def searches(
-    evaluators: dict[str, Evaluator | MujocoEvaluator], budget: int, seed: int
+    evaluators: dict[str, Evaluator | MujocoEvaluator],
+    budget: int,
+    seed: int,
+    optimizer_name: str = "cma_mae",
 ) -> dict[str, tuple[dict, SearchOutcome]]:
-    """One CMA-MAE search per evaluator, same seed, stepped batch by batch in lock-step.
+    """One search per evaluator (CMA-MAE by default), same seed, batch by batch in lock-step.
 
     Alternating the batches makes every search see the same machine load; each one's
     time is its own asks, evaluations and tells.
@@ -187,7 +194,7 @@ def searches(
         spec = ev.scenario.spec
         space = make_search_space("naive", space_geometry(ev))
         optimizer = make_optimizer(
-            "cma_mae",
+            optimizer_name,
             space.genome_dim,
             MEASURE_DIM,
             spec.measure_resolution,
@@ -222,14 +229,16 @@ def searches(
     return out
 
 
-def warm_up(seed: int) -> None:
+def warm_up(seed: int, budget: int = 600, optimizer_name: str = "cma_mae") -> None:
     """pyribs compiles its CMA-MAE code on first use: pay that before anything is timed."""
     spec = load_scenario("mug-on-table")
     with MujocoEvaluator(resolve_scenario(spec)) as ev:
-        searches({"warm": ev}, 600, seed + 1)
+        searches({"warm": ev}, budget, seed + 1, optimizer_name)
 
 
-def search_comparison(spec: ScenarioSpec, budget: int, seed: int) -> dict:
+def search_comparison(
+    spec: ScenarioSpec, budget: int, seed: int, optimizer_name: str = "cma_mae"
+) -> dict:
     """Both searches, then the Bullet job's DR and cross-check (and their costs)."""
     resolved = resolve_scenario(spec)
     paper = replace(
@@ -237,7 +246,7 @@ def search_comparison(spec: ScenarioSpec, budget: int, seed: int) -> dict:
         spec=spec.model_copy(update={"dr": spec.dr.model_copy(update={"perturbation": "paper"})}),
     )
     with Evaluator(resolved) as bullet, MujocoEvaluator(resolved) as mj:
-        both = searches({"bullet": bullet, "mujoco": mj}, budget, seed)
+        both = searches({"bullet": bullet, "mujoco": mj}, budget, seed, optimizer_name)
         (bl, outcome), (mjs, _) = both["bullet"], both["mujoco"]
         idx = outcome.optimizer_elites
         pos, quat = outcome.log.drops.final_pos[idx], outcome.log.drops.final_quat[idx]
@@ -379,13 +388,15 @@ def _describe(
     )
 
 
-def crosscheck_scenarios(names: list[str], budget: int, seed: int) -> dict:
+def crosscheck_scenarios(
+    names: list[str], budget: int, seed: int, optimizer_name: str = "cma_mae"
+) -> dict:
     rows, kinds, examples, modes = [], Counter(), {}, {}
     for name in names:
         spec = load_scenario(name)
         resolved = resolve_scenario(spec)
         with Evaluator(resolved) as bullet, MujocoEvaluator(resolved) as mj:
-            info, outcome = searches({"bullet": bullet}, budget, seed)["bullet"]
+            info, outcome = searches({"bullet": bullet}, budget, seed, optimizer_name)["bullet"]
             idx = outcome.optimizer_elites
             pos, quat = outcome.log.drops.final_pos[idx], outcome.log.drops.final_quat[idx]
             perturbations = draw_perturbations(
@@ -592,6 +603,15 @@ def main() -> None:
     parser.add_argument("--study", action="store_true", help="run the MuJoCo settings study only")
     parser.add_argument("--study-poses", type=int, default=150)
     parser.add_argument(
+        "--optimizer", default="cma_mae", help="optimiser of the searches of parts 2 and 3"
+    )
+    parser.add_argument(
+        "--warm-up-budget",
+        type=int,
+        default=600,
+        help="evaluations of the JIT warm-up search before timing (0: none)",
+    )
+    parser.add_argument(
         "--parts", type=int, nargs="*", default=[1, 2, 3], help="which parts to run (1 2 3)"
     )
     args = parser.parse_args()
@@ -602,7 +622,8 @@ def main() -> None:
         return
     spec = load_scenario(args.scenario)
     t0 = time.perf_counter()
-    warm_up(args.seed)
+    if args.warm_up_budget > 0:
+        warm_up(args.seed, args.warm_up_budget, args.optimizer)
     result: dict[str, object] = {}
     if 1 in args.parts:
         part1 = compare_evaluators(spec, args.n, args.seed)
@@ -620,7 +641,7 @@ def main() -> None:
             "status_agreement": part1["status_agreement"],
         }
     if 2 in args.parts:
-        part2 = search_comparison(spec, args.budget, args.seed)
+        part2 = search_comparison(spec, args.budget, args.seed, args.optimizer)
         print(json.dumps({"part2": part2}), flush=True)
         result |= {
             "coverage_20k": {
@@ -631,7 +652,10 @@ def main() -> None:
         }
     if 3 in args.parts:
         part3 = crosscheck_scenarios(
-            args.scenarios or builtin_scenario_names(), args.quick_budget, args.seed
+            args.scenarios or builtin_scenario_names(),
+            args.quick_budget,
+            args.seed,
+            args.optimizer,
         )
         print(json.dumps({"part3": part3}), flush=True)
         keys = ("placements", "robust", "robust_mj_stays", "robust_mj_robust")

@@ -1,0 +1,320 @@
+"""Every benchmark script runs: a tiny budget, its JSON last line, the keys that matter.
+
+Each script of ``benchmarks/`` (but the helpers in :data:`HELPERS`) is run as a
+subprocess, as a person runs it, on a budget that takes seconds, from a temporary
+working folder; whatever it writes (caches, results, data folders) goes into that
+folder, never into ``benchmarks/``. The checks are on the structure and the invariants
+of its last line (one JSON object, docs/design.md §6b), never on timings. Scripts that
+start Ray get an embedded local Ray of 2 CPUs through their own flag.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+BENCHMARKS = ROOT / "benchmarks"
+PLACEIT = Path(sys.executable).parent / "placeit"
+
+#: Scripts of ``benchmarks/`` that are not benchmarks (they print no JSON).
+HELPERS = frozenset({"show_dataset.py"})
+
+#: The scripts a smoke test below runs (filled by :func:`smoke`).
+SMOKED: set[str] = set()
+
+_TestFn = Callable[..., None]
+
+
+def smoke(script: str) -> Callable[[_TestFn], _TestFn]:
+    """Mark a test as the smoke test of ``benchmarks/<script>``."""
+
+    def register(test: _TestFn) -> _TestFn:
+        SMOKED.add(script)
+        return test
+
+    return register
+
+
+def run_benchmark(script: str, *args: str, cwd: Path) -> dict[str, Any]:
+    """Run ``benchmarks/<script> args…`` in ``cwd``; its last line of output, parsed.
+
+    ``RAY_ADDRESS`` is dropped so that a Ray script starts its own embedded Ray.
+    """
+    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
+    proc = subprocess.run(
+        [sys.executable, str(BENCHMARKS / script), *args],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert proc.returncode == 0, f"{script} exited {proc.returncode}:\n{proc.stderr[-4000:]}"
+    lines = proc.stdout.strip().splitlines()
+    assert lines, f"{script} printed nothing:\n{proc.stderr[-4000:]}"
+    result = json.loads(lines[-1])
+    assert isinstance(result, dict), f"{script}'s last line is not a JSON object"
+    return result
+
+
+def is_share(value: object) -> bool:
+    return isinstance(value, int | float) and 0.0 <= value <= 1.0
+
+
+def test_every_benchmark_script_has_a_smoke_test() -> None:
+    scripts = {p.name for p in BENCHMARKS.glob("*.py")}
+    assert scripts >= HELPERS, "a helper listed here is gone: update HELPERS"
+    assert scripts - HELPERS == SMOKED
+
+
+# -- engine only, seconds each ----------------------------------------------------------
+
+
+@smoke("calibration.py")
+def test_calibration(tmp_path: Path) -> None:
+    out = run_benchmark("calibration.py", "--n", "10", "--seed", "0", cwd=tmp_path)
+    assert 0 < out["cube_at_rest_n"] <= 10
+    assert set(out["sphere_rolling"]) == {"2deg", "5deg", "10deg", "20deg"}
+    assert set(out["settle_steps"]) == {"mug-on-table", "banana-on-table", "power-drill-on-table"}
+    assert all(0 <= row["n"] <= 10 for row in out["settle_steps"].values())
+
+
+@smoke("evaluator.py")
+def test_evaluator(tmp_path: Path) -> None:
+    out = run_benchmark("evaluator.py", "--n", "20", "--seed", "0", cwd=tmp_path)
+    keys = ("evals_per_s", "steps_per_eval", "raw_steps_per_s", "naive_evals_per_s")
+    keys += ("speedup", "agreement", "overhead")
+    assert set(keys) <= set(out)  # the last line's contract (docs/design.md §6c)
+    assert out["scenario"] == "mug-on-table" and out["n"] == 20
+    assert sum(out["statuses"].values()) == 20
+    assert is_share(out["agreement"])
+    # The naive loop always simulates T steps; the shipped one stops early.
+    assert out["naive_steps_per_eval"] >= out["steps_per_eval"]
+
+
+@smoke("success_rates.py")
+def test_success_rates(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "success_rates.py", "--n", "20", "--scenarios", "mug-on-table", cwd=tmp_path
+    )
+    row = out["scenarios"]["mug-on-table"]
+    assert out["n"] == 20 and sum(row["statuses"].values()) == 20
+    assert row["success_rate"] == row["statuses"]["success"] / 20
+    assert row["stay_put"] is None or is_share(row["stay_put"])
+
+
+@smoke("support_collision.py")
+def test_support_collision(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "support_collision.py",
+        *("--n", "10", "--scenarios", "mug-on-table", "hanging-mug"),
+        cwd=tmp_path,
+    )
+    # The table is convex (one shape either way): only the rack is compared.
+    assert set(out["scenarios"]) == {"hanging-mug"}
+    row = out["scenarios"]["hanging-mug"]
+    assert row["support_parts"] > 1
+    assert all(is_share(row[k]) for k in ("trimesh_success", "hulls_success", "agreement"))
+
+
+@smoke("checkpoints.py")
+def test_checkpoints(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "checkpoints.py",
+        *("--method", "rand_sample", "--budget", "1000", "--every", "500"),
+        *("--dir", str(tmp_path)),
+        cwd=tmp_path,
+    )
+    assert (out["method"], out["budget"], out["checkpoint_every"]) == ("rand_sample", 1000, 500)
+    for kind in ("incremental", "full_state"):
+        assert out[kind]["bytes_written"] >= out[kind]["last_checkpoint_bytes"] > 0
+    assert list(tmp_path.iterdir()) == []  # its files went into a temporary folder, now gone
+
+
+@smoke("long_horizon.py")
+def test_long_horizon(tmp_path: Path) -> None:
+    curves = tmp_path / "curves.csv"
+    curves.write_text(
+        "scenario,method,seed,budget,evaluations,filled\n"
+        + "".join(
+            f"stack-bowl,{method},{seed},{budget},{e},{cells * e // budget}\n"
+            for method, budget, cells in (("rand_sample", 100_000, 300), ("me_scs", 20_000, 400))
+            for seed in (0, 1)
+            for e in range(20_000, budget + 1, 20_000)
+        )
+    )
+    out = run_benchmark("long_horizon.py", "--curves", str(curves), cwd=tmp_path)
+    assert out["benchmark"] == "long_horizon"
+    row = out["comparisons"]["stack-bowl me_scs"]
+    assert row["qd_cells_at_20k"] == [400, 400]
+    assert row["rand_cells_at_100k"] == {"0": 300, "1": 300}
+    assert row["rand_below_qd_at_100k_on_every_seed"] is True
+
+
+# -- searches and DR on small budgets -----------------------------------------------------
+
+
+@pytest.mark.slow
+@smoke("definitions.py")
+def test_definitions(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "definitions.py", "--scenarios", "mug-on-table", "--budget", "100", cwd=tmp_path
+    )
+    variants = {
+        "contact_window": ("last", "all"),
+        "contact_orientation": ("free", "cone"),
+        "perturbation": ("kick", "paper"),
+    }
+    for switch, kinds in variants.items():
+        row = out[switch]["mug-on-table"]
+        assert set(kinds) <= set(row)
+    window = out["contact_window"]["mug-on-table"]
+    assert all(is_share(window[k]["success_rate"]) for k in ("last", "all"))
+    dr = out["perturbation"]["mug-on-table"]
+    assert dr["kick"]["placements"] == dr["paper"]["placements"]  # the same placements
+
+
+@pytest.mark.slow
+@smoke("dr.py")
+def test_dr(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "dr.py",
+        *("--scenarios", "mug-on-table", "--optimizer", "rand_sample", "--budget", "200"),
+        *("--max-placements", "3", "--headline-budget", "100"),
+        cwd=tmp_path,
+    )
+    keys = ("speedup", "agreement", "dr_seconds", "search_seconds", "dr_over_search")
+    assert set(keys) <= set(out)
+    row = out["scenarios"]["mug-on-table"]
+    assert 0 < row["placements"] <= 3 and is_share(row["agreement"])
+    # The fast test never simulates more than the full-length one.
+    assert row["fast_steps_per_placement"] <= row["full_steps_per_placement"]
+    assert out["headline"]["method"] == "rand_sample"
+
+
+@pytest.mark.slow
+@smoke("methods.py")
+def test_methods_writes_its_cache_and_results_where_it_is_told(tmp_path: Path) -> None:
+    cache, results = tmp_path / "cache", tmp_path / "results"
+    out = run_benchmark(
+        "methods.py",
+        *("--scenarios", "mug-on-table", "--methods", "rand_sample", "--seeds", "0"),
+        *("--budget", "500", "--jobs", "1", "--dr-max", "2"),
+        *("--cache", str(cache), "--results", str(results)),
+        cwd=tmp_path,
+    )
+    assert out["failed_runs"] == []
+    coverage = out["budgets"]["500"]["mug-on-table"]["coverage_at_budget"]["rand_sample"]
+    assert out["reachable_set"]["mug-on-table"]["of_total"] == coverage
+    assert len(list(cache.glob("*.json"))) == 1
+    assert {"curves.csv", "runs.csv", "summary.md"} <= {p.name for p in results.iterdir()}
+
+
+@pytest.mark.slow
+@smoke("engines.py")
+def test_engines(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "engines.py",
+        *("--n", "10", "--budget", "100", "--quick-budget", "100", "--scenarios", "mug-on-table"),
+        *("--optimizer", "rand_sample", "--warm-up-budget", "0"),
+        cwd=tmp_path,
+    )
+    assert is_share(out["agreement"])
+    assert {"bullet_evals_per_s", "mujoco_evals_per_s", "coverage_20k"} <= set(out)
+    row = out["crosscheck"]["mug-on-table"]
+    assert 0 <= row["robust"] <= row["placements"]
+
+
+@pytest.mark.slow
+@smoke("qdgp.py")
+def test_qdgp(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "qdgp.py",
+        *("--objects", "peg", "--methods", "random", "--grasp-budget", "100"),
+        *("--place-method", "rand_sample", "--place-budget", "200", "--max-placements", "3"),
+        *("--dr-trials", "1", "--pairs-per-placement", "2"),
+        cwd=tmp_path,
+    )
+    assert out["benchmark"] == "qdgp"
+    peg = out["objects"]["peg"]
+    assert peg["pairing_grasps_from"] == "random"
+    assert peg["grasps"]["random"]["filled_cells"] <= peg["grasps"]["random"]["successes"]
+    assert peg["pairs"]["peg-in-hole"]["placements"] <= 3
+
+
+@pytest.mark.slow
+@smoke("pairing.py")
+def test_pairing_replays_a_qdgp_dataset(tmp_path: Path) -> None:
+    dataset = tmp_path / "qdgp"
+    made = subprocess.run(
+        [
+            str(PLACEIT),
+            *("run", "mug-on-table", "--method", "rand_sample", "--budget", "300"),
+            *("--seed", "0", "--qdgp", "--grasp-budget", "100", "--pairs-per-placement", "2"),
+            *("--pair-placements", "3", "--no-report", "--out", str(dataset)),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr[-4000:]
+    out = run_benchmark("pairing.py", str(dataset), "--placements", "3", cwd=tmp_path)
+    assert out["benchmark"] == "pairing"
+    row = out["datasets"][str(dataset)]
+    # A replay of the job's own results: the same flags as the dataset stored.
+    assert row["agreement_with_stored"] == 1.0
+
+
+# -- services and Ray --------------------------------------------------------------------
+
+
+@pytest.mark.slow
+@smoke("api_load.py")
+def test_api_load(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "api_load.py",
+        *("--target", "serve", "--idle", "--clients", "4", "--duration", "2"),
+        *("--warmup", "0.5", "--settle", "0", "--data-dir", str(tmp_path / "data")),
+        cwd=tmp_path,
+    )
+    assert {"p50_ms", "p99_ms", "rps"} <= set(out)  # docs/design.md §6c
+    assert out["errors"] == 0
+    assert out["p50_ms"] <= out["p99_ms"]
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+@smoke("scaling.py")
+def test_scaling(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "scaling.py",
+        *("--methods", "rand_sample", "--budget", "1000", "--tell-budget", "1000"),
+        *("--repeats", "1", "--warm-budget", "50", "--num-cpus", "2"),
+        cwd=tmp_path,
+    )
+    keys = ("evals_per_s_1", "evals_per_s_2", "speedup_2_vs_1", "ray_overhead")
+    assert set(keys) | {"archive_tells_per_s"} <= set(out)  # docs/design.md §6c
+    row = out["by_method"]["rand_sample"]
+    assert row["same_genomes"] is True  # Ray evaluates exactly the plain loop's genomes
+    assert len(row["rounds"]) == 1
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+@smoke("warm_start.py")
+def test_warm_start(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "warm_start.py", "--repeats", "1", "--budget", "540", "--num-cpus", "2", cwd=tmp_path
+    )
+    assert {"cold_first_batch_s", "prepared_first_batch_s", "prepare_s"} <= set(out)
+    assert len(out["runs"]["cold"]) == len(out["runs"]["prepared"]) == 1
+    assert out["runs"]["cold"][0]["prepare_s"] == 0.0
