@@ -41,6 +41,7 @@ from placeit.engine.scenarios import builtin_scenario, builtin_scenario_names
 from placeit.engine.search import run_search
 from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.engine.stability import StabilityResults, draw_perturbations
+from placeit.schemas.search import OptimizerName
 
 
 def search_placements(
@@ -152,7 +153,12 @@ def main() -> None:
     parser.add_argument("--headline-budget", type=int, default=20000)
     parser.add_argument("--no-headline", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--optimizer", default="cma_mae", help="optimiser of every search")
+    parser.add_argument(
+        "--optimizer",
+        choices=[o.value for o in OptimizerName],
+        default="cma_mae",
+        help="optimiser of every search",
+    )
     parser.add_argument(
         "--perturbation", choices=["kick", "paper"], default="kick", help="agreement part only"
     )

@@ -68,6 +68,7 @@ from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.engine.stability import StabilityResults, draw_perturbations
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import ScenarioSpec
+from placeit.schemas.search import OptimizerName
 
 CHUNK = 100  # genomes per interleaved timing chunk
 
@@ -603,7 +604,10 @@ def main() -> None:
     parser.add_argument("--study", action="store_true", help="run the MuJoCo settings study only")
     parser.add_argument("--study-poses", type=int, default=150)
     parser.add_argument(
-        "--optimizer", default="cma_mae", help="optimiser of the searches of parts 2 and 3"
+        "--optimizer",
+        choices=[o.value for o in OptimizerName],
+        default="cma_mae",
+        help="optimiser of the searches of parts 2 and 3",
     )
     parser.add_argument(
         "--warm-up-budget",

@@ -187,7 +187,7 @@ def test_definitions(tmp_path: Path) -> None:
 def test_dr(tmp_path: Path) -> None:
     out = run_benchmark(
         "dr.py",
-        *("--scenarios", "mug-on-table", "--optimizer", "rand_sample", "--budget", "200"),
+        *("--scenarios", "mug-on-table", "--optimizer", "random", "--budget", "200"),
         *("--max-placements", "3", "--headline-budget", "100"),
         cwd=tmp_path,
     )
@@ -197,7 +197,7 @@ def test_dr(tmp_path: Path) -> None:
     assert 0 < row["placements"] <= 3 and is_share(row["agreement"])
     # The fast test never simulates more than the full-length one.
     assert row["fast_steps_per_placement"] <= row["full_steps_per_placement"]
-    assert out["headline"]["method"] == "rand_sample"
+    assert out["headline"]["method"] == "random"
 
 
 @pytest.mark.slow
@@ -224,7 +224,7 @@ def test_engines(tmp_path: Path) -> None:
     out = run_benchmark(
         "engines.py",
         *("--n", "10", "--budget", "100", "--quick-budget", "100", "--scenarios", "mug-on-table"),
-        *("--optimizer", "rand_sample", "--warm-up-budget", "0"),
+        *("--optimizer", "random", "--warm-up-budget", "0"),
         cwd=tmp_path,
     )
     assert is_share(out["agreement"])
@@ -239,7 +239,7 @@ def test_qdgp(tmp_path: Path) -> None:
     out = run_benchmark(
         "qdgp.py",
         *("--objects", "peg", "--methods", "random", "--grasp-budget", "100"),
-        *("--place-method", "rand_sample", "--place-budget", "200", "--max-placements", "3"),
+        *("--place-method", "random", "--place-budget", "200", "--max-placements", "3"),
         *("--dr-trials", "1", "--pairs-per-placement", "2"),
         cwd=tmp_path,
     )
@@ -258,7 +258,8 @@ def test_pairing_replays_a_qdgp_dataset(tmp_path: Path) -> None:
         [
             str(PLACEIT),
             *("run", "mug-on-table", "--method", "rand_sample", "--budget", "300"),
-            *("--seed", "0", "--qdgp", "--grasp-budget", "100", "--pairs-per-placement", "2"),
+            *("--seed", "0", "--dr-trials", "1", "--workers", "1"),
+            *("--qdgp", "--grasp-budget", "100", "--pairs-per-placement", "2"),
             *("--pair-placements", "3", "--no-report", "--out", str(dataset)),
         ],
         cwd=tmp_path,
