@@ -33,11 +33,11 @@ CHILD = textwrap.dedent(
     from placeit.workers.ray_driver import connect
 
     prepared = sys.argv[1] == "prepared"
-    budget = int(sys.argv[2])
+    budget, method = int(sys.argv[2]), sys.argv[4]
     connect(num_cpus=int(sys.argv[3]) or None)
     executor = RayExecutor(num_evaluators=2)
     prepare_s = executor.prepare() if prepared else 0.0
-    spec = JobSpec(scenario=builtin_scenario("mug-on-table"), method="cma_mae",
+    spec = JobSpec(scenario=builtin_scenario("mug-on-table"), method=method,
                    budget=budget, seed=0, dr={"trials": 0}, crosscheck=False, report=False)
     marks = {}
     def on_progress(p):
@@ -51,10 +51,10 @@ CHILD = textwrap.dedent(
 )
 
 
-def measure(mode: str, budget: int = 1080, num_cpus: int = 0) -> dict:
+def measure(mode: str, budget: int = 1080, num_cpus: int = 0, method: str = "cma_mae") -> dict:
     """One fresh process's seconds to the first told batch (``num_cpus`` 0: all)."""
     out = subprocess.run(
-        [sys.executable, "-c", CHILD, mode, str(budget), str(num_cpus)],
+        [sys.executable, "-c", CHILD, mode, str(budget), str(num_cpus), method],
         capture_output=True,
         text=True,
         check=True,
@@ -66,6 +66,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--budget", type=int, default=1080, help="evaluations of the job")
+    parser.add_argument("--method", default="cma_mae", help="search method of the job")
     parser.add_argument(
         "--num-cpus", type=int, default=0, help="CPUs of each embedded Ray (0: all)"
     )
@@ -73,7 +74,7 @@ def main() -> None:
     runs: dict[str, list[dict]] = {"cold": [], "prepared": []}
     for _ in range(args.repeats):
         for mode, results in runs.items():  # interleaved, so machine load drifts alike
-            result = measure(mode, args.budget, args.num_cpus)
+            result = measure(mode, args.budget, args.num_cpus, args.method)
             results.append(result)
             print(f"{mode}: first batch after {result['first_batch_s']:.2f} s", flush=True)
     print(

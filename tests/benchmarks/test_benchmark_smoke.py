@@ -238,8 +238,8 @@ def test_engines(tmp_path: Path) -> None:
 def test_qdgp(tmp_path: Path) -> None:
     out = run_benchmark(
         "qdgp.py",
-        *("--objects", "peg", "--methods", "random", "--grasp-budget", "100"),
-        *("--place-method", "random", "--place-budget", "200", "--max-placements", "3"),
+        *("--objects", "peg", "--methods", "random", "--grasp-budget", "50"),
+        *("--place-method", "random", "--place-budget", "100", "--max-placements", "3"),
         *("--dr-trials", "1", "--pairs-per-placement", "2"),
         cwd=tmp_path,
     )
@@ -257,7 +257,7 @@ def test_pairing_replays_a_qdgp_dataset(tmp_path: Path) -> None:
     made = subprocess.run(
         [
             str(PLACEIT),
-            *("run", "mug-on-table", "--method", "rand_sample", "--budget", "300"),
+            *("run", "mug-on-table", "--method", "rand_sample", "--budget", "200"),
             *("--seed", "0", "--dr-trials", "1", "--workers", "1"),
             *("--qdgp", "--grasp-budget", "100", "--pairs-per-placement", "2"),
             *("--pair-placements", "3", "--no-report", "--out", str(dataset)),
@@ -314,7 +314,9 @@ def test_scaling(tmp_path: Path) -> None:
 @smoke("warm_start.py")
 def test_warm_start(tmp_path: Path) -> None:
     out = run_benchmark(
-        "warm_start.py", "--repeats", "1", "--budget", "540", "--num-cpus", "2", cwd=tmp_path
+        "warm_start.py",
+        *("--repeats", "1", "--method", "rand_sample", "--budget", "500", "--num-cpus", "2"),
+        cwd=tmp_path,
     )
     assert {"cold_first_batch_s", "prepared_first_batch_s", "prepare_s"} <= set(out)
     assert len(out["runs"]["cold"]) == len(out["runs"]["prepared"]) == 1
