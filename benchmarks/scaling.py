@@ -59,6 +59,7 @@ from placeit.engine.search import Search, run_search
 from placeit.engine.search_spaces import make_search_space, space_geometry
 from placeit.schemas.enums import Status, status_code
 from placeit.schemas.jobs import JobSpec
+from placeit.schemas.layout import stage_seed
 from placeit.schemas.scenario import ScenarioSpec
 from placeit.schemas.search import MethodName, SearchParams, method_parts
 from placeit.workers.checkpoints import (
@@ -67,9 +68,12 @@ from placeit.workers.checkpoints import (
     SearchSetup,
 )
 from placeit.workers.executors import RayExecutor
-from placeit.workers.pipeline import stage_seed
+from placeit.workers.pipeline import JobContext, default_registry
 from placeit.workers.ray_actors import ArchiveActor
 from placeit.workers.ray_driver import BatchEvent, ChunkEvent, connect
+
+SEARCH_SEED_KEY = default_registry().seed_keys()["search"]
+"""The search stage's seed key: a job's search seed is this child of the job seed."""
 
 _FAILURES = np.array([status_code(s) for s in (Status.UNSTABLE, Status.FELL, Status.OVERLAP)])
 
@@ -113,7 +117,12 @@ def plain_loop(
         warm = make_optimizer(optimizer_name, space.genome_dim, MEASURE_DIM, res, None, 99)
         run_search(warm, evaluate, MeasurementArchive(res, MEASURE_DIM), warm_budget)  # JIT
         optimizer = make_optimizer(
-            optimizer_name, space.genome_dim, MEASURE_DIM, res, None, stage_seed(seed, "search")
+            optimizer_name,
+            space.genome_dim,
+            MEASURE_DIM,
+            res,
+            None,
+            stage_seed(seed, SEARCH_SEED_KEY),
         )
         s0, t0 = schedstat(os.getpid()), time.perf_counter()
         out = run_search(optimizer, evaluate, MeasurementArchive(res, MEASURE_DIM), budget)
@@ -154,7 +163,7 @@ def ray_run(spec: ScenarioSpec, method: MethodName, budget: int, seed: int, n: i
     )
     executor = RayExecutor(num_evaluators=n, on_chunk=on_chunk, on_tell=on_tell)
     with tempfile.TemporaryDirectory() as tmp:
-        summary = executor.run(job, Path(tmp) / "out", work_dir=Path(tmp) / "job")
+        summary = executor.run(JobContext(job, Path(tmp) / "out", work_dir=Path(tmp) / "job"))
         table = pq.read_table(Path(tmp) / "out" / "evaluations.parquet", columns=["genome"])
         genomes = np.array(table.column("genome").to_pylist())
     if len(marks) < 2:
@@ -251,7 +260,7 @@ def tell_rate(
             measure_resolution=tuple(spec.measure_resolution),
             params=SearchParams(),
             budget=budget,
-            seed=stage_seed(0, "search"),
+            seed=stage_seed(0, SEARCH_SEED_KEY),
             checkpoint_path=Path(tmp) / "search.ckpt",
             checkpoint_every=checkpoint_every,
             checkpoint_min_interval_s=min_interval_s,

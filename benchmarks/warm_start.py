@@ -30,6 +30,7 @@ CHILD = textwrap.dedent(
     from placeit.engine.scenarios import builtin_scenario
     from placeit.schemas.jobs import JobSpec
     from placeit.workers.executors import RayExecutor
+    from placeit.workers.pipeline import JobContext
     from placeit.workers.ray_driver import connect
 
     prepared = sys.argv[1] == "prepared"
@@ -45,7 +46,7 @@ CHILD = textwrap.dedent(
             marks["first"] = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        executor.run(spec, Path(d) / "out", on_progress=on_progress)
+        executor.run(JobContext(spec, Path(d) / "out", on_progress=on_progress))
     print(json.dumps({"first_batch_s": marks["first"] - t0, "prepare_s": prepare_s}))
     """
 )
