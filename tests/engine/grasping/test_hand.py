@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import shutil
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +20,7 @@ from placeit.engine.grasping.hand import (
     hand_frame_convention,
     hand_geometry,
     resolve_hand,
+    resolve_mesh_path,
 )
 from placeit.schemas.grasping import HandSpec, QdgpOptions
 
@@ -146,3 +149,32 @@ def test_options_validate_the_hand_and_accept_true() -> None:
         QdgpOptions.model_validate({"grasp_eval": {"trials": 3}})  # K ≥ 5
     with pytest.raises(ValidationError, match="unit vector"):
         HandSpec(joint_axis=(0.0, 2.0, 0.0))
+
+
+def test_a_hand_mesh_is_read_by_upload_id_from_the_mesh_store(
+    panda: HandGeometry, tmp_path: Path
+) -> None:
+    store = tmp_path / "meshes"
+    store.mkdir()
+    builtin = builtin_hand("panda")
+    ids = {}
+    for role, ref in (("palm", builtin.palm_mesh), ("finger", builtin.finger_mesh)):
+        ids[role] = f"{len(ids) + 1:064x}"  # an upload id: nothing to do with the bytes
+        shutil.copyfile(resolve_mesh_path(ref), store / f"{ids[role]}.obj")
+    spec = builtin.model_copy(
+        update={"palm_mesh": f"mesh_id:{ids['palm']}", "finger_mesh": f"mesh_id:{ids['finger']}"}
+    )
+    geometry = hand_geometry(spec, mesh_dir=store)
+    assert np.array_equal(geometry.palm.vertices, panda.palm.vertices)
+    assert np.array_equal(geometry.finger.vertices, panda.finger.vertices)
+    assert (geometry.palm_sha256, geometry.finger_sha256) == (
+        panda.palm_sha256,
+        panda.finger_sha256,
+    )
+    # An id the store does not hold: the message names the reference, not the folder.
+    missing = spec.model_copy(update={"palm_mesh": f"mesh_id:{'f' * 64}"})
+    with pytest.raises(FileNotFoundError) as err:
+        hand_geometry(missing, mesh_dir=store)
+    assert str(store) not in str(err.value) and "f" * 64 in str(err.value)
+    with pytest.raises(FileNotFoundError):  # no store: no upload can be read
+        hand_geometry(spec)
