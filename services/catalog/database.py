@@ -16,6 +16,8 @@ the execution option ``{SQLITE_BEGIN_OPTION: "IMMEDIATE"}`` start with
 from __future__ import annotations
 
 import logging
+import sqlite3
+import time
 from pathlib import Path
 from typing import Any
 
@@ -120,13 +122,49 @@ def make_engine(
         try:
             cursor.execute(f"PRAGMA busy_timeout = {timeout}")
             cursor.execute("PRAGMA foreign_keys = ON")
-            cursor.execute("PRAGMA journal_mode = WAL")
+            _switch_to_wal(cursor, timeout / 1000.0)
             cursor.execute("PRAGMA synchronous = FULL")
         finally:
             cursor.close()
 
     event.listen(engine, "begin", _sqlite_begin)
     return engine
+
+
+_WAL_RETRY_FIRST_S = 0.002
+"""First pause between two tries of the switch to WAL (doubling up to the next)."""
+_WAL_RETRY_MAX_S = 0.05
+"""Longest pause between two tries of the switch to WAL."""
+
+
+def _switch_to_wal(cursor: sqlite3.Cursor, timeout_s: float) -> None:
+    """``PRAGMA journal_mode = WAL``, retried while another connection holds the file.
+
+    The busy timeout does not cover this step: while another connection holds a
+    rollback-journal write lock — which is what another process's own first switch to
+    WAL of a new file takes, for a moment — SQLite answers ``SQLITE_BUSY`` at once
+    without calling the busy handler. So the switch is retried here, with pauses of
+    2 ms doubling to 50 ms, for as long as the busy timeout.
+
+    Args:
+        cursor: A cursor of the new DB-API connection.
+        timeout_s: How long to keep trying (the busy timeout), in seconds.
+
+    Raises:
+        sqlite3.OperationalError: Still busy after ``timeout_s``, or any other error.
+    """
+    deadline = time.monotonic() + timeout_s
+    pause = _WAL_RETRY_FIRST_S
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode = WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            busy = getattr(exc, "sqlite_errorcode", 0) & 0xFF == sqlite3.SQLITE_BUSY
+            if not busy or time.monotonic() + pause > deadline:
+                raise
+        time.sleep(pause)
+        pause = min(2 * pause, _WAL_RETRY_MAX_S)
 
 
 def _sqlite_begin(conn: Connection) -> None:

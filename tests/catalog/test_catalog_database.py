@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -78,6 +79,36 @@ def test_concurrent_upgrades_of_a_fresh_sqlite_database(tmp_path: Path) -> None:
         assert _diffs(eng, Base.metadata) == []
     finally:
         eng.dispose()
+
+
+def test_opening_a_new_file_waits_for_another_processs_switch_to_wal(tmp_path: Path) -> None:
+    """The first switch of a new file to WAL waits for a lock the busy timeout ignores.
+
+    Another process's own first switch holds, for a moment, a rollback-journal write lock
+    on the new file; SQLite then answers ``PRAGMA journal_mode = WAL`` with "database is
+    locked" at once, without the busy handler (issue 32 item 9: two processes opening a
+    fresh data folder). Here a plain connection holds that lock and lets go a moment after
+    the engine first tries to connect (today's code failed at once).
+    """
+    path = tmp_path / "fresh.sqlite"
+    holder = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    holder.execute("BEGIN IMMEDIATE")
+    holder.execute("CREATE TABLE other_process (x INTEGER)")
+    probe = sqlite3.connect(path, isolation_level=None)
+    with pytest.raises(sqlite3.OperationalError, match="locked"):
+        probe.execute("PRAGMA journal_mode = WAL")  # the lock the busy timeout ignores
+    probe.close()
+    releaser = threading.Timer(0.5, lambda: holder.execute("COMMIT"))
+    eng = make_engine(f"sqlite:///{path}")
+    try:
+        releaser.start()
+        with eng.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert conn.exec_driver_sql("SELECT count(*) FROM other_process").scalar() == 0
+    finally:
+        releaser.join(60)
+        eng.dispose()
+        holder.close()
 
 
 @pytest.mark.postgres
