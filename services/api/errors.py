@@ -27,6 +27,7 @@ from placeit.api.mesh_check import MeshRejected
 from placeit.catalog import (
     AlreadyExists,
     CatalogError,
+    CatalogUnavailable,
     IdempotencyConflict,
     InvalidApiKey,
     NotFound,
@@ -280,6 +281,16 @@ async def _invalid_key_handler(request: Request, exc: Exception) -> JSONResponse
     )
 
 
+async def _catalog_unavailable_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, CatalogUnavailable)
+    return error_response(
+        503,
+        "unavailable",
+        str(exc),
+        headers={"Retry-After": str(exc.retry_after_s)},
+    )
+
+
 async def _catalog_error_handler(request: Request, exc: Exception) -> JSONResponse:
     return error_response(409, "conflict", str(exc))
 
@@ -305,5 +316,6 @@ def install_exception_handlers(app: FastAPI) -> None:
     app.add_exception_handler(IdempotencyConflict, _idempotency_handler)
     app.add_exception_handler(AlreadyExists, _already_exists_handler)
     app.add_exception_handler(InvalidApiKey, _invalid_key_handler)
+    app.add_exception_handler(CatalogUnavailable, _catalog_unavailable_handler)
     app.add_exception_handler(CatalogError, _catalog_error_handler)
     app.add_exception_handler(Exception, _unexpected_handler)

@@ -18,6 +18,8 @@ from __future__ import annotations
 import logging
 import sqlite3
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +29,10 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, create_engine, event, make_url, text
 from sqlalchemy.engine import URL
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+from placeit.catalog.errors import CatalogUnavailable
 
 logger = logging.getLogger(__name__)
 
@@ -177,6 +183,65 @@ def _sqlite_begin(conn: Connection) -> None:
     conn.exec_driver_sql(f"BEGIN {mode}")
 
 
+_SQLITE_UNAVAILABLE = {
+    sqlite3.SQLITE_BUSY: "database busy",
+    sqlite3.SQLITE_LOCKED: "table locked",
+    sqlite3.SQLITE_CANTOPEN: "cannot open the database file",
+    sqlite3.SQLITE_IOERR: "disk I/O error",
+    sqlite3.SQLITE_PROTOCOL: "locking protocol error",
+}
+"""SQLite primary result codes that mean "cannot use the file now", not a bad query."""
+
+
+def unavailable_reason(exc: BaseException) -> str | None:
+    """Why ``exc`` means the catalogue database cannot be reached, or ``None`` if not.
+
+    Args:
+        exc: An exception raised by SQLAlchemy while talking to the catalogue.
+
+    Returns:
+        A short reason without host names, paths or credentials (e.g.
+        ``"connection failed"``), or ``None`` for any other error (a bad query, a
+        constraint), which must keep its own meaning.
+    """
+    if isinstance(exc, PoolTimeout):
+        return "no free connection in the pool"
+    if not isinstance(exc, DBAPIError):
+        return None
+    if exc.connection_invalidated:
+        return "connection lost"
+    orig = exc.orig
+    if isinstance(orig, sqlite3.Error):
+        code = int(getattr(orig, "sqlite_errorcode", 0) or 0) & 0xFF
+        if code in _SQLITE_UNAVAILABLE:
+            return f"SQLite {_SQLITE_UNAVAILABLE[code]}"
+        return None
+    if isinstance(exc, OperationalError | InterfaceError):
+        return "connection failed"
+    return None
+
+
+@contextmanager
+def catalogue_reachable() -> Iterator[None]:
+    """Turns "database unreachable" errors raised in the block into CatalogUnavailable.
+
+    Raises:
+        CatalogUnavailable: The database could not be reached (the original error is
+            its ``__cause__`` and is logged).
+    """
+    try:
+        yield
+    except (DBAPIError, PoolTimeout) as exc:
+        reason = unavailable_reason(exc)
+        if reason is None:
+            raise
+        logger.warning(
+            "catalogue unavailable",
+            extra={"action": "catalogue_unavailable", "reason": reason, "error": str(exc)},
+        )
+        raise CatalogUnavailable(reason) from exc
+
+
 def check_engine(engine: Engine) -> None:
     """Checks that ``engine`` is a supported catalogue engine made by :func:`make_engine`.
 
@@ -222,8 +287,12 @@ def head_revision() -> str:
 
 
 def current_revision(engine: Engine) -> str | None:
-    """Returns the database's migration revision, or ``None`` if never migrated."""
-    with engine.connect() as conn:
+    """Returns the database's migration revision, or ``None`` if never migrated.
+
+    Raises:
+        CatalogUnavailable: The database could not be reached.
+    """
+    with catalogue_reachable(), engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
 
 
@@ -238,13 +307,16 @@ def upgrade(engine_or_url: Engine | str, revision: str = "head") -> None:
         engine_or_url: An engine from :func:`make_engine`, or a URL (an engine is made
             and disposed).
         revision: Target Alembic revision.
+
+    Raises:
+        CatalogUnavailable: The database could not be reached.
     """
     owns_engine = isinstance(engine_or_url, str)
     engine = make_engine(engine_or_url) if isinstance(engine_or_url, str) else engine_or_url
     check_engine(engine)
     try:
         locked = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
-        with locked.connect() as conn, conn.begin():
+        with catalogue_reachable(), locked.connect() as conn, conn.begin():
             if conn.dialect.name == "postgresql":
                 conn.execute(
                     text("SELECT pg_advisory_xact_lock(:key)"), {"key": _PG_MIGRATION_LOCK}

@@ -103,3 +103,23 @@ class DatasetConflict(CatalogError):  # noqa: N818 - the public name is the cont
 
 class InvalidApiKey(CatalogError):  # noqa: N818 - the public name is the contract
     """The presented API key is unknown or revoked."""
+
+
+class CatalogUnavailable(CatalogError):  # noqa: N818 - the public name is the contract
+    """The catalogue database cannot be reached now; the same call may work later.
+
+    Refused or lost connections, a SQLite file that cannot be opened or stays locked
+    past the busy timeout. The message names no host, path or credential.
+
+    Attributes:
+        reason: A short reason, e.g. ``"connection failed"``.
+        retry_after_s: Seconds a client should wait before trying again.
+    """
+
+    retry_after_s = 5
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(
+            f"the catalogue database is unavailable ({reason}); try again in {self.retry_after_s} s"
+        )
+        self.reason = reason

@@ -29,8 +29,7 @@ from the injectable ``clock`` so tests drive lease expiry without sleeping.
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Collection, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -39,7 +38,6 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.sql.elements import ColumnElement
 
 from placeit.catalog.clock import Clock, as_utc, utcnow
-from placeit.catalog.database import SQLITE_BEGIN_OPTION, check_engine
 from placeit.catalog.errors import (
     DatasetConflict,
     IdempotencyConflict,
@@ -55,6 +53,7 @@ from placeit.catalog.records import (
     new_id,
 )
 from placeit.catalog.tables import DatasetFileRow, DatasetRow, JobRow, UTCDateTime, table_of
+from placeit.catalog.transactions import Transactions
 
 logger = logging.getLogger(__name__)
 
@@ -133,16 +132,20 @@ class JobQueue:
             with :func:`placeit.catalog.database.upgrade`.
         clock: Returns the current time (aware); inject a fake one in tests.
 
+    Every method raises :class:`~placeit.catalog.errors.CatalogUnavailable` when the
+    database cannot be reached.
+
     Raises:
         ValueError: If the engine is not a supported catalogue engine.
     """
 
     def __init__(self, engine: Engine, *, clock: Clock = utcnow) -> None:
-        check_engine(engine)
+        self._tx = Transactions(engine)
         self._engine = engine
-        self._write_engine = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
-        self._dialect = engine.dialect.name
+        self._dialect = self._tx.dialect
         self._clock = clock
+        self._write = self._tx.write
+        self._read = self._tx.read
 
     @property
     def engine(self) -> Engine:
@@ -153,17 +156,6 @@ class JobQueue:
 
     def _now(self) -> datetime:
         return as_utc(self._clock(), what="clock()")
-
-    @contextmanager
-    def _write(self) -> Iterator[Connection]:
-        """A write transaction: BEGIN IMMEDIATE on SQLite; committed on success."""
-        with self._write_engine.begin() as conn:
-            yield conn
-
-    @contextmanager
-    def _read(self) -> Iterator[Connection]:
-        with self._engine.connect() as conn:
-            yield conn
 
     def _typed(self, value: datetime) -> ColumnElement[datetime]:
         return literal(value, UTCDateTime())

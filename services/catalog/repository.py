@@ -18,18 +18,16 @@ from __future__ import annotations
 import hashlib
 import logging
 import secrets
-from collections.abc import Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Mapping
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import Connection, Engine, Row, select, true, update
+from sqlalchemy import Engine, Row, select, true, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.sql.dml import Insert
 
 from placeit.catalog.clock import Clock, as_utc, utcnow
-from placeit.catalog.database import SQLITE_BEGIN_OPTION, check_engine
 from placeit.catalog.errors import (
     AlreadyExists,
     ApiKeyNotFound,
@@ -59,6 +57,7 @@ from placeit.catalog.tables import (
     ScenarioRow,
     table_of,
 )
+from placeit.catalog.transactions import Transactions
 
 logger = logging.getLogger(__name__)
 
@@ -145,26 +144,20 @@ class Repository:
     Args:
         engine: An engine from :func:`placeit.catalog.database.make_engine`, migrated.
         clock: Returns the current time (aware).
+
+    Every method raises :class:`~placeit.catalog.errors.CatalogUnavailable` when the
+    database cannot be reached.
     """
 
     def __init__(self, engine: Engine, *, clock: Clock = utcnow) -> None:
-        check_engine(engine)
+        self._tx = Transactions(engine)
         self._engine = engine
-        self._write_engine = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
         self._clock = clock
+        self._write = self._tx.write
+        self._read = self._tx.read
 
     def _now(self) -> datetime:
         return as_utc(self._clock(), what="clock()")
-
-    @contextmanager
-    def _write(self) -> Iterator[Connection]:
-        with self._write_engine.begin() as conn:
-            yield conn
-
-    @contextmanager
-    def _read(self) -> Iterator[Connection]:
-        with self._engine.connect() as conn:
-            yield conn
 
     def _insert_ignore(self, table: Any) -> Insert:
         """``INSERT … ON CONFLICT DO NOTHING`` for the engine's dialect."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -12,9 +13,12 @@ import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import Column, Engine, Integer, MetaData, create_engine, inspect, text
+from sqlalchemy.exc import IntegrityError
 
 from placeit.catalog import (
+    CatalogUnavailable,
     JobQueue,
+    Repository,
     current_revision,
     default_url,
     head_revision,
@@ -182,3 +186,37 @@ def test_catalog_does_not_import_ray_fastapi_or_the_engine() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_refused_connection_is_catalog_unavailable_and_names_no_server() -> None:
+    """A real refused TCP connection (nothing listens on the port) is CatalogUnavailable."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    eng = make_engine(f"postgresql://postgres:secret@127.0.0.1:{port}/placeit")
+    try:
+        queue = JobQueue(eng)
+        for call in (lambda: queue.get("j"), lambda: Repository(eng).list_datasets()):
+            with pytest.raises(CatalogUnavailable) as caught:
+                call()
+            message = str(caught.value)
+            assert "secret" not in message and "127.0.0.1" not in message
+            assert caught.value.retry_after_s > 0
+        with pytest.raises(CatalogUnavailable):
+            upgrade(eng)
+        with pytest.raises(CatalogUnavailable):
+            current_revision(eng)
+    finally:
+        eng.dispose()
+
+
+def test_a_bad_write_is_not_mistaken_for_an_outage(engine: Engine) -> None:
+    """A constraint violation keeps its own meaning (it is not "try again later")."""
+    queue = JobQueue(engine)
+    with pytest.raises(IntegrityError), queue._write() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO datasets (id, job_id, path, meta, created_at) "
+                "VALUES ('d', 'no-such-job', '/p', '{}', '2030-01-01 00:00:00.000000')"
+            )
+        )
