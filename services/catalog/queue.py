@@ -605,7 +605,8 @@ class JobQueue:
         commit together or not at all: if the dataset cannot be recorded the job stays
         ``running`` with no dataset rows. Call it only after the files were renamed into
         place (DESIGN.md §6). A cancel requested meanwhile does not stop a completion:
-        the job's work is done and valid.
+        the job's work is done and valid. ``last_error`` (an earlier attempt's) is
+        cleared.
 
         Args:
             job_id: The job id.
@@ -625,6 +626,7 @@ class JobQueue:
         values: dict[str, Any] = {
             "status": JobStatus.SUCCEEDED,
             "dataset_id": dataset.id,
+            "last_error": None,  # an earlier attempt's error is not this job's outcome
             "finished_at": now,
             "updated_at": now,
             **_released(),

@@ -16,11 +16,16 @@ A :class:`Worker` is a thin loop around the catalogue's :class:`JobQueue` and an
    ``complete`` (files with rows, bytes, sha256). If ``complete`` is refused
    (:class:`StaleAttempt`: another worker owns the job now) the files are deleted.
 
-Outcomes: a bad spec, scenario or mesh fails the job for good (``permanent``) with the
-message; any other error fails the attempt (the queue retries until ``max_attempts``);
-a file-system error (disk full, unwritable data folder) fails it with the OS reason. A
-cancel request stops the executor at the next batch and marks the job ``cancelled``;
-nothing is published and no partial file remains.
+Outcomes: an error that retrying cannot fix (:data:`PERMANENT_ERRORS`: a bad spec,
+scenario or mesh, a file the job names that does not exist) fails the job for good
+(``permanent``) at the first attempt; any other error fails the attempt (the queue
+retries until ``max_attempts``). Either way the job's ``last_error`` is one line,
+``"<code>: <reason>"`` (:func:`error_code`, :func:`failure_reason`: no traceback, no
+server path, no Ray pid or actor id); the traceback goes to the worker's log. An outage
+of the catalogue uses up no attempt: recording a finished dataset waits for it (up to
+one lease), and an attempt that cannot be recorded is handed back. A cancel request
+stops the executor at the next batch and marks the job ``cancelled``; nothing is
+published and no partial file remains.
 
 Shutdown (SIGTERM/SIGINT, :meth:`Worker.stop`): the executor is stopped at its next
 batch (it writes a last checkpoint), the heartbeat thread is joined, and the attempt
@@ -37,10 +42,10 @@ import contextlib
 import json
 import logging
 import os
+import re
 import socket
 import threading
 import time
-import traceback
 from collections.abc import Callable, Collection
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +54,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from placeit.catalog import (
+    CatalogUnavailable,
     DatasetConflict,
     Job,
     JobNotFound,
@@ -57,7 +63,7 @@ from placeit.catalog import (
     Repository,
     StaleAttempt,
 )
-from placeit.catalog.records import new_id
+from placeit.catalog.records import DatasetRecord, new_id
 from placeit.config import DataLayout
 from placeit.datasets.card import write_card
 from placeit.datasets.catalogue import dataset_record, publish_folder, remove_tree
@@ -69,7 +75,26 @@ from placeit.workers.pipeline import JobCancelled, JobProgress, JobSummary
 
 logger = logging.getLogger(__name__)
 
-PERMANENT_ERRORS: tuple[type[BaseException], ...] = (InvalidJobSpec, MeshError, ValidationError)
+PERMANENT_ERRORS: tuple[type[BaseException], ...] = (
+    InvalidJobSpec,
+    MeshError,
+    ValidationError,
+    ValueError,
+    TypeError,
+    NotImplementedError,
+    FileNotFoundError,
+    IsADirectoryError,
+    NotADirectoryError,
+)
+"""Errors that retrying cannot fix: the job fails at once, with a one-line reason.
+
+A job is deterministic (its spec and seed fix every draw), so a ``ValueError`` or
+``TypeError`` from its spec, scenario or meshes comes again at every attempt, and so
+does a file it names that does not exist or is not a file, or a format the mesh loader
+does not support (``NotImplementedError``). Other file-system errors (disk full, no
+permission) may pass and are retried. A Ray task's error is an instance of its cause's
+class, so it is classified the same.
+"""
 
 ATTEMPT_MARKER = ".placeit-attempt"
 """A published folder's record of the attempt that wrote it (``{"job_id", "attempt"}``),
@@ -79,7 +104,68 @@ dataset."""
 
 ORPHAN_GRACE_S = 24 * 3600.0
 """An unowned dataset folder without an attempt marker is removed once this old."""
-"""Errors that retrying cannot fix: the job fails at once with the message."""
+
+MAX_REASON_CHARS = 300
+"""The one-line reason a job's ``last_error`` carries is cut to this many characters."""
+
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
+_RAY_CONTEXT = re.compile(r"\((?:[^()]*\b(?:pid|ip|actor_id|repr|node_id|task_id)=[^()]*)\)")
+_ABSOLUTE_PATH = re.compile(r"(?<![\w.~:/-])(?:~|\.{1,2})?/(?:[^\s'\"():,/]+/)*([^\s'\"():,/]+)")
+_EXCEPTION_LINE = re.compile(r"^[A-Za-z_][\w.]*(?:\([\w.]+\))?: ")
+
+
+def failure_reason(exc: BaseException) -> str:
+    """One line saying what went wrong, with no server internals: a job's ``last_error``.
+
+    The exception's type and message, where: of a message several lines long (a Ray
+    task's error holds the remote traceback) the last ``SomeError: …`` line is kept;
+    ANSI colour codes and Ray's ``(pid=…, ip=…, actor_id=…)`` are dropped; every
+    absolute path is cut to its last part (``/srv/data/meshes/ab12.stl`` →
+    ``ab12.stl``), so a response never names a server folder. The full traceback goes
+    to the worker's log, not here.
+
+    Args:
+        exc: The error.
+
+    Returns:
+        At most :data:`MAX_REASON_CHARS` characters, one line.
+    """
+    text = _ANSI.sub("", str(exc))
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    raised = [line for line in lines if _EXCEPTION_LINE.match(line)]
+    if len(lines) > 1 and raised:
+        message = raised[-1]
+    else:
+        message = f"{type(exc).__name__}: {lines[0] if lines else ''}".rstrip(": ")
+    message = _RAY_CONTEXT.sub("", message)
+    message = _ABSOLUTE_PATH.sub(lambda m: m.group(1), message)
+    message = " ".join(message.split())
+    if len(message) > MAX_REASON_CHARS:
+        message = message[: MAX_REASON_CHARS - 1] + "…"
+    return message
+
+
+def error_code(exc: BaseException) -> str:
+    """The stable code of a job's failure (the first word of its ``last_error``).
+
+    ``invalid_spec`` (the spec or scenario), ``mesh_error`` (a mesh cannot be used),
+    ``storage_error`` (a file could not be read or written), ``catalogue_unavailable``
+    and ``worker_error`` (anything else).
+    """
+    if isinstance(exc, MeshError):
+        return "mesh_error"
+    if isinstance(exc, PERMANENT_ERRORS):
+        return "invalid_spec"
+    if isinstance(exc, OSError) and not isinstance(exc, ConnectionError):
+        return "storage_error"
+    if isinstance(exc, CatalogUnavailable):
+        return "catalogue_unavailable"
+    return "worker_error"
+
+
+def job_error(code: str, reason: str) -> str:
+    """A job's ``last_error``: ``"<code>: <one-line reason>"``."""
+    return f"{code}: {reason}"
 
 
 def default_worker_id() -> str:
@@ -567,7 +653,7 @@ class Worker:
         try:
             spec = stored_job_spec(job)
         except InvalidJobSpec as exc:
-            return self._fail(job, str(exc), permanent=True)
+            return self._fail_with(job, exc, permanent=True)
         work_dir = self.layout.job_dir(job.id)
         dataset_id = new_id()
         partial = self.layout.partial_dir(job.id, attempt, dataset_id)
@@ -594,27 +680,14 @@ class Worker:
             keeper.stop()
             remove_tree(partial)
             return self._stopped(job, keeper)
-        except PERMANENT_ERRORS as exc:
-            keeper.stop()
-            remove_tree(partial)
-            if keeper.lost.is_set():
-                return self._lost(job)
-            return self._fail(job, f"scenario {spec.scenario_name!r}: {exc}", permanent=True)
-        except OSError as exc:
-            keeper.stop()
-            remove_tree(partial)
-            if keeper.lost.is_set():
-                return self._lost(job)
-            return self._fail(
-                job, f"could not write the job's files under {self.layout.root}: {exc}"
-            )
         except Exception as exc:
             keeper.stop()
             remove_tree(partial)
             if keeper.lost.is_set():
                 return self._lost(job)
-            tb = "".join(traceback.format_exception(exc)[-6:])
-            return self._fail(job, f"{type(exc).__name__}: {exc}\n{tb}")
+            permanent = isinstance(exc, PERMANENT_ERRORS)
+            prefix = f"scenario {spec.scenario_name!r}: " if permanent else ""
+            return self._fail_with(job, exc, permanent=permanent, prefix=prefix)
         except BaseException:
             keeper.stop()
             remove_tree(partial)
@@ -644,14 +717,10 @@ class Worker:
             record = dataset_record(
                 dataset_id, final, summary.files, self._meta(job, summary, final)
             )
-        except OSError as exc:
-            remove_tree(partial)
-            remove_tree(final)
-            return self._fail(job, f"could not publish the dataset under {self.layout.root}: {exc}")
         except Exception as exc:
             remove_tree(partial)
             remove_tree(final)
-            return self._fail(job, f"could not record the dataset: {type(exc).__name__}: {exc}")
+            return self._fail_with(job, exc, prefix="could not publish the dataset: ")
         final_progress = {
             **progress,
             "stage": "done",
@@ -661,7 +730,7 @@ class Worker:
             "placements": summary.placements,
         }
         try:
-            self.queue.complete(job.id, attempt, dataset=record, progress=final_progress)
+            self._complete_when_reachable(job, record, final_progress)
         except (StaleAttempt, JobNotFound) as exc:
             remove_tree(final)
             logger.warning(
@@ -677,7 +746,7 @@ class Worker:
             return JobOutcome(job.id, attempt, "lost", error=str(exc))
         except DatasetConflict as exc:
             remove_tree(final)
-            return self._fail(job, str(exc))
+            return self._fail_with(job, exc)
         except Exception as exc:
             # The commit may or may not have happened (connection lost mid-commit).
             return self._resolve_uncertain_complete(job, dataset_id, final, exc)
@@ -714,9 +783,41 @@ class Worker:
         )
         # Leave the job to its lease: the reaper requeues it if we cannot fail it.
         try:
-            return self._fail(job, f"could not record the dataset: {error}")
+            return self._fail_with(job, exc, prefix="could not record the dataset: ")
         except Exception:
             return JobOutcome(job.id, job.attempts, "unknown", error=error)
+
+    def _complete_when_reachable(
+        self, job: Job, record: DatasetRecord, progress: dict[str, Any]
+    ) -> Job:
+        """``complete``, waiting out an outage of the catalogue (up to one lease).
+
+        While the catalogue is unavailable the published folder stays in place and the
+        worker tries again every ``poll_interval``; before each new try it looks whether
+        the previous one did commit (the connection may have dropped after the commit).
+
+        Raises:
+            CatalogUnavailable: Still unavailable after ``lease_seconds`` or at a stop.
+            StaleAttempt, JobNotFound, DatasetConflict: As ``complete``.
+        """
+        try:
+            return self.queue.complete(job.id, job.attempts, dataset=record, progress=progress)
+        except CatalogUnavailable as exc:
+            first = exc
+        logger.warning(
+            "catalogue unavailable; waiting to record the dataset",
+            extra={"action": "complete_wait", "job_id": job.id, "reason": first.reason},
+        )
+        deadline = time.monotonic() + self.config.lease_seconds
+        while time.monotonic() < deadline and not self._stop.wait(self.config.poll_interval):
+            try:
+                current = self.queue.get(job.id)
+                if current.dataset_id == record.id:
+                    return current
+                return self.queue.complete(job.id, job.attempts, dataset=record, progress=progress)
+            except CatalogUnavailable:
+                continue
+        raise first
 
     def _meta(self, job: Job, summary: JobSummary, folder: Path) -> dict[str, Any]:
         summary_dict = summary.to_dict()
@@ -754,16 +855,19 @@ class Worker:
                 return self._lost(job)
             remove_tree(self.layout.job_dir(job.id))
             return JobOutcome(job.id, attempt, str(JobStatus.CANCELLED))
-        reason = f"worker {self.worker_id} stopping (shutdown requested)"
+        return self._hand_back(job, f"worker {self.worker_id} stopping (shutdown requested)")
+
+    def _hand_back(self, job: Job, reason: str) -> JobOutcome:
+        """Requeues the job without using up an attempt (shutdown, catalogue outage)."""
         try:
-            after = self.queue.requeue(job.id, attempt, reason=reason)
+            after = self.queue.requeue(job.id, job.attempts, reason=reason)
         except (StaleAttempt, JobNotFound):
             return self._lost(job)
         logger.info(
             "job handed back to the queue; it resumes from its last checkpoint",
-            extra={"action": "requeued", "job_id": job.id, "attempt": attempt},
+            extra={"action": "requeued", "job_id": job.id, "attempt": job.attempts},
         )
-        return JobOutcome(job.id, attempt, str(after.status))
+        return JobOutcome(job.id, job.attempts, str(after.status))
 
     def _lost(self, job: Job) -> JobOutcome:
         logger.warning(
@@ -771,6 +875,26 @@ class Worker:
             extra={"action": "lost", "job_id": job.id, "attempt": job.attempts},
         )
         return JobOutcome(job.id, job.attempts, "lost")
+
+    def _fail_with(
+        self, job: Job, exc: BaseException, *, permanent: bool = False, prefix: str = ""
+    ) -> JobOutcome:
+        """Reports ``exc`` as the attempt's failure: a code and a one-line reason.
+
+        The traceback goes to the worker's log; the catalogue (and the API) get
+        ``"<code>: <reason>"`` (:func:`error_code`, :func:`failure_reason`). A catalogue
+        outage is no fault of the job: it is handed back without using up an attempt.
+        """
+        code = error_code(exc)
+        reason = prefix + failure_reason(exc)
+        logger.warning(
+            "job attempt error",
+            exc_info=exc,
+            extra={"action": "job_error", "job_id": job.id, "attempt": job.attempts, "code": code},
+        )
+        if isinstance(exc, CatalogUnavailable):
+            return self._hand_back(job, reason)
+        return self._fail(job, job_error(code, reason), permanent=permanent)
 
     def _fail(self, job: Job, error: str, *, permanent: bool = False) -> JobOutcome:
         try:

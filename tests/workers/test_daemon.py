@@ -7,6 +7,7 @@ real second claim on the same database, not a fake.
 from __future__ import annotations
 
 import shutil
+import sqlite3
 import threading
 from dataclasses import dataclass, field
 from datetime import timedelta
@@ -16,9 +17,11 @@ from typing import Any
 import pyarrow.parquet as pq
 import pytest
 
-from placeit.catalog import DatasetNotFound, JobStatus, utcnow
+from placeit.catalog import DatasetNotFound, JobQueue, JobStatus, make_engine, utcnow
 from placeit.config import DataLayout
 from placeit.datasets.catalogue import export_dataset, verify_dataset
+from placeit.engine.grasping.hand import hand_geometry
+from placeit.schemas.grasping import HandSpec
 from placeit.schemas.jobs import JobSpec
 from placeit.workers.daemon import Worker, WorkerConfig
 from placeit.workers.executors import LocalExecutor
@@ -276,3 +279,141 @@ def test_a_qdgp_job_publishes_its_pair_files_and_caches_grasps_in_the_data_folde
         assert second.meta["summary"]["qdgp"]["grasp_evaluations_by_this_attempt"] == 0
     finally:
         catalogue.close()
+
+
+@dataclass
+class HandMeshExecutor:
+    """Loads a hand whose palm is ``palm`` with the real loader, as a QDGP job does."""
+
+    palm: str
+    calls: int = 0
+    name: str = "hand-mesh"
+
+    def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+        self.calls += 1
+        hand_geometry(HandSpec(palm_mesh=self.palm))
+        raise AssertionError("the palm mesh should not load")
+
+
+@pytest.mark.parametrize("palm", ["/etc/passwd", "/no/such/folder/palm.stl"])
+def test_an_error_a_retry_cannot_fix_fails_the_job_at_once_without_server_paths(
+    catalogue: Catalogue, data_dir: Path, palm: str
+) -> None:
+    """A palm mesh of the wrong type or missing fails at the first attempt (issue 32 §1)."""
+    job_id = _submit(catalogue, max_attempts=3)
+    executor = HandMeshExecutor(palm)
+    worker = Worker(catalogue.queue, executor, DataLayout(data_dir), QUIET)
+    assert worker.run(max_jobs=3, idle_exit=lambda: True) == 1
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.FAILED and job.attempts == 1 and executor.calls == 1
+    error = job.last_error or ""
+    assert error.startswith("invalid_spec: ") and "\n" not in error
+    assert "/etc" not in error and "/no/such" not in error and str(data_dir) not in error
+    assert Path(palm).name in error  # the reason still says which file
+
+
+class RayTaskError(RuntimeError):
+    """An error shaped like Ray's: a remote traceback with colours, pid and actor id."""
+
+
+def test_a_ray_traceback_reaches_the_api_as_one_line_with_a_code(
+    catalogue: Catalogue, data_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    """``last_error`` holds ``<code>: <reason>``; the traceback is in the worker log (§7)."""
+    job_id = _submit(catalogue, max_attempts=2)
+    mesh = data_dir / "meshes" / "ab12.stl"
+    message = (
+        "\x1b[36mray::ArchiveActor.tell()\x1b[39m (pid=4242, ip=10.1.2.3, "
+        "actor_id=6f3c9a0b1c2d3e4f5a6b7c8d01000000)\n"
+        '  File "/opt/placeit/services/workers/ray_actors.py", line 88, in tell\n'
+        "    raise ArchiveFull(path)\n"
+        f"ArchiveFull: the archive at {mesh} is full"
+    )
+
+    @dataclass
+    class RayFailure:
+        name: str = "ray-failure"
+
+        def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+            raise RayTaskError(message)
+
+    worker = Worker(catalogue.queue, RayFailure(), DataLayout(data_dir), QUIET)
+    with caplog.at_level("WARNING", logger="placeit.workers.daemon"):
+        outcome = worker.run_once()
+    assert outcome is not None and outcome.status == "queued"  # retryable
+    job = catalogue.job(job_id)
+    assert job.last_error == "worker_error: ArchiveFull: the archive at ab12.stl is full"
+    assert outcome.error == job.last_error
+    logged = "\n".join(r.exc_text or "" for r in caplog.records if r.exc_info)
+    assert "pid=4242" in logged and str(mesh) in logged  # the detail stays in the log
+
+
+@dataclass
+class FailsOnceExecutor:
+    """Fails its first run with a transient error, then runs the job for real."""
+
+    runs: int = 0
+    name: str = "fails-once"
+
+    def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+        self.runs += 1
+        if self.runs == 1:
+            raise ConnectionResetError("the evaluator's connection was reset")
+        return LocalExecutor().run(spec, out_dir, **kwargs)
+
+
+def test_a_job_that_succeeds_after_a_failed_attempt_shows_no_error(
+    catalogue: Catalogue, data_dir: Path
+) -> None:
+    job_id = _submit(catalogue, max_attempts=3)
+    worker = Worker(catalogue.queue, FailsOnceExecutor(), DataLayout(data_dir), QUIET)
+    first = worker.run_once()
+    assert first is not None and first.status == "queued"
+    assert (catalogue.job(job_id).last_error or "").startswith("worker_error: ")
+    second = worker.run_once()
+    assert second is not None and second.status == "succeeded"
+    job = catalogue.job(job_id)
+    assert job.status == JobStatus.SUCCEEDED and job.last_error is None
+
+
+def test_an_outage_of_the_catalogue_while_recording_uses_no_attempt(tmp_path: Path) -> None:
+    """The catalogue is locked by another process while the dataset is recorded (§8).
+
+    A plain SQLite connection holds the write lock for a second; the worker's engine
+    waits only 50 ms per try, so it meets a real "database is locked", i.e. the
+    catalogue is unavailable. The worker keeps its published folder and records it
+    once the lock is gone: one attempt, no error, the dataset catalogued.
+    """
+    data_dir = tmp_path / "data"
+    cat = Catalogue.sqlite(data_dir)
+    impatient = make_engine(cat.url, sqlite_busy_timeout_ms=50)
+    try:
+        job_id = _submit(cat, max_attempts=1)
+        held: list[threading.Timer] = []
+
+        @dataclass
+        class LockedWhenDone:
+            name: str = "locked-when-done"
+
+            def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+                summary = LocalExecutor().run(spec, out_dir, **kwargs)
+                other = sqlite3.connect(
+                    data_dir / "catalog.sqlite", isolation_level=None, check_same_thread=False
+                )
+                other.execute("BEGIN EXCLUSIVE")
+                release = threading.Timer(1.0, lambda: (other.execute("COMMIT"), other.close()))
+                release.start()
+                held.append(release)
+                return summary
+
+        worker = Worker(JobQueue(impatient), LockedWhenDone(), DataLayout(data_dir), QUIET)
+        outcome = worker.run_once()
+        held[0].join(10)
+        assert outcome is not None and outcome.status == "succeeded", outcome
+        job = cat.job(job_id)
+        assert job.status == JobStatus.SUCCEEDED and job.attempts == 1 and job.requeues == 0
+        assert job.last_error is None
+        assert verify_dataset(cat.repo.get_dataset_for_job(job_id)).ok
+    finally:
+        impatient.dispose()
+        cat.close()
