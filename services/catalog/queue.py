@@ -806,7 +806,7 @@ class JobQueue:
 
         Each is requeued while it has attempts left (``attempts - requeues <
         max_attempts``); otherwise it fails with
-        ``last_error = "lease expired after N attempts: <previous last_error>"``. A job
+        ``last_error = "lease_expired: lease expired after N attempts (last error: …)"``. A job
         whose cancel was requested is cancelled instead. Safe to run from every worker
         at once (rows locked by another reaper or a heartbeat are skipped).
 
@@ -833,9 +833,10 @@ class JobQueue:
                 elif not _out_of_attempts(m):
                     values.update(status=JobStatus.QUEUED)
                 else:
-                    reason = f"lease expired after {m['attempts'] - m['requeues']} attempts"
+                    used = m["attempts"] - m["requeues"]
+                    reason = f"lease_expired: lease expired after {used} attempts"
                     if m["last_error"]:
-                        reason = f"{reason}: {m['last_error']}"
+                        reason = f"{reason} (last error: {m['last_error']})"
                     values.update(
                         status=JobStatus.FAILED,
                         finished_at=now,

@@ -273,7 +273,9 @@ def test_max_attempts_exhausted_by_lease_expiry_fails_with_the_reason(
     assert queue.reap() == [job.id]
     final = queue.get(job.id)
     assert final.status is JobStatus.FAILED
-    assert final.last_error == "lease expired after 2 attempts: evaluator OOM"
+    assert final.last_error == (
+        "lease_expired: lease expired after 2 attempts (last error: evaluator OOM)"
+    )
     assert final.finished_at == clock.now
     assert queue.claim("w", LEASE) is None
 

@@ -89,7 +89,7 @@ def test_the_reaper_does_not_count_requeued_attempts(queue: JobQueue, clock: Fak
     assert queue.reap() == [job.id]
     reaped = queue.get(job.id)
     assert reaped.status is JobStatus.FAILED
-    assert reaped.last_error == "lease expired after 1 attempts"
+    assert reaped.last_error == "lease_expired: lease expired after 1 attempts"
 
 
 def test_requeue_is_fenced_and_honours_a_cancel(queue: JobQueue) -> None:
