@@ -16,12 +16,11 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import anyio
-from sqlalchemy import Engine
 
 from placeit.api.integrity import FileVerifier
 from placeit.api.mesh_sandbox import MeshChecker
 from placeit.api.settings import Settings
-from placeit.catalog import JobQueue, Repository, hash_api_key, make_engine
+from placeit.catalog import Catalogue, JobQueue, Repository, hash_api_key, open_catalogue
 from placeit.config import DataLayout
 
 MAX_CACHED_KEYS = 10_000
@@ -84,7 +83,7 @@ class ApiContext:
 
     Attributes:
         settings: The app's settings.
-        engine: The catalogue engine (the app disposes it at shutdown).
+        catalogue: The open catalogue (the app closes it at shutdown).
         queue: The job queue.
         repo: Meshes, scenarios, datasets and API keys.
         layout: The data folder.
@@ -98,7 +97,7 @@ class ApiContext:
     """
 
     settings: Settings
-    engine: Engine
+    catalogue: Catalogue
     queue: JobQueue
     repo: Repository
     layout: DataLayout
@@ -107,6 +106,11 @@ class ApiContext:
     verifier: FileVerifier
     db_limiter: anyio.CapacityLimiter | None = None
     stopping: anyio.Event | None = None
+
+    @property
+    def engine(self) -> Any:
+        """The catalogue's engine; prefer :attr:`catalogue` (``upgrade()``, ``dialect``)."""
+        return self.catalogue.engine
 
     def begin_shutdown(self) -> None:
         """Tells open event streams to end (call it on the event loop's thread)."""
@@ -130,17 +134,18 @@ class ApiContext:
 
     @classmethod
     def build(cls, settings: Settings) -> ApiContext:
-        """Creates the engine and helpers (no connection is opened yet)."""
-        engine = make_engine(
+        """Opens the catalogue, unmigrated, and the helpers (no connection is opened yet)."""
+        catalogue = open_catalogue(
             settings.catalogue_url(),
+            migrate=False,
             pool_size=settings.db_threads,
             max_overflow=settings.db_threads,
         )
         return cls(
             settings=settings,
-            engine=engine,
-            queue=JobQueue(engine),
-            repo=Repository(engine),
+            catalogue=catalogue,
+            queue=catalogue.queue,
+            repo=catalogue.repository,
             layout=DataLayout(settings.resolved_data_dir),
             meshes=MeshChecker(
                 timeout_s=settings.mesh_parse_timeout_s,
@@ -162,7 +167,7 @@ class ApiContext:
         return self.layout.root / "tmp" / "downloads"
 
     def close(self) -> None:
-        """Stops the mesh parser and the file verifier, and disposes of the engine."""
+        """Stops the mesh parser and the file verifier, and closes the catalogue."""
         self.meshes.close()
         self.verifier.close()
-        self.engine.dispose()
+        self.catalogue.close()

@@ -12,9 +12,13 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy.exc import SQLAlchemyError
-
-from placeit.catalog import AlreadyExists, ApiKeyNotFound, Repository, make_engine, upgrade
+from placeit.catalog import (
+    AlreadyExists,
+    ApiKeyNotFound,
+    CatalogUnavailable,
+    Repository,
+    open_catalogue,
+)
 from placeit.config import data_dir_from_env, database_url_from_env
 
 
@@ -27,17 +31,16 @@ def _repository(data_dir: Path | str | None, database_url: str | None) -> Iterat
     root = data_dir_from_env(data_dir)
     url = database_url_from_env(root, database_url)
     try:
-        engine = make_engine(url)
-    except (ValueError, SQLAlchemyError) as exc:
+        catalogue = open_catalogue(url)
+    except ValueError as exc:
         raise KeyCommandError(f"cannot use the catalogue database: {exc}") from exc
-    try:
+    except (CatalogUnavailable, OSError) as exc:
+        raise KeyCommandError(f"cannot open the catalogue: {exc}") from exc
+    with catalogue:
         try:
-            upgrade(engine)
-        except (SQLAlchemyError, OSError) as exc:
-            raise KeyCommandError(f"cannot open the catalogue: {exc}") from exc
-        yield Repository(engine)
-    finally:
-        engine.dispose()
+            yield catalogue.repository
+        except CatalogUnavailable as exc:
+            raise KeyCommandError(f"cannot reach the catalogue: {exc}") from exc
 
 
 def create_key(

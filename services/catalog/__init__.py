@@ -3,18 +3,17 @@
 The catalogue is the job queue and the source of truth (DESIGN.md §7); Ray only
 executes. SQLite is the embedded default, PostgreSQL is used via a URL::
 
-    from placeit.catalog import JobQueue, make_engine, upgrade, default_url
+    from placeit.catalog import default_url, open_catalogue
 
-    engine = make_engine(default_url(data_dir))
-    upgrade(engine)
-    queue = JobQueue(engine)
-    job = queue.submit(spec, budget=20_000)
+    with open_catalogue(default_url(data_dir)) as catalogue:
+        job = catalogue.queue.submit(spec, budget=20_000)
 
 This package imports SQLAlchemy and Alembic only — never Ray, FastAPI or the engine.
 """
 
 from __future__ import annotations
 
+from placeit.catalog.catalogue import Catalogue, SchemaOutOfDate, display_url, open_catalogue
 from placeit.catalog.clock import Clock, utcnow
 from placeit.catalog.database import (
     current_revision,
@@ -59,6 +58,7 @@ __all__ = [
     "ApiKeyNotFound",
     "CatalogError",
     "CatalogUnavailable",
+    "Catalogue",
     "Clock",
     "CreatedApiKey",
     "Dataset",
@@ -79,12 +79,15 @@ __all__ = [
     "Repository",
     "Scenario",
     "ScenarioNotFound",
+    "SchemaOutOfDate",
     "StaleAttempt",
     "current_revision",
     "default_url",
+    "display_url",
     "hash_api_key",
     "head_revision",
     "make_engine",
+    "open_catalogue",
     "upgrade",
     "utcnow",
 ]

@@ -9,7 +9,6 @@ from pathlib import Path
 import anyio
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
-from sqlalchemy import text
 
 from placeit.api.deps import Ctx
 from placeit.schemas.api import Health, Readiness, ReadinessCheck
@@ -57,10 +56,6 @@ def ray_endpoint(address: str) -> tuple[str, int] | None:
         return None
 
 
-class SchemaNotMigratedError(RuntimeError):
-    """The catalogue schema is older than this code (run the migrations)."""
-
-
 def _probe_tcp(host: str, port: int, timeout: float) -> str:
     with socket.create_connection((host, port), timeout=timeout):
         return "reachable"
@@ -82,14 +77,8 @@ async def readyz(ctx: Ctx) -> JSONResponse:
     checks: dict[str, ReadinessCheck] = {}
 
     def database() -> str:
-        from placeit.catalog import current_revision, head_revision
-
-        with ctx.engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-        revision = current_revision(ctx.engine)
-        if revision != head_revision():
-            raise SchemaNotMigratedError(f"schema at {revision}, expected {head_revision()}")
-        return ctx.engine.dialect.name
+        ctx.catalogue.check()  # CatalogUnavailable, SchemaOutOfDate
+        return ctx.catalogue.dialect
 
     checks["database"] = await _run_check(database, timeout)
     root = ctx.layout.root
