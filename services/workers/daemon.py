@@ -397,6 +397,36 @@ class LeaseKeeper:
             )
 
 
+class AttemptStop:
+    """The ``should_cancel`` of one attempt: whether, and how, the attempt must stop.
+
+    Calling it answers "stop now?" for any reason — a user's cancel, a lost lease, the
+    worker shutting down — as every executor expects. :meth:`abandon_batch` tells the
+    two kinds apart for a poll made in the middle of a batch: a cancel or a lost lease
+    abandons the batch (its results are not wanted, or not ours to write), while a
+    graceful shutdown should let the batch finish so that the search writes a final
+    checkpoint at the batch's end and the next attempt resumes there (issue 32 §8: a
+    SIGTERM that lands mid-batch made the search drop back to its last periodic
+    checkpoint, and 1 080 evaluations were recomputed).
+
+    Args:
+        keeper: The attempt's lease keeper (cancel requested, lease lost).
+        shutdown: Set when the worker stops gracefully.
+    """
+
+    def __init__(self, keeper: LeaseKeeper, shutdown: threading.Event) -> None:
+        self._keeper = keeper
+        self._shutdown = shutdown
+
+    def __call__(self) -> bool:
+        """Whether the attempt must stop (at the next point where it can)."""
+        return self.abandon_batch() or self._shutdown.is_set()
+
+    def abandon_batch(self) -> bool:
+        """Whether a batch under way must be abandoned (cancel or lost lease only)."""
+        return self._keeper.cancel_requested.is_set() or self._keeper.lost.is_set()
+
+
 class Worker:
     """Claims jobs from the queue and runs them with an executor.
 
@@ -663,9 +693,7 @@ class Worker:
         )
         keeper.start()
 
-        def should_cancel() -> bool:
-            return keeper.cancel_requested.is_set() or keeper.lost.is_set() or self.stopping
-
+        should_cancel = AttemptStop(keeper, self._stop)
         try:
             summary = self.executor.run(
                 spec,

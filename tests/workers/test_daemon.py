@@ -23,7 +23,7 @@ from placeit.datasets.catalogue import export_dataset, verify_dataset
 from placeit.engine.grasping.hand import hand_geometry
 from placeit.schemas.grasping import HandSpec
 from placeit.schemas.jobs import JobSpec
-from placeit.workers.daemon import Worker, WorkerConfig
+from placeit.workers.daemon import AttemptStop, LeaseKeeper, Worker, WorkerConfig
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec, submit_job
 from placeit.workers.pipeline import JobProgress, JobSummary
@@ -417,3 +417,69 @@ def test_an_outage_of_the_catalogue_while_recording_uses_no_attempt(tmp_path: Pa
     finally:
         impatient.dispose()
         cat.close()
+
+
+@dataclass
+class StopMidBatch:
+    """The real executor; the worker is told to stop (SIGTERM) at the 2nd poll of the job.
+
+    With batches of 200 sent in chunks of 64, the 1st poll comes before the search and
+    the 2nd between two chunks of the first batch.
+    """
+
+    stop: threading.Event
+    name: str = "stop-mid-batch"
+    polls: int = 0
+
+    def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+        inner = kwargs.pop("should_cancel")
+        outer = self
+
+        class Poll:
+            def __call__(self) -> bool:
+                outer.polls += 1
+                if outer.polls == 2:
+                    outer.stop.set()  # what the SIGTERM handler does
+                return bool(inner())
+
+            def abandon_batch(self) -> bool:
+                return bool(inner.abandon_batch())
+
+        return LocalExecutor().run(spec, out_dir, should_cancel=Poll(), **kwargs)
+
+
+def test_the_stop_poll_abandons_a_batch_for_a_cancel_but_not_for_a_shutdown(
+    catalogue: Catalogue, data_dir: Path
+) -> None:
+    job = catalogue.queue.claim("w", 60) if _submit(catalogue) else None
+    assert job is not None
+    keeper = LeaseKeeper(catalogue.queue, job, QUIET, data_dir / "work")
+    shutdown = threading.Event()
+    poll = AttemptStop(keeper, shutdown)
+    assert not poll() and not poll.abandon_batch()
+    shutdown.set()  # SIGTERM: stop, but finish the batch and checkpoint
+    assert poll() and not poll.abandon_batch()
+    keeper.cancel_requested.set()  # a user's cancel: abandon the batch
+    assert poll() and poll.abandon_batch()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="needs the pipeline to ask should_cancel.abandon_batch() between the chunks of "
+    "a batch (services/workers/pipeline.py, the integrator's; issue 32 §8)",
+)
+def test_a_shutdown_in_the_middle_of_a_batch_checkpoints_its_end(
+    catalogue: Catalogue, data_dir: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    job_id = _submit(catalogue, budget=400, search={"batch_size": 200, "mu": 200})
+    layout = DataLayout(data_dir)
+    stop = threading.Event()
+    worker = Worker(catalogue.queue, StopMidBatch(stop), layout, QUIET, stop_event=stop)
+    outcome = worker.run_once()
+    assert outcome is not None and outcome.status == "queued"
+    assert catalogue.job(job_id).requeues == 1
+    with caplog.at_level("INFO", logger="placeit.workers.pipeline"):
+        outcome = Worker(catalogue.queue, LocalExecutor(), layout, QUIET).run_once()
+    assert outcome is not None and outcome.status == "succeeded"
+    resumed = [r.evaluations for r in caplog.records if getattr(r, "action", "") == "resume"]
+    assert resumed == [200]  # the interrupted batch was finished and checkpointed
