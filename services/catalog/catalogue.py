@@ -87,7 +87,8 @@ class Catalogue:
         Raises:
             CatalogUnavailable: The database could not be reached.
         """
-        upgrade(self.engine)
+        with catalogue_reachable():
+            upgrade(self.engine)
 
     def check(self) -> None:
         """Checks that the database answers and its schema is current (a readiness probe).
@@ -96,9 +97,11 @@ class Catalogue:
             CatalogUnavailable: The database could not be reached.
             SchemaOutOfDate: The schema is not at this code's head revision.
         """
-        with catalogue_reachable(), self.engine.connect() as conn:
-            conn.execute(text("SELECT 1"))
-        revision, head = current_revision(self.engine), head_revision()
+        with catalogue_reachable():
+            with self.engine.connect() as conn:
+                conn.execute(text("SELECT 1"))
+            revision = current_revision(self.engine)
+        head = head_revision()
         if revision != head:
             raise SchemaOutOfDate(revision, head)
 
@@ -157,7 +160,8 @@ def open_catalogue(
         raise ValueError(f"cannot use the catalogue URL {display_url(url)}: {exc}") from exc
     try:
         if migrate:
-            upgrade(engine)
+            with catalogue_reachable():
+                upgrade(engine)
         return Catalogue(
             engine=engine,
             queue=JobQueue(engine, clock=clock),

@@ -289,10 +289,11 @@ def head_revision() -> str:
 def current_revision(engine: Engine) -> str | None:
     """Returns the database's migration revision, or ``None`` if never migrated.
 
-    Raises:
-        CatalogUnavailable: The database could not be reached.
+    SQLAlchemy's errors pass through (:meth:`Catalogue.check
+    <placeit.catalog.catalogue.Catalogue.check>` turns an outage into
+    ``CatalogUnavailable``).
     """
-    with catalogue_reachable(), engine.connect() as conn:
+    with engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
 
 
@@ -308,15 +309,15 @@ def upgrade(engine_or_url: Engine | str, revision: str = "head") -> None:
             and disposed).
         revision: Target Alembic revision.
 
-    Raises:
-        CatalogUnavailable: The database could not be reached.
+    SQLAlchemy's errors pass through (:func:`~placeit.catalog.catalogue.open_catalogue`
+    and ``Catalogue.upgrade`` turn an outage into ``CatalogUnavailable``).
     """
     owns_engine = isinstance(engine_or_url, str)
     engine = make_engine(engine_or_url) if isinstance(engine_or_url, str) else engine_or_url
     check_engine(engine)
     try:
         locked = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
-        with catalogue_reachable(), locked.connect() as conn, conn.begin():
+        with locked.connect() as conn, conn.begin():
             if conn.dialect.name == "postgresql":
                 conn.execute(
                     text("SELECT pg_advisory_xact_lock(:key)"), {"key": _PG_MIGRATION_LOCK}

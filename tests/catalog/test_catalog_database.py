@@ -202,10 +202,6 @@ def test_a_refused_connection_is_catalog_unavailable_and_names_no_server() -> No
             message = str(caught.value)
             assert "secret" not in message and "127.0.0.1" not in message
             assert caught.value.retry_after_s > 0
-        with pytest.raises(CatalogUnavailable):
-            upgrade(eng)
-        with pytest.raises(CatalogUnavailable):
-            current_revision(eng)
     finally:
         eng.dispose()
 
