@@ -52,6 +52,10 @@ class JobStatus(StrEnum):
 _TERMINAL = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED})
 
 
+_ERROR_CODE = re.compile(r"^([a-z][a-z0-9_]*[a-z0-9]): ")
+"""The code at the front of a job's ``last_error``."""
+
+
 def _iso(value: datetime | None) -> str | None:
     return None if value is None else value.isoformat()
 
@@ -117,6 +121,16 @@ class Job:
     def counted_attempts(self) -> int:
         """Attempts that count against ``max_attempts`` (claims minus graceful requeues)."""
         return self.attempts - self.requeues
+
+    @property
+    def error_code(self) -> str | None:
+        """The code of ``last_error`` (``"<code>: <reason>"``, e.g. ``"mesh_error"``).
+
+        ``None`` when there is no error, or for an error written without a code (a row
+        from before codes were recorded).
+        """
+        match = _ERROR_CODE.match(self.last_error or "")
+        return match.group(1) if match else None
 
     def as_dict(self) -> dict[str, Any]:
         """Returns a JSON-serialisable dict (ISO 8601 timestamps, status as a string).
