@@ -263,6 +263,7 @@ class LeaseKeeper:
         config: Intervals and lease.
         work_dir: The job's working folder (its stage checkpoints).
         reap: Called periodically (the worker's reaper).
+        on_outage: Called when a heartbeat finds the catalogue unavailable.
     """
 
     def __init__(
@@ -272,12 +273,14 @@ class LeaseKeeper:
         config: WorkerConfig,
         work_dir: Path,
         reap: Callable[[], object] | None = None,
+        on_outage: Callable[[], object] | None = None,
     ) -> None:
         self._queue = queue
         self._job = job
         self._config = config
         self._checkpoint = Path(work_dir)
         self._reap = reap
+        self._on_outage = on_outage
         self._lock = threading.Lock()
         self._progress: dict[str, Any] = {"evaluations": 0, "budget": job.budget}
         self._done = threading.Event()
@@ -386,6 +389,8 @@ class LeaseKeeper:
             )
             self.lost.set()
         except Exception as exc:  # transient: the database may be back next tick
+            if isinstance(exc, CatalogUnavailable) and self._on_outage is not None:
+                self._on_outage()
             logger.warning(
                 "heartbeat failed",
                 extra={
@@ -459,6 +464,7 @@ class Worker:
         self._stop = stop_event or threading.Event()
         self._last_reap = float("-inf")
         self._reap_lock = threading.Lock()
+        self._reap_not_before = float("-inf")
 
     @property
     def worker_id(self) -> str:
@@ -478,16 +484,38 @@ class Worker:
 
     # ------------------------------------------------------------------ loop
 
+    def saw_outage(self) -> None:
+        """Notes that the catalogue was unavailable: no reaping for one lease from now.
+
+        Leases expire during an outage through no fault of their workers, which could
+        not heartbeat. Once the catalogue is back, every live worker renews its lease
+        within a heartbeat interval (a third of the lease); a worker that saw the
+        outage reaps only after a whole lease, so it requeues jobs whose worker is
+        really gone, not the ones still running — the outage uses up no attempt.
+        """
+        with self._reap_lock:
+            self._reap_not_before = time.monotonic() + self.config.lease_seconds
+
     def reap(self) -> list[str]:
         """Runs the queue's reaper and removes partial folders of dead attempts.
 
-        Never raises (a failing database is logged; the next round retries).
+        Skipped for one lease after this worker saw the catalogue unavailable (see
+        :meth:`saw_outage`). Never raises (a failing database is logged; the next
+        round retries).
         """
         with self._reap_lock:
             self._last_reap = time.monotonic()
+            if self._last_reap < self._reap_not_before:
+                logger.info(
+                    "reaping held back after a catalogue outage",
+                    extra={"action": "reap_held", **self._log()},
+                )
+                return []
             try:
                 reaped = self.queue.reap()
             except Exception as exc:
+                if isinstance(exc, CatalogUnavailable):
+                    self._reap_not_before = self._last_reap + self.config.lease_seconds
                 logger.warning(
                     "reap failed",
                     extra={"action": "reap_error", "error": f"{type(exc).__name__}: {exc}"},
@@ -615,6 +643,8 @@ class Worker:
             try:
                 job = self.claim()
             except Exception as exc:  # database down: keep the daemon alive
+                if isinstance(exc, CatalogUnavailable):
+                    self.saw_outage()
                 logger.warning(
                     "claim failed",
                     extra={"action": "claim_error", "error": f"{type(exc).__name__}: {exc}"},
@@ -687,7 +717,9 @@ class Worker:
         work_dir = self.layout.job_dir(job.id)
         dataset_id = new_id()
         partial = self.layout.partial_dir(job.id, attempt, dataset_id)
-        keeper = LeaseKeeper(self.queue, job, self.config, work_dir, reap=self.reap)
+        keeper = LeaseKeeper(
+            self.queue, job, self.config, work_dir, reap=self.reap, on_outage=self.saw_outage
+        )
         keeper.update(
             stage="starting", worker_id=self.worker_id, attempt=attempt, budget=spec.budget
         )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import shutil
 import sqlite3
 import threading
+import time
 from dataclasses import dataclass, field
 from datetime import timedelta
 from pathlib import Path
@@ -27,6 +28,7 @@ from placeit.workers.daemon import AttemptStop, LeaseKeeper, Worker, WorkerConfi
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec, submit_job
 from placeit.workers.pipeline import JobProgress, JobSummary
+from tests.catalog.catalog_testing import FakeClock
 from tests.workers.jobs_testing import Catalogue, job_spec, visible_files
 
 QUIET = WorkerConfig(
@@ -483,3 +485,43 @@ def test_a_shutdown_in_the_middle_of_a_batch_checkpoints_its_end(
     assert outcome is not None and outcome.status == "succeeded"
     resumed = [r.evaluations for r in caplog.records if getattr(r, "action", "") == "resume"]
     assert resumed == [200]  # the interrupted batch was finished and checkpointed
+
+
+def test_a_worker_that_saw_the_catalogue_down_does_not_reap_for_a_lease(tmp_path: Path) -> None:
+    """Leases that expired in an outage are not reaped at once when it ends (§8).
+
+    The catalogue is really locked by another connection while the worker tries to
+    reap and claim (its engine waits 50 ms per try). Once the lock is gone, a job whose
+    lease expired meanwhile is left to its worker for one more lease — it had no way to
+    heartbeat — and only then requeued.
+    """
+    data_dir = tmp_path / "data"
+    cat = Catalogue.sqlite(data_dir)
+    impatient = make_engine(cat.url, sqlite_busy_timeout_ms=50)
+    clock = FakeClock()
+    try:
+        job_id = _submit(cat, max_attempts=3)
+        queue = JobQueue(impatient, clock=clock)
+        assert queue.claim("worker-cut-off-by-the-outage", 60) is not None
+        clock.advance(120)  # its lease expired during the outage
+        config = WorkerConfig(lease_seconds=1.0, poll_interval=0.05, reap_interval=0.01)
+        worker = Worker(queue, LocalExecutor(), DataLayout(data_dir), config)
+        other = sqlite3.connect(
+            data_dir / "catalog.sqlite", isolation_level=None, check_same_thread=False
+        )
+        other.execute("BEGIN EXCLUSIVE")
+        release = threading.Timer(0.5, other.execute, args=("COMMIT",))
+        release.start()
+        assert worker.run(max_jobs=1, idle_exit=lambda: True) == 0  # claims failed, then none
+        release.join(10)
+        other.close()
+        job = cat.job(job_id)
+        assert job.status == JobStatus.RUNNING and job.lease_owner == "worker-cut-off-by-the-outage"
+        deadline = time.monotonic() + 30
+        while not worker.reap() and time.monotonic() < deadline:
+            time.sleep(0.1)  # the hold lasts one lease (1 s) after the last failure
+        job = cat.job(job_id)
+        assert job.status == JobStatus.QUEUED and job.lease_owner is None
+    finally:
+        impatient.dispose()
+        cat.close()
