@@ -22,6 +22,9 @@ from placeit.catalog.database import SQLITE_BEGIN_OPTION, catalogue_reachable, c
 class Transactions:
     """Write transactions and read connections on one catalogue engine.
 
+    Both raise :class:`~placeit.catalog.errors.CatalogUnavailable` when the database
+    cannot be reached.
+
     Args:
         engine: An engine from :func:`placeit.catalog.database.make_engine`.
 
@@ -41,20 +44,12 @@ class Transactions:
 
     @contextmanager
     def write(self) -> Iterator[Connection]:
-        """A write transaction (``BEGIN IMMEDIATE`` on SQLite), committed on success.
-
-        Raises:
-            CatalogUnavailable: The database could not be reached.
-        """
+        """A write transaction (``BEGIN IMMEDIATE`` on SQLite), committed on success."""
         with catalogue_reachable(), self._write_engine.begin() as conn:
             yield conn
 
     @contextmanager
     def read(self) -> Iterator[Connection]:
-        """A connection for reads (its implicit transaction ends with the block).
-
-        Raises:
-            CatalogUnavailable: The database could not be reached.
-        """
+        """A connection for reads; its implicit transaction ends with the block."""
         with catalogue_reachable(), self.engine.connect() as conn:
             yield conn
