@@ -1,4 +1,4 @@
-"""REST API contracts (DESIGN.md §6c): request (``*Create``) and response (``*Public``) models.
+"""REST API contracts (docs/design.md §6c): request (``*Create``) and response (``*Public``) models.
 
 Request models are strict at every depth: an unknown field is a 422 naming it
 (``extra="forbid"``), and a number, boolean or float field takes only a JSON number,
@@ -57,7 +57,7 @@ ID_PATTERN = r"^[0-9a-f]{32}$"
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 
 JobStatusName = Literal["queued", "running", "succeeded", "failed", "cancelled"]
-"""The statuses of a job (DESIGN.md §6c)."""
+"""The statuses of a job (docs/design.md §6c)."""
 
 _EXAMPLE_MESH_ID = "9f2c4e1b7a3d5f60818293a4b5c6d7e8f90112233445566778899aabbccddeef"
 _EXAMPLE_JOB_ID = "3b5e0c1f2a4d4e6f8a9b0c1d2e3f4a5b"
@@ -98,7 +98,7 @@ class ErrorBody(_Public):
 
 
 class ErrorResponse(_Public):
-    """The envelope of every error response (DESIGN.md §6c)."""
+    """The envelope of every error response (docs/design.md §6c)."""
 
     model_config = ConfigDict(
         frozen=True,
@@ -277,7 +277,7 @@ class SupportCreate(_BodyRefCreate):
 
 
 class ScenarioCreate(_Strict):
-    """A scenario: which object goes on which support (DESIGN.md §6b/§6c)."""
+    """A scenario: which object goes on which support (docs/design.md §6b/§6c)."""
 
     model_config = ConfigDict(
         frozen=True,
@@ -425,7 +425,7 @@ class BuiltinScenarioList(_Public):
 
 
 class JobCreate(JobOptions):
-    """A job (DESIGN.md §6c): every job's options, the scenario by id or built-in name.
+    """A job (docs/design.md §6c): every job's options, the scenario by id or built-in name.
 
     The fields are :class:`~placeit.schemas.jobs.JobOptions`, with ``qdgp`` a
     :class:`~placeit.schemas.grasping.QdgpRequest` (no hand mesh is a file path; the
@@ -486,7 +486,7 @@ class JobCreate(JobOptions):
 
 
 class JobPublic(_Public):
-    """A job: its status and progress (DESIGN.md §6c)."""
+    """A job: its status and progress (docs/design.md §6c)."""
 
     model_config = ConfigDict(
         frozen=True,

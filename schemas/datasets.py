@@ -1,4 +1,4 @@
-"""Arrow schemas of the dataset files (DESIGN.md §6, §6b). Extend them; never rename.
+"""Arrow schemas of the dataset files (docs/design.md §6, §6b). Extend them; never rename.
 
 Poses are the object mesh frame in the support mesh frame, metres, quaternions
 ``x, y, z, w`` normalised with ``w ≥ 0``.

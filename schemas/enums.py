@@ -6,7 +6,7 @@ from enum import StrEnum
 
 
 class Status(StrEnum):
-    """Outcome of one drop evaluation (DESIGN.md §4). Every status costs one evaluation."""
+    """Outcome of one drop evaluation (docs/design.md §4). Every status costs one evaluation."""
 
     SUCCESS = "success"
     """At rest over the window (σ < σ_st) and touching the support."""

@@ -11,7 +11,7 @@ placement scene. A job asks for it with ``qdgp: true`` (all defaults) or::
       pairs_per_placement: 20     # grasps tried per placement at most
       hand: panda                 # a built-in hand name, or a HandSpec mapping
 
-Hand frame (DESIGN.md §9): the ``panda_hand`` link frame of
+Hand frame (docs/design.md §9): the ``panda_hand`` link frame of
 ``pybullet_data/franka_panda/panda.urdf``; +z is the approach axis (towards the
 fingertips), the fingers close along y, each finger moves 0–0.04 m from the centre
 plane y = 0 (opening 0–0.08 m), the finger joints are at z = 0.0584 m and the grasp

@@ -1,4 +1,4 @@
-"""Job and experiment contracts (DESIGN.md §6c): the one request model of a job.
+"""Job and experiment contracts (docs/design.md §6c): the one request model of a job.
 
 A *job spec* is what ``placeit submit SPEC.yaml`` reads, what ``placeit run`` /
 ``placeit sample`` build from their options, and what ``POST /v1/jobs`` turns its body
@@ -199,7 +199,7 @@ class JobOptions(JobSettings):
 
 
 class JobSpec(JobOptions):
-    """One job (DESIGN.md §6c).
+    """One job (docs/design.md §6c).
 
     Exactly one way of naming the scenario must be given: ``scenario`` (a built-in
     name, a YAML path, or an embedded scenario mapping) or ``scenario_id`` (a scenario

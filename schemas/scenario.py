@@ -183,7 +183,7 @@ def _lift_mesh_ref(value: Any) -> Any:
 
 
 class SimParams(_Frozen):
-    """Drop simulation parameters (DESIGN.md §4). Defaults are calibrated in RESULTS.md."""
+    """Drop simulation parameters (docs/design.md §4). Defaults are calibrated in RESULTS.md."""
 
     dt: JsonFloat = Field(default=1.0 / 240.0, gt=1e-5, le=0.05, description="Time step (s).")
     max_steps: JsonInt = Field(default=480, ge=10, le=100_000, description="T, steps at most.")

@@ -248,7 +248,7 @@ class SearchParams(BaseModel):
         description=(
             "CMA-MAE: pyribs ranker of each emitter. Default 'imp' (improvement over the "
             "cell threshold), as in CMA-MAE (Fontaine et al. 2023) and the pyribs "
-            "tutorial (DESIGN.md §5)."
+            "tutorial (docs/design.md §5)."
         ),
     )
     selection_rule: Literal["mu", "filter"] = Field(

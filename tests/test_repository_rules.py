@@ -15,8 +15,6 @@ import re
 import subprocess
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "docs" / "design.md"
 THIS = Path(__file__).resolve().relative_to(ROOT).as_posix()
@@ -34,8 +32,9 @@ DESIGN_CITATION = re.compile(r"docs/design\.md((?:[\s,/]*(?:and\s+)?§\d+[a-z]?)
 SECTION = re.compile(r"§(\d+[a-z]?)")
 HEADING = re.compile(r"^##\s+(\d+[a-z]?)\.\s", re.MULTILINE)
 
-#: The one package that may import SQL libraries.
-SQL_HOME = "services/catalog/"
+#: The one package that may import SQL libraries, and its own tests (they test it on
+#: real databases).
+SQL_HOMES = ("services/catalog/", "tests/catalog/")
 SQL_PACKAGES = frozenset({"sqlalchemy", "alembic"})
 
 
@@ -165,24 +164,14 @@ def test_every_design_citation_names_a_section_that_exists() -> None:
     assert unknown_design_sections(tracked_texts(), sections) == []
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the code still cites DESIGN.md §N; the integrator rewrites them to "
-    "docs/design.md §N at the merge (then remove this mark)",
-)
 def test_no_tracked_file_cites_a_document_outside_the_repository() -> None:
     assert outside_citations(tracked_texts()) == []
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="the API, the CLI and some tests still import SQLAlchemy; issue 28 moves "
-    "that behind placeit.catalog (then remove this mark)",
-)
 def test_only_the_catalogue_imports_sqlalchemy_or_alembic() -> None:
     found = []
     for rel in tracked_files():
-        if not rel.endswith(".py") or rel.startswith(SQL_HOME) or not (ROOT / rel).is_file():
+        if not rel.endswith(".py") or rel.startswith(SQL_HOMES) or not (ROOT / rel).is_file():
             continue
         found += sql_imports(rel, (ROOT / rel).read_text(encoding="utf-8"))
     assert found == []

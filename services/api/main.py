@@ -33,7 +33,6 @@ from placeit.api.middleware import BodyLimitMiddleware
 from placeit.api.routes import datasets, health, jobs, meshes, scenarios
 from placeit.api.settings import Settings
 from placeit.api.uploads import MULTIPART_OVERHEAD
-from placeit.catalog import upgrade
 
 logger = logging.getLogger(__name__)
 
@@ -88,7 +87,7 @@ def _remove_stale(folder: Path, older_than_s: float) -> None:
 
 def _start(ctx: ApiContext) -> None:
     if ctx.settings.migrate_on_startup:
-        upgrade(ctx.engine)
+        ctx.catalogue.upgrade()
     for folder in (ctx.layout.meshes, ctx.layout.datasets, ctx.staging_dir, ctx.scratch_dir):
         folder.mkdir(parents=True, exist_ok=True)
     _remove_stale(ctx.staging_dir, STALE_SCRATCH_SECONDS)
@@ -116,7 +115,7 @@ def create_app(settings: Settings) -> FastAPI:
             extra={
                 "action": "api_start",
                 "data_dir": str(ctx.layout.root),
-                "database": ctx.engine.dialect.name,
+                "database": ctx.catalogue.dialect,
             },
         )
         try:

@@ -16,6 +16,10 @@ the execution option ``{SQLITE_BEGIN_OPTION: "IMMEDIATE"}`` start with
 from __future__ import annotations
 
 import logging
+import sqlite3
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +29,10 @@ from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from sqlalchemy import Connection, Engine, create_engine, event, make_url, text
 from sqlalchemy.engine import URL
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
+from sqlalchemy.exc import TimeoutError as PoolTimeout
+
+from placeit.catalog.errors import CatalogUnavailable
 
 logger = logging.getLogger(__name__)
 
@@ -120,13 +128,49 @@ def make_engine(
         try:
             cursor.execute(f"PRAGMA busy_timeout = {timeout}")
             cursor.execute("PRAGMA foreign_keys = ON")
-            cursor.execute("PRAGMA journal_mode = WAL")
+            _switch_to_wal(cursor, timeout / 1000.0)
             cursor.execute("PRAGMA synchronous = FULL")
         finally:
             cursor.close()
 
     event.listen(engine, "begin", _sqlite_begin)
     return engine
+
+
+_WAL_RETRY_FIRST_S = 0.002
+"""First pause between two tries of the switch to WAL (doubling up to the next)."""
+_WAL_RETRY_MAX_S = 0.05
+"""Longest pause between two tries of the switch to WAL."""
+
+
+def _switch_to_wal(cursor: sqlite3.Cursor, timeout_s: float) -> None:
+    """``PRAGMA journal_mode = WAL``, retried while another connection holds the file.
+
+    The busy timeout does not cover this step: while another connection holds a
+    rollback-journal write lock — which is what another process's own first switch to
+    WAL of a new file takes, for a moment — SQLite answers ``SQLITE_BUSY`` at once
+    without calling the busy handler. So the switch is retried here, with pauses of
+    2 ms doubling to 50 ms, for as long as the busy timeout.
+
+    Args:
+        cursor: A cursor of the new DB-API connection.
+        timeout_s: How long to keep trying (the busy timeout), in seconds.
+
+    Raises:
+        sqlite3.OperationalError: Still busy after ``timeout_s``, or any other error.
+    """
+    deadline = time.monotonic() + timeout_s
+    pause = _WAL_RETRY_FIRST_S
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode = WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            busy = getattr(exc, "sqlite_errorcode", 0) & 0xFF == sqlite3.SQLITE_BUSY
+            if not busy or time.monotonic() + pause > deadline:
+                raise
+        time.sleep(pause)
+        pause = min(2 * pause, _WAL_RETRY_MAX_S)
 
 
 def _sqlite_begin(conn: Connection) -> None:
@@ -137,6 +181,65 @@ def _sqlite_begin(conn: Connection) -> None:
             f"{SQLITE_BEGIN_OPTION}={mode!r}; use one of {sorted(_SQLITE_BEGIN_MODES)}"
         )
     conn.exec_driver_sql(f"BEGIN {mode}")
+
+
+_SQLITE_UNAVAILABLE = {
+    sqlite3.SQLITE_BUSY: "database busy",
+    sqlite3.SQLITE_LOCKED: "table locked",
+    sqlite3.SQLITE_CANTOPEN: "cannot open the database file",
+    sqlite3.SQLITE_IOERR: "disk I/O error",
+    sqlite3.SQLITE_PROTOCOL: "locking protocol error",
+}
+"""SQLite primary result codes that mean "cannot use the file now", not a bad query."""
+
+
+def unavailable_reason(exc: BaseException) -> str | None:
+    """Why ``exc`` means the catalogue database cannot be reached, or ``None`` if not.
+
+    Args:
+        exc: An exception raised by SQLAlchemy while talking to the catalogue.
+
+    Returns:
+        A short reason without host names, paths or credentials (e.g.
+        ``"connection failed"``), or ``None`` for any other error (a bad query, a
+        constraint), which must keep its own meaning.
+    """
+    if isinstance(exc, PoolTimeout):
+        return "no free connection in the pool"
+    if not isinstance(exc, DBAPIError):
+        return None
+    if exc.connection_invalidated:
+        return "connection lost"
+    orig = exc.orig
+    if isinstance(orig, sqlite3.Error):
+        code = int(getattr(orig, "sqlite_errorcode", 0) or 0) & 0xFF
+        if code in _SQLITE_UNAVAILABLE:
+            return f"SQLite {_SQLITE_UNAVAILABLE[code]}"
+        return None
+    if isinstance(exc, OperationalError | InterfaceError):
+        return "connection failed"
+    return None
+
+
+@contextmanager
+def catalogue_reachable() -> Iterator[None]:
+    """Turns "database unreachable" errors raised in the block into CatalogUnavailable.
+
+    Raises:
+        CatalogUnavailable: The database could not be reached (the original error is
+            its ``__cause__`` and is logged).
+    """
+    try:
+        yield
+    except (DBAPIError, PoolTimeout) as exc:
+        reason = unavailable_reason(exc)
+        if reason is None:
+            raise
+        logger.warning(
+            "catalogue unavailable",
+            extra={"action": "catalogue_unavailable", "reason": reason, "error": str(exc)},
+        )
+        raise CatalogUnavailable(reason) from exc
 
 
 def check_engine(engine: Engine) -> None:
@@ -184,7 +287,12 @@ def head_revision() -> str:
 
 
 def current_revision(engine: Engine) -> str | None:
-    """Returns the database's migration revision, or ``None`` if never migrated."""
+    """Returns the database's migration revision, or ``None`` if never migrated.
+
+    SQLAlchemy's errors pass through (:meth:`Catalogue.check
+    <placeit.catalog.catalogue.Catalogue.check>` turns an outage into
+    ``CatalogUnavailable``).
+    """
     with engine.connect() as conn:
         return MigrationContext.configure(conn).get_current_revision()
 
@@ -200,6 +308,9 @@ def upgrade(engine_or_url: Engine | str, revision: str = "head") -> None:
         engine_or_url: An engine from :func:`make_engine`, or a URL (an engine is made
             and disposed).
         revision: Target Alembic revision.
+
+    SQLAlchemy's errors pass through (:func:`~placeit.catalog.catalogue.open_catalogue`
+    and ``Catalogue.upgrade`` turn an outage into ``CatalogUnavailable``).
     """
     owns_engine = isinstance(engine_or_url, str)
     engine = make_engine(engine_or_url) if isinstance(engine_or_url, str) else engine_or_url

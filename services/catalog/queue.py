@@ -1,4 +1,4 @@
-"""The job queue on the SQL catalogue (DESIGN.md §7).
+"""The job queue on the SQL catalogue (docs/design.md §7).
 
 The catalogue is the queue and the source of truth; Ray only executes. A job moves
 ``queued → running → succeeded | failed | cancelled``:
@@ -29,8 +29,7 @@ from the injectable ``clock`` so tests drive lease expiry without sleeping.
 from __future__ import annotations
 
 import logging
-from collections.abc import Collection, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Collection, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -39,7 +38,6 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.sql.elements import ColumnElement
 
 from placeit.catalog.clock import Clock, as_utc, utcnow
-from placeit.catalog.database import SQLITE_BEGIN_OPTION, check_engine
 from placeit.catalog.errors import (
     DatasetConflict,
     IdempotencyConflict,
@@ -55,6 +53,7 @@ from placeit.catalog.records import (
     new_id,
 )
 from placeit.catalog.tables import DatasetFileRow, DatasetRow, JobRow, UTCDateTime, table_of
+from placeit.catalog.transactions import Transactions
 
 logger = logging.getLogger(__name__)
 
@@ -133,16 +132,20 @@ class JobQueue:
             with :func:`placeit.catalog.database.upgrade`.
         clock: Returns the current time (aware); inject a fake one in tests.
 
+    Every method raises :class:`~placeit.catalog.errors.CatalogUnavailable` when the
+    database cannot be reached.
+
     Raises:
         ValueError: If the engine is not a supported catalogue engine.
     """
 
     def __init__(self, engine: Engine, *, clock: Clock = utcnow) -> None:
-        check_engine(engine)
+        self._tx = Transactions(engine)
         self._engine = engine
-        self._write_engine = engine.execution_options(**{SQLITE_BEGIN_OPTION: "IMMEDIATE"})
-        self._dialect = engine.dialect.name
+        self._dialect = self._tx.dialect
         self._clock = clock
+        self._write = self._tx.write
+        self._read = self._tx.read
 
     @property
     def engine(self) -> Engine:
@@ -153,17 +156,6 @@ class JobQueue:
 
     def _now(self) -> datetime:
         return as_utc(self._clock(), what="clock()")
-
-    @contextmanager
-    def _write(self) -> Iterator[Connection]:
-        """A write transaction: BEGIN IMMEDIATE on SQLite; committed on success."""
-        with self._write_engine.begin() as conn:
-            yield conn
-
-    @contextmanager
-    def _read(self) -> Iterator[Connection]:
-        with self._engine.connect() as conn:
-            yield conn
 
     def _typed(self, value: datetime) -> ColumnElement[datetime]:
         return literal(value, UTCDateTime())
@@ -257,7 +249,7 @@ class JobQueue:
         """Adds a job to the queue; it is committed when this returns.
 
         Args:
-            spec: The job spec (DESIGN.md §6c); must be a JSON object.
+            spec: The job spec (docs/design.md §6c); must be a JSON object.
             owner: API key id of the submitter, or ``None`` for CLI/batch use.
             budget: Evaluation budget (>= 1).
             max_attempts: How many claims the job gets before it fails (>= 1).
@@ -612,8 +604,9 @@ class JobQueue:
         The ``datasets`` and ``dataset_files`` rows and the job's ``succeeded`` status
         commit together or not at all: if the dataset cannot be recorded the job stays
         ``running`` with no dataset rows. Call it only after the files were renamed into
-        place (DESIGN.md §6). A cancel requested meanwhile does not stop a completion:
-        the job's work is done and valid.
+        place (docs/design.md §6). A cancel requested meanwhile does not stop a completion:
+        the job's work is done and valid. ``last_error`` (an earlier attempt's) is
+        cleared.
 
         Args:
             job_id: The job id.
@@ -633,6 +626,7 @@ class JobQueue:
         values: dict[str, Any] = {
             "status": JobStatus.SUCCEEDED,
             "dataset_id": dataset.id,
+            "last_error": None,  # an earlier attempt's error is not this job's outcome
             "finished_at": now,
             "updated_at": now,
             **_released(),
@@ -812,7 +806,7 @@ class JobQueue:
 
         Each is requeued while it has attempts left (``attempts - requeues <
         max_attempts``); otherwise it fails with
-        ``last_error = "lease expired after N attempts: <previous last_error>"``. A job
+        ``last_error = "lease_expired: lease expired after N attempts (last error: …)"``. A job
         whose cancel was requested is cancelled instead. Safe to run from every worker
         at once (rows locked by another reaper or a heartbeat are skipped).
 
@@ -839,9 +833,10 @@ class JobQueue:
                 elif not _out_of_attempts(m):
                     values.update(status=JobStatus.QUEUED)
                 else:
-                    reason = f"lease expired after {m['attempts'] - m['requeues']} attempts"
+                    used = m["attempts"] - m["requeues"]
+                    reason = f"lease_expired: lease expired after {used} attempts"
                     if m["last_error"]:
-                        reason = f"{reason}: {m['last_error']}"
+                        reason = f"{reason} (last error: {m['last_error']})"
                     values.update(
                         status=JobStatus.FAILED,
                         finished_at=now,

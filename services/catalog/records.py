@@ -31,7 +31,7 @@ def is_sha256_hex(value: str) -> bool:
 
 
 class JobStatus(StrEnum):
-    """Lifecycle of a job (DESIGN.md §6c, §7).
+    """Lifecycle of a job (docs/design.md §6c, §7).
 
     ``queued → running → succeeded | failed | cancelled``; a running job whose attempt
     failed or whose lease expired goes back to ``queued`` while attempts remain.
@@ -52,6 +52,10 @@ class JobStatus(StrEnum):
 _TERMINAL = frozenset({JobStatus.SUCCEEDED, JobStatus.FAILED, JobStatus.CANCELLED})
 
 
+_ERROR_CODE = re.compile(r"^([a-z][a-z0-9_]*[a-z0-9]): ")
+"""The code at the front of a job's ``last_error``."""
+
+
 def _iso(value: datetime | None) -> str | None:
     return None if value is None else value.isoformat()
 
@@ -66,7 +70,7 @@ class Job:
     Attributes:
         id: Job id (uuid4 hex).
         owner: API key id of the submitter, or ``None`` for CLI/batch use.
-        spec: The job spec (DESIGN.md §6c).
+        spec: The job spec (docs/design.md §6c).
         status: Current status.
         attempts: How many times the job has been claimed; the current fencing token.
         max_attempts: Claims allowed before the job fails (graceful requeues excepted).
@@ -118,10 +122,20 @@ class Job:
         """Attempts that count against ``max_attempts`` (claims minus graceful requeues)."""
         return self.attempts - self.requeues
 
+    @property
+    def error_code(self) -> str | None:
+        """The code of ``last_error`` (``"<code>: <reason>"``, e.g. ``"mesh_error"``).
+
+        ``None`` when there is no error, or for an error written without a code (a row
+        from before codes were recorded).
+        """
+        match = _ERROR_CODE.match(self.last_error or "")
+        return match.group(1) if match else None
+
     def as_dict(self) -> dict[str, Any]:
         """Returns a JSON-serialisable dict (ISO 8601 timestamps, status as a string).
 
-        It carries at least the keys of ``placeit status --json`` (DESIGN.md §6c):
+        It carries at least the keys of ``placeit status --json`` (docs/design.md §6c):
         ``id, status, evaluations, budget, dataset_id``.
         """
         return {
@@ -305,7 +319,7 @@ class Scenario:
         id: Scenario id (uuid4 hex).
         owner: Owner, or ``None`` for CLI use.
         name: Display name.
-        spec: The scenario (DESIGN.md §6b/§6c).
+        spec: The scenario (docs/design.md §6b/§6c).
         created_at: Creation time (UTC).
     """
 

@@ -175,7 +175,7 @@ class ScenarioRow(Base):
 
 
 class JobRow(Base):
-    """A job: the queue entry, its lease and its progress (DESIGN.md §7).
+    """A job: the queue entry, its lease and its progress (docs/design.md §7).
 
     ``attempts`` is the fencing token: every worker write is an
     ``UPDATE … WHERE id = ? AND attempts = ? AND status = 'running'``. ``requeues``

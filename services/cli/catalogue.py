@@ -13,34 +13,20 @@ from placeit.cli.output import fail
 @contextlib.contextmanager
 def open_catalogue(data_dir: Path | None, database_url: str | None) -> Iterator[Any]:
     """Opens (and migrates) the catalogue; yields (queue, repository, layout)."""
-    from sqlalchemy.exc import SQLAlchemyError
-
-    from placeit.catalog import JobQueue, Repository, make_engine, upgrade
+    from placeit.catalog import CatalogUnavailable, display_url
+    from placeit.catalog import open_catalogue as open_catalog
     from placeit.config import DataLayout, data_dir_from_env, database_url_from_env
 
     root = data_dir_from_env(data_dir)
     url = database_url_from_env(root, database_url)
     try:
-        engine = make_engine(url)
-    except (ValueError, SQLAlchemyError) as exc:
-        raise fail(f"cannot use the catalogue database {url!r}: {exc}") from exc
-    try:
-        try:
-            upgrade(engine)
-        except (SQLAlchemyError, OSError) as exc:
-            raise fail(f"cannot open the catalogue at {_safe_url(url)}: {_one_line(exc)}") from exc
-        yield JobQueue(engine), Repository(engine), DataLayout(root)
-    finally:
-        engine.dispose()
-
-
-def _safe_url(url: str) -> str:
-    from sqlalchemy import make_url
-
-    try:
-        return make_url(url).render_as_string(hide_password=True)
-    except Exception:
-        return "<unparsable URL>"
+        catalogue = open_catalog(url)
+    except ValueError as exc:
+        raise fail(f"cannot use the catalogue database {display_url(url)}: {exc}") from exc
+    except (CatalogUnavailable, OSError) as exc:
+        raise fail(f"cannot open the catalogue at {display_url(url)}: {_one_line(exc)}") from exc
+    with catalogue:
+        yield catalogue.queue, catalogue.repository, DataLayout(root)
 
 
 def _one_line(exc: BaseException) -> str:

@@ -4,7 +4,7 @@ A worker writes a job's files into a hidden *partial* folder, then
 :func:`publish_folder` renames it to ``datasets/<dataset_id>/`` (one atomic rename,
 then an fsync of the parent) and :func:`dataset_record` describes the files for
 ``JobQueue.complete``. The catalogue row is committed only after the rename, so a
-reader that goes through the catalogue only ever sees complete files (DESIGN.md §6).
+reader that goes through the catalogue only ever sees complete files (docs/design.md §6).
 
 :func:`verify_dataset` re-reads a catalogued dataset and compares sizes, sha256 and
 Parquet row counts with the catalogue; :func:`export_dataset` copies it into a

@@ -18,7 +18,7 @@ The model is built in memory (``mujoco.MjSpec``, MuJoCo's programmatic MJCF) fro
   torsional and rolling friction;
 - gravity ``sim.gravity`` along world -z; time step ``sim.dt / settings.substeps``.
 
-Frames (DESIGN.md §3): a stored pose is the object mesh frame in the support frame.
+Frames (docs/design.md §3): a stored pose is the object mesh frame in the support frame.
 MuJoCo's free joint holds the body frame in the world: ``qpos = [x, y, z, qw, qx, qy,
 qz]`` (MuJoCo orders quaternions ``w, x, y, z``; this module is the only place that
 reorders them) and ``qvel = [v, ω]`` with the linear velocity of the centre of mass

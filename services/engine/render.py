@@ -6,7 +6,7 @@ camera is explicit (:class:`Camera`: a look-at view matrix and a perspective
 projection), and :func:`project_points` maps world points to pixels with exactly the
 matrices handed to ``getCameraImage``, so a placement's pixels can be predicted.
 
-Frames (DESIGN.md §3): a placement is the object mesh frame in the support frame; the
+Frames (docs/design.md §3): a placement is the object mesh frame in the support frame; the
 support frame's pose in the world is ``scenario.support.pose``; gravity is world −z,
 so cameras use world +z as their up.
 

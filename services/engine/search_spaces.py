@@ -1,7 +1,7 @@
 """Search spaces: genome θ ∈ [-1, 1]^d → initial pose of the object (paper §IV).
 
 A space maps a batch of genomes (n, d) to initial poses of the *object frame* in the
-*support frame* (DESIGN.md §3): positions (n, 3), m, and quaternions (n, 4)
+*support frame* (docs/design.md §3): positions (n, 3), m, and quaternions (n, 4)
 ``x, y, z, w`` with ``w ≥ 0``. Every map is a deterministic pure function of the
 genome — QD methods mutate genomes, so all randomness comes from the genes — and every
 discrete choice (a triangle, a correspondence) is made from one gene by a fixed rule.
@@ -93,7 +93,7 @@ def check_genomes(genomes: np.ndarray, genome_dim: int) -> np.ndarray:
 
 
 class NaiveSpace:
-    """DESIGN.md §4: position and orientation directly controlled by the genome.
+    """docs/design.md §4: position and orientation directly controlled by the genome.
 
     θ[0:3] places the object's centre of mass uniformly in ``box`` (the support's box
     grown by the object's radius); θ[3:6] · π is the object's orientation as a
@@ -129,7 +129,7 @@ _DEGENERATE_EIGEN = 1e-6  # relative gap under which principal moments are equal
 
 @dataclass(frozen=True, eq=False)
 class SpaceGeometry:
-    """What a search space needs to know about the scene, in the frames of DESIGN.md §3.
+    """What a search space needs to know about the scene, in the frames of docs/design.md §3.
 
     Attributes:
         object_mesh: the object's surface in the object frame, m.

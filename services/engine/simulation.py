@@ -1,6 +1,6 @@
 """One PyBullet DIRECT world holding a static support and a dynamic object.
 
-Frames (DESIGN.md §3). The *support frame* is the support mesh's own frame; the
+Frames (docs/design.md §3). The *support frame* is the support mesh's own frame; the
 *object frame* is the object mesh's own frame. PyBullet simulates the object in its
 *body frame*: origin at the centre of mass, axes along the principal axes of inertia
 (so that the inertia tensor is diagonal, as Bullet requires). The body, its frames and

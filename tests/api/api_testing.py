@@ -20,13 +20,11 @@ import numpy as np
 import pyarrow as pa
 import trimesh
 from fastapi.testclient import TestClient
-from sqlalchemy import func, select
 
 from placeit.api.context import ApiContext
 from placeit.api.main import create_app
 from placeit.api.settings import Settings
 from placeit.catalog import Dataset, DatasetRecord, upgrade
-from placeit.catalog.tables import JobRow, MeshOwnerRow, MeshRow, ScenarioRow
 from placeit.datasets.catalogue import dataset_record
 from placeit.datasets.files import with_metadata, write_parquet_atomic
 from placeit.schemas.datasets import (
@@ -205,11 +203,8 @@ class Harness:
 
     def counts(self) -> dict[str, Any]:
         """Rows and files that an accepted request would add."""
-        with self.ctx.engine.connect() as conn:
-            rows = {
-                t.__tablename__: conn.execute(select(func.count()).select_from(t)).scalar_one()
-                for t in (MeshRow, MeshOwnerRow, ScenarioRow, JobRow)
-            }
+        counts = self.ctx.catalogue.row_counts()
+        rows = {name: counts[name] for name in ("meshes", "mesh_owners", "scenarios", "jobs")}
         meshes = self.ctx.layout.meshes
         staging = self.ctx.staging_dir
         return {

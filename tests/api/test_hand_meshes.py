@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from placeit.catalog.tables import JobRow
 from placeit.schemas.grasping import HandSpec, QdgpOptions
 from tests.api.api_testing import Harness, cube_obj, error_of
 
@@ -28,9 +27,7 @@ def _job(hand: dict[str, Any]) -> dict[str, Any]:
 
 
 def _stored_spec(api: Harness, job_id: str) -> dict[str, Any]:
-    with api.ctx.engine.connect() as conn:
-        row = conn.execute(JobRow.__table__.select().where(JobRow.id == job_id)).one()
-    return dict(row.spec)
+    return dict(api.ctx.catalogue.queue.get(job_id).spec)
 
 
 def _alices_mesh(api: Harness) -> str:
@@ -75,8 +72,7 @@ def test_an_owned_upload_id_is_accepted_and_stored_as_an_id(api: Harness) -> Non
         "/v1/jobs", headers=api.auth(), json=_job({"palm_mesh": f"mesh_id:{mesh_id}"})
     )
     assert r.status_code == 202, r.text
-    with api.ctx.engine.connect() as conn:
-        spec = conn.execute(JobRow.__table__.select().where(JobRow.id == r.json()["id"])).one().spec
+    spec = _stored_spec(api, r.json()["id"])
     hand = spec["qdgp"]["hand"]
     assert hand["palm_mesh"] == f"mesh_id:{mesh_id}"
     assert hand["finger_mesh"] == "pybullet_data:franka_panda/meshes/collision/finger.obj"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import socket
+import sqlite3
 import subprocess
 import sys
 import threading
@@ -11,9 +13,12 @@ import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 from sqlalchemy import Column, Engine, Integer, MetaData, create_engine, inspect, text
+from sqlalchemy.exc import IntegrityError
 
 from placeit.catalog import (
+    CatalogUnavailable,
     JobQueue,
+    Repository,
     current_revision,
     default_url,
     head_revision,
@@ -78,6 +83,36 @@ def test_concurrent_upgrades_of_a_fresh_sqlite_database(tmp_path: Path) -> None:
         assert _diffs(eng, Base.metadata) == []
     finally:
         eng.dispose()
+
+
+def test_opening_a_new_file_waits_for_another_processs_switch_to_wal(tmp_path: Path) -> None:
+    """The first switch of a new file to WAL waits for a lock the busy timeout ignores.
+
+    Another process's own first switch holds, for a moment, a rollback-journal write lock
+    on the new file; SQLite then answers ``PRAGMA journal_mode = WAL`` with "database is
+    locked" at once, without the busy handler (issue 32 item 9: two processes opening a
+    fresh data folder). Here a plain connection holds that lock and lets go a moment after
+    the engine first tries to connect (today's code failed at once).
+    """
+    path = tmp_path / "fresh.sqlite"
+    holder = sqlite3.connect(path, isolation_level=None, check_same_thread=False)
+    holder.execute("BEGIN IMMEDIATE")
+    holder.execute("CREATE TABLE other_process (x INTEGER)")
+    probe = sqlite3.connect(path, isolation_level=None)
+    with pytest.raises(sqlite3.OperationalError, match="locked"):
+        probe.execute("PRAGMA journal_mode = WAL")  # the lock the busy timeout ignores
+    probe.close()
+    releaser = threading.Timer(0.5, lambda: holder.execute("COMMIT"))
+    eng = make_engine(f"sqlite:///{path}")
+    try:
+        releaser.start()
+        with eng.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert conn.exec_driver_sql("SELECT count(*) FROM other_process").scalar() == 0
+    finally:
+        releaser.join(60)
+        eng.dispose()
+        holder.close()
 
 
 @pytest.mark.postgres
@@ -151,3 +186,33 @@ def test_catalog_does_not_import_ray_fastapi_or_the_engine() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_a_refused_connection_is_catalog_unavailable_and_names_no_server() -> None:
+    """A real refused TCP connection (nothing listens on the port) is CatalogUnavailable."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    eng = make_engine(f"postgresql://postgres:secret@127.0.0.1:{port}/placeit")
+    try:
+        queue = JobQueue(eng)
+        for call in (lambda: queue.get("j"), lambda: Repository(eng).list_datasets()):
+            with pytest.raises(CatalogUnavailable) as caught:
+                call()
+            message = str(caught.value)
+            assert "secret" not in message and "127.0.0.1" not in message
+            assert caught.value.retry_after_s > 0
+    finally:
+        eng.dispose()
+
+
+def test_a_bad_write_is_not_mistaken_for_an_outage(engine: Engine) -> None:
+    """A constraint violation keeps its own meaning (it is not "try again later")."""
+    queue = JobQueue(engine)
+    with pytest.raises(IntegrityError), queue._write() as conn:
+        conn.execute(
+            text(
+                "INSERT INTO datasets (id, job_id, path, meta, created_at) "
+                "VALUES ('d', 'no-such-job', '/p', '{}', '2030-01-01 00:00:00.000000')"
+            )
+        )

@@ -66,7 +66,7 @@ def coverage_curve(dataset_dir: str | Path, *, points: int = 500) -> CoverageCur
     """Coverage against evaluations from ``evaluations.parquet``.
 
     A cell of the scenario's fixed measurement archive is covered from the first
-    successful evaluation whose final pose falls in it (DESIGN.md §5); every
+    successful evaluation whose final pose falls in it (docs/design.md §5); every
     evaluation counts, whatever its status.
 
     Args:

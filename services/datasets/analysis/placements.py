@@ -17,7 +17,7 @@ from placeit.schemas.datasets import (
     PLACEMENTS_FILE,
 )
 
-#: Columns the cross-check and grasp stages add to placements (DESIGN.md §9).
+#: Columns the cross-check and grasp stages add to placements (docs/design.md §9).
 OPTIONAL_COLUMNS = ("valid_grasps", "mj_stays", "mj_robust", "engines_agree")
 
 

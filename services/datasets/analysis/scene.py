@@ -1,6 +1,6 @@
 """The scene geometry the analysis needs, and which placements are edge poses.
 
-Frames (DESIGN.md §3): a stored pose is the object mesh frame in the support mesh frame;
+Frames (docs/design.md §3): a stored pose is the object mesh frame in the support mesh frame;
 gravity is world −z and the support frame's pose in the world is
 ``scenario.support.pose``, so the support's *up* in its own frame is ``R_sᵀ·ẑ``.
 """

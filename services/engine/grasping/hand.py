@@ -1,6 +1,6 @@
 """A parallel-jaw hand as a free-floating PyBullet body, built from a :class:`HandSpec`.
 
-Hand frame convention (DESIGN.md §9; also :func:`hand_frame_convention`, which goes
+Hand frame convention (docs/design.md §9; also :func:`hand_frame_convention`, which goes
 into the dataset metadata): the ``panda_hand`` link frame of
 ``pybullet_data/franka_panda/panda.urdf``. +z is the approach axis, pointing from the
 palm towards the fingertips; the fingers close along y: the left finger

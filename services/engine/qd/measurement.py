@@ -1,6 +1,6 @@
 """The measurement archive: the fixed yardstick every method is scored on.
 
-DESIGN.md §5: coverage ``cvg(Φ^s)`` is the number of cells of a fixed measurement grid
+docs/design.md §5: coverage ``cvg(Φ^s)`` is the number of cells of a fixed measurement grid
 that hold at least one *successful* evaluation, divided by the number of cells. Every
 method in one comparison inserts every successful evaluation it makes into its own
 :class:`MeasurementArchive` of the same resolution, and :class:`MeasurementCurve`

@@ -6,7 +6,7 @@ the caller evaluates all of them, and :meth:`~Optimizer.tell` receives exactly t
 batch back, in the same order, with one result per genome. Misuse raises
 ``RuntimeError`` with the fix in the message.
 
-Implementations (paper §IV "Compared methods", appendix A; DESIGN.md §5):
+Implementations (paper §IV "Compared methods", appendix A; docs/design.md §5):
 
 - :class:`RandomSampler` — uniform genomes; keeps the best success per cell.
 - :class:`MapElites` with ``selection="rand"`` — ME_rand (Mouret & Clune 2015).
@@ -780,7 +780,7 @@ class _EmptyArchiveSafeEmitter(EvolutionStrategyEmitter):
 
 
 class CmaMae(_BaseOptimizer):
-    """CMA-MAE with pyribs, as in the pyribs CMA-MAE tutorial and DESIGN.md §5.
+    """CMA-MAE with pyribs, as in the pyribs CMA-MAE tutorial and docs/design.md §5.
 
     - optimisation archive: ``GridArchive(solution_dim=d, dims=resolution,
       ranges=[(-1, 1)] * m, learning_rate=alpha, threshold_min=f_min,

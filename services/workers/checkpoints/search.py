@@ -35,7 +35,7 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 DEFAULT_CHECKPOINT_EVERY = 2000
-"""Evaluations between two checkpoints of a search (DESIGN.md §7)."""
+"""Evaluations between two checkpoints of a search (docs/design.md §7)."""
 
 DEFAULT_CHECKPOINT_MIN_INTERVAL_S = 2.0
 """Seconds between the starts of two search checkpoints, at least (our choice). On a
