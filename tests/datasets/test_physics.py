@@ -88,7 +88,7 @@ def many_placements(tmp_path_factory: pytest.TempPathFactory) -> Path:
         )
     )
     out = tmp_path_factory.mktemp("physics-many") / "dataset"
-    LocalExecutor().run(spec, out)
+    LocalExecutor().run(JobContext(spec, out))
     return out
 
 

@@ -11,13 +11,14 @@ from placeit.datasets.card import CARD_FILE, INFO_FILE
 from placeit.schemas.jobs import JobSpec
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec
+from placeit.workers.pipeline import JobContext
 from tests.workers.jobs_testing import job_spec
 
 
 def test_a_jobs_dataset_carries_its_card(tmp_path: Path) -> None:
     spec = resolve_job_spec(JobSpec.model_validate(job_spec(budget=100, dr={"trials": 1})))
     out = tmp_path / "out"
-    summary = LocalExecutor().run(spec, out)
+    summary = LocalExecutor().run(JobContext(spec, out))
     info = json.loads((out / INFO_FILE).read_text(encoding="utf-8"))
     card = (out / CARD_FILE).read_text(encoding="utf-8")
     placements = pq.read_table(out / "placements.parquet")
