@@ -19,7 +19,8 @@ The data folder::
     meshes/<id>.<ext>                  uploaded meshes (``mesh_id`` references)
 
 This module needs only the standard library (the catalogue package is imported only to
-build the default SQLite URL), so every entry point can import it.
+build the default SQLite URL and to open the catalogue), so every entry point can import
+it.
 """
 
 from __future__ import annotations
@@ -27,15 +28,18 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "DATABASE_URL_ENV",
     "DATA_DIR_ENV",
     "DEFAULT_DATA_DIR",
     "PARTIAL_PREFIX",
+    "CatalogueOpenError",
     "DataLayout",
     "data_dir_from_env",
     "database_url_from_env",
+    "open_data_catalogue",
 ]
 
 DATA_DIR_ENV = "PLACEIT_DATA_DIR"
@@ -118,3 +122,47 @@ class DataLayout:
         if len(parts) != 3 or not parts[1].isdigit():
             return None
         return parts[0], int(parts[1]), parts[2]
+
+
+class CatalogueOpenError(Exception):
+    """The catalogue of a data folder could not be opened; the message says why.
+
+    It names the database with its password hidden and keeps to one line.
+    """
+
+
+def open_data_catalogue(
+    data_dir: str | Path | None = None, database_url: str | None = None
+) -> tuple[Any, DataLayout]:
+    """Opens (and migrates) the catalogue of a data folder, as the commands do.
+
+    Args:
+        data_dir: the data folder (default: ``PLACEIT_DATA_DIR``, then ``./placeit-data``).
+        database_url: the catalogue (default: ``PLACEIT_DATABASE_URL``, then SQLite in the
+            data folder).
+
+    Returns:
+        The open :class:`~placeit.catalog.Catalogue` (the caller closes it) and the data
+        folder's layout.
+
+    Raises:
+        CatalogueOpenError: the URL is not a catalogue's, or the database cannot be
+            reached or migrated.
+    """
+    from placeit.catalog import CatalogUnavailable, display_url, open_catalogue
+
+    root = data_dir_from_env(data_dir)
+    url = database_url_from_env(root, database_url)
+    try:
+        catalogue = open_catalogue(url)
+    except ValueError as exc:
+        raise CatalogueOpenError(
+            f"cannot use the catalogue database {display_url(url)}: {exc}"
+        ) from exc
+    except (CatalogUnavailable, OSError) as exc:
+        lines = str(exc).strip().splitlines()
+        reason = lines[0] if lines else type(exc).__name__
+        raise CatalogueOpenError(
+            f"cannot open the catalogue at {display_url(url)}: {reason}"
+        ) from exc
+    return catalogue, DataLayout(root)

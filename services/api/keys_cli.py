@@ -12,14 +12,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from placeit.catalog import (
-    AlreadyExists,
-    ApiKeyNotFound,
-    CatalogUnavailable,
-    Repository,
-    open_catalogue,
-)
-from placeit.config import data_dir_from_env, database_url_from_env
+from placeit.catalog import AlreadyExists, ApiKeyNotFound, CatalogUnavailable, Repository
+from placeit.config import CatalogueOpenError, open_data_catalogue
 
 
 class KeyCommandError(Exception):
@@ -28,14 +22,10 @@ class KeyCommandError(Exception):
 
 @contextmanager
 def _repository(data_dir: Path | str | None, database_url: str | None) -> Iterator[Repository]:
-    root = data_dir_from_env(data_dir)
-    url = database_url_from_env(root, database_url)
     try:
-        catalogue = open_catalogue(url)
-    except ValueError as exc:
-        raise KeyCommandError(f"cannot use the catalogue database: {exc}") from exc
-    except (CatalogUnavailable, OSError) as exc:
-        raise KeyCommandError(f"cannot open the catalogue: {exc}") from exc
+        catalogue, _ = open_data_catalogue(data_dir, database_url)
+    except CatalogueOpenError as exc:
+        raise KeyCommandError(str(exc)) from exc
     with catalogue:
         try:
             yield catalogue.repository

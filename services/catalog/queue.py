@@ -44,6 +44,7 @@ from placeit.catalog.errors import (
     JobNotFound,
     StaleAttempt,
 )
+from placeit.catalog.pages import newest_first
 from placeit.catalog.records import (
     DatasetRecord,
     HeartbeatResult,
@@ -63,8 +64,6 @@ _dataset_files = table_of(DatasetFileRow)
 
 MAX_ERROR_CHARS = 20_000
 """``last_error`` is truncated to this many characters (tracebacks can be huge)."""
-
-MAX_LIST_LIMIT = 1000
 
 
 def row_to_job(row: Row[Any]) -> Job:
@@ -366,20 +365,16 @@ class JobQueue:
         Raises:
             ValueError: For an unknown status or out-of-range limit/offset.
         """
-        if not 1 <= limit <= MAX_LIST_LIMIT:
-            raise ValueError(f"limit must be in 1..{MAX_LIST_LIMIT}, got {limit}")
-        if offset < 0:
-            raise ValueError(f"offset must be >= 0, got {offset}")
-        stmt = select(_jobs).where(self._owner_clause(owner))
+        where: tuple[ColumnElement[bool], ...] = ()
         if status is not None:
             try:
                 wanted = JobStatus(status)
             except ValueError:
                 choices = ", ".join(s.value for s in JobStatus)
                 raise ValueError(f"unknown job status {status!r}; use one of {choices}") from None
-            stmt = stmt.where(_jobs.c.status == wanted)
-        stmt = (
-            stmt.order_by(_jobs.c.created_at.desc(), _jobs.c.id.desc()).limit(limit).offset(offset)
+            where = (_jobs.c.status == wanted,)
+        stmt = newest_first(
+            _jobs, owner, limit=limit, offset=offset, where=where, ids_descending=True
         )
         with self._read() as conn:
             return [row_to_job(r) for r in conn.execute(stmt)]

@@ -36,6 +36,7 @@ from placeit.catalog.errors import (
     MeshNotFound,
     ScenarioNotFound,
 )
+from placeit.catalog.pages import newest_first
 from placeit.catalog.records import (
     ApiKey,
     CreatedApiKey,
@@ -71,19 +72,10 @@ _api_keys = table_of(ApiKeyRow)
 API_KEY_BYTES = 32
 """Random bytes in a new API key (``secrets.token_urlsafe``)."""
 
-MAX_LIST_LIMIT = 1000
-
 
 def hash_api_key(key: str) -> str:
     """Returns the stored form of an API key: the sha256 hex of its UTF-8 bytes."""
     return hashlib.sha256(key.encode("utf-8")).hexdigest()
-
-
-def _check_page(limit: int, offset: int) -> None:
-    if not 1 <= limit <= MAX_LIST_LIMIT:
-        raise ValueError(f"limit must be in 1..{MAX_LIST_LIMIT}, got {limit}")
-    if offset < 0:
-        raise ValueError(f"offset must be >= 0, got {offset}")
 
 
 def _check_name(name: str, what: str) -> str:
@@ -357,15 +349,7 @@ class Repository:
         self, owner: str | None = None, *, limit: int = 100, offset: int = 0
     ) -> list[Scenario]:
         """Lists scenarios, newest first (``owner=None``: everyone's)."""
-        _check_page(limit, offset)
-        owner_clause = true() if owner is None else _scenarios.c.owner == owner
-        stmt = (
-            select(_scenarios)
-            .where(owner_clause)
-            .order_by(_scenarios.c.created_at.desc(), _scenarios.c.id)
-            .limit(limit)
-            .offset(offset)
-        )
+        stmt = newest_first(_scenarios, owner, limit=limit, offset=offset)
         with self._read() as conn:
             return [_scenario(r) for r in conn.execute(stmt)]
 
@@ -375,15 +359,7 @@ class Repository:
         self, owner: str | None = None, *, limit: int = 100, offset: int = 0
     ) -> list[Dataset]:
         """Lists datasets with their files, newest first (``owner=None``: everyone's)."""
-        _check_page(limit, offset)
-        owner_clause = true() if owner is None else _datasets.c.owner == owner
-        stmt = (
-            select(_datasets)
-            .where(owner_clause)
-            .order_by(_datasets.c.created_at.desc(), _datasets.c.id)
-            .limit(limit)
-            .offset(offset)
-        )
+        stmt = newest_first(_datasets, owner, limit=limit, offset=offset)
         with self._read() as conn:
             rows = conn.execute(stmt).all()
             ids = [r._mapping["id"] for r in rows]

@@ -13,25 +13,14 @@ from placeit.cli.output import fail
 @contextlib.contextmanager
 def open_catalogue(data_dir: Path | None, database_url: str | None) -> Iterator[Any]:
     """Opens (and migrates) the catalogue; yields (queue, repository, layout)."""
-    from placeit.catalog import CatalogUnavailable, display_url
-    from placeit.catalog import open_catalogue as open_catalog
-    from placeit.config import DataLayout, data_dir_from_env, database_url_from_env
+    from placeit.config import CatalogueOpenError, open_data_catalogue
 
-    root = data_dir_from_env(data_dir)
-    url = database_url_from_env(root, database_url)
     try:
-        catalogue = open_catalog(url)
-    except ValueError as exc:
-        raise fail(f"cannot use the catalogue database {display_url(url)}: {exc}") from exc
-    except (CatalogUnavailable, OSError) as exc:
-        raise fail(f"cannot open the catalogue at {display_url(url)}: {_one_line(exc)}") from exc
+        catalogue, layout = open_data_catalogue(data_dir, database_url)
+    except CatalogueOpenError as exc:
+        raise fail(str(exc)) from exc
     with catalogue:
-        yield catalogue.queue, catalogue.repository, DataLayout(root)
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc).strip().splitlines()
-    return text[0] if text else type(exc).__name__
+        yield catalogue.queue, catalogue.repository, layout
 
 
 def short_ids(ids: list[str], minimum: int = 8) -> dict[str, str]:

@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from placeit.engine.library import MeshEvent
 from placeit.engine.scene import ResolvedScenario
@@ -40,15 +40,16 @@ from placeit.workers.checkpoints import (
 from placeit.workers.local import InProcessBackend, PoolBackend, default_processes
 from placeit.workers.pipeline import (
     DR_CHUNK,
-    EvaluationBackend,
     Executor,
     JobCancelled,
     JobContext,
     JobProgress,
     JobSummary,
-    SearchHandle,
     run_job,
 )
+
+if TYPE_CHECKING:
+    from placeit.workers.pipeline import EvaluationBackend, SearchHandle
 
 __all__ = [
     "EXECUTOR_NAMES",

@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -51,8 +52,11 @@ from placeit.engine.grasping import (
     validate_ranked,
 )
 from placeit.engine.scene import ResolvedScenario
-from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, PairParams
+from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, PairParams, QdgpOptions
 from placeit.schemas.identity import canonical_sha256
+
+if TYPE_CHECKING:
+    from placeit.datasets.qdgp import GraspSet
 
 __all__ = [
     "GRASP_CACHE_FILE",
@@ -179,6 +183,14 @@ class PairTask:
     def key(self) -> tuple[str, str]:
         """What identifies the validator this task needs."""
         return (_hand_key(self.hand), self.params.model_dump_json())
+
+    @staticmethod
+    def of(hand: HandGeometry, options: QdgpOptions, grasps: GraspSet) -> PairTask:
+        """The task of pairing placements with ``grasps`` under a job's QDGP ``options``."""
+        return PairTask(
+            hand, options.pairing, grasps.hand_pos, grasps.hand_quat, grasps.finger_width,
+            grasps.robustness, options.pairs_per_placement,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)

@@ -25,25 +25,7 @@ from placeit.datasets.catalogue import remove_tree
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.search import Search
 
-__all__ = [
-    "CHECKPOINT_FORMAT",
-    "CHECKPOINT_VERSION",
-    "MAGIC",
-    "CheckpointError",
-    "CheckpointMismatchError",
-    "LogSegment",
-    "PreparedCheckpoint",
-    "StageCheckpoint",
-    "check_header",
-    "checkpoint_evaluations",
-    "checkpoint_header",
-    "log_folder",
-    "prepare_checkpoint",
-    "read_checkpoint",
-    "read_checkpoint_header",
-    "remove_checkpoint",
-    "verify_checkpoint",
-]
+# Its public names are re-exported by the package (placeit.workers.checkpoints).
 
 CHECKPOINT_FORMAT = "placeit.job-checkpoint"
 """The ``format`` of every checkpoint file, whichever executor wrote it."""

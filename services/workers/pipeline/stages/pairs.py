@@ -57,15 +57,7 @@ def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
     order = pairing_order(stability, len(placements), options.max_placements)
     grasps = grasp.grasps
     pos, quat = search.poses(order)
-    task = PairTask(
-        hand=grasp.hand,
-        params=options.pairing,
-        grasp_pos=grasps.hand_pos,
-        grasp_quat=grasps.hand_quat,
-        finger_width=grasps.finger_width,
-        robustness=grasps.robustness,
-        limit=options.pairs_per_placement,
-    )
+    task = PairTask.of(grasp.hand, options, grasps)
 
     def compute(a: int, b: int) -> PlacementPairs:
         if b <= a or len(grasps) == 0:  # nothing to validate: no call to the backend
