@@ -66,32 +66,23 @@ MAX_ERROR_CHARS = 20_000
 """``last_error`` is truncated to this many characters (tracebacks can be huge)."""
 
 
+_JOB_COLUMNS_AS_STORED = (
+    "id", "owner", "attempts", "max_attempts", "lease_owner", "lease_expires_at",
+    "heartbeat_at", "evaluations", "budget", "last_error", "checkpoint_path", "dataset_id",
+    "idempotency_key", "created_at", "started_at", "finished_at", "updated_at", "requeues",
+)  # fmt: skip
+"""The ``jobs`` columns a :class:`Job` holds as they are stored."""
+
+
 def row_to_job(row: Row[Any]) -> Job:
     """Builds a :class:`Job` from a ``jobs`` row."""
     m = row._mapping
     return Job(
-        id=m["id"],
-        owner=m["owner"],
+        **{name: m[name] for name in _JOB_COLUMNS_AS_STORED},
         spec=dict(m["spec"] or {}),
         status=JobStatus(m["status"]),
-        attempts=m["attempts"],
-        max_attempts=m["max_attempts"],
-        lease_owner=m["lease_owner"],
-        lease_expires_at=m["lease_expires_at"],
-        heartbeat_at=m["heartbeat_at"],
         progress=dict(m["progress"] or {}),
-        evaluations=m["evaluations"],
-        budget=m["budget"],
-        last_error=m["last_error"],
         cancel_requested=bool(m["cancel_requested"]),
-        checkpoint_path=m["checkpoint_path"],
-        dataset_id=m["dataset_id"],
-        idempotency_key=m["idempotency_key"],
-        created_at=m["created_at"],
-        started_at=m["started_at"],
-        finished_at=m["finished_at"],
-        updated_at=m["updated_at"],
-        requeues=m["requeues"],
     )
 
 

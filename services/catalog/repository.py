@@ -22,7 +22,7 @@ from collections.abc import Mapping
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import Engine, Row, select, true, update
+from sqlalchemy import ColumnElement, Engine, Row, select, true, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.sql.dml import Insert
@@ -504,11 +504,7 @@ class Repository:
         Raises:
             ApiKeyNotFound: If there is no such key.
         """
-        with self._read() as conn:
-            row = conn.execute(select(_api_keys).where(_api_keys.c.id == key_id)).one_or_none()
-        if row is None:
-            raise ApiKeyNotFound(key_id)
-        return _api_key(row)
+        return self._one_api_key(_api_keys.c.id == key_id, key_id)
 
     def get_api_key_by_name(self, name: str) -> ApiKey:
         """Returns the key called ``name``.
@@ -516,10 +512,13 @@ class Repository:
         Raises:
             ApiKeyNotFound: If there is no such key.
         """
+        return self._one_api_key(_api_keys.c.name == name, name)
+
+    def _one_api_key(self, where: ColumnElement[bool], named: str) -> ApiKey:
         with self._read() as conn:
-            row = conn.execute(select(_api_keys).where(_api_keys.c.name == name)).one_or_none()
+            row = conn.execute(select(_api_keys).where(where)).one_or_none()
         if row is None:
-            raise ApiKeyNotFound(name)
+            raise ApiKeyNotFound(named)
         return _api_key(row)
 
     def list_api_keys(self) -> list[ApiKey]:

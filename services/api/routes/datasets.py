@@ -265,6 +265,23 @@ async def get_dataset(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> DatasetD
 # ---------------------------------------------------------------------------- files
 
 
+@contextlib.contextmanager
+def _served(dataset: Dataset, what: str) -> Iterator[None]:
+    """Translates what can go wrong while serving a dataset's file into API errors.
+
+    A damaged catalogued file is its problem's error; a full disk while writing ``what``
+    is 507 ``storage_full`` (the dataset itself is intact).
+    """
+    try:
+        yield
+    except FileProblem as exc:
+        raise problem_error(dataset, exc) from None
+    except OSError as exc:
+        if is_disk_full(exc):
+            raise storage_full(what) from None
+        raise
+
+
 def _file_record(dataset: Dataset, name: str) -> DatasetFileRecord:
     for f in dataset.files:
         if f.name == name:
@@ -446,7 +463,7 @@ async def download_file(
     filtered = robust is not None or status is not None or columns is not None
     if filtered and not name.endswith(".parquet"):
         raise ApiError(422, "invalid_filter", f"{name} is not a Parquet file", field="name")
-    try:
+    with _served(dataset, f"the filtered copy of {name}"):
         verified = await run_in_threadpool(ctx.verifier.open_verified, record)
         if not filtered:
             return ParquetFileResponse(
@@ -461,12 +478,6 @@ async def download_file(
                 _filtered_file, ctx, verified, robust=robust, status=status, columns=columns
             )
         )
-    except FileProblem as exc:
-        raise problem_error(dataset, exc) from None
-    except OSError as exc:
-        if is_disk_full(exc):
-            raise storage_full(f"the filtered copy of {name}") from None
-        raise
     return ParquetFileResponse(
         out.handle,
         out.stat,
@@ -546,14 +557,8 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
 async def download_bundle(ctx: Ctx, owner: Owner, dataset_id: DatasetId) -> Response:
     """Streams the dataset's bundle."""
     dataset = await ctx.db(ctx.repo.get_dataset, dataset_id, owner)
-    try:
+    with _served(dataset, f"the bundle of dataset {dataset.id}"):
         archive, folder = await run_in_threadpool(_bundle, ctx, dataset, owner)
-    except FileProblem as exc:
-        raise problem_error(dataset, exc) from None
-    except OSError as exc:
-        if is_disk_full(exc):
-            raise storage_full(f"the bundle of dataset {dataset.id}") from None
-        raise
     handle = archive.open("rb")
     return ZipFileResponse(
         handle,
