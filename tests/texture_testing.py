@@ -140,7 +140,12 @@ geometry = load_unscaled(ref, mesh_dir=mesh_dir).mesh
 visual = visual_mesh(ref, 1.0, geometry, mesh_dir=mesh_dir)
 with SceneRenderer(visual, None) as renderer:
     renderer.render(Camera.framing(geometry.bounds))
-peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+# VmHWM is this program's own peak: ru_maxrss would carry over the peak of the process
+# it was forked from (Linux keeps it across exec), e.g. a busy pytest-xdist worker.
+status = Path("/proc/self/status")
+lines = status.read_text().splitlines() if status.exists() else []
+hwm = [int(line.split()[1]) for line in lines if line.startswith("VmHWM:")]
+peak_kib = hwm[0] if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 print(peak_kib, int(visual.texture is not None))
 """
 """What a worker does with an uploaded object mesh for a report, alone in a process:

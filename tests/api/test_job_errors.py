@@ -9,11 +9,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from placeit.schemas.jobs import JobSpec
 from placeit.workers.daemon import Worker, WorkerConfig
-from placeit.workers.pipeline import JobSummary
+from placeit.workers.pipeline import JobContext, JobSummary
 from tests.api.api_testing import Harness
 
 JOB = {"scenario": "mug-on-table", "method": "rand_sample", "budget": 200, "seed": 1}
@@ -31,7 +29,7 @@ class RayFailure:
     data_dir: Path
     name: str = "ray-failure"
 
-    def run(self, spec: JobSpec, out_dir: Path, **kwargs: Any) -> JobSummary:
+    def run(self, job: JobContext) -> JobSummary:
         raise RayTaskError(
             "\x1b[36mray::EvaluatorActor.evaluate()\x1b[39m (pid=31337, ip=10.0.0.7, "
             "actor_id=0123456789abcdef01000000)\n"

@@ -169,7 +169,7 @@ def test_a_full_disk_fails_the_job_with_the_os_reason(tmp_path: Path, postgres_u
     finally:
         cat.close()
     assert job.status == JobStatus.FAILED
-    assert "could not write the job's files" in (job.last_error or "")
+    assert (job.last_error or "").startswith("storage_error: ")  # one line, with its code
     assert "File too large" in (job.last_error or "")
     assert visible_files(DataLayout(data).datasets) == []  # no partial file, no temp file
     assert not DataLayout(data).job_dir(job_id).exists()
@@ -207,7 +207,7 @@ def test_an_unwritable_data_folder_fails_the_job_with_the_os_reason(tmp_path: Pa
         cat.close()
     assert job.status == JobStatus.FAILED
     error = job.last_error or ""
-    assert "could not write the job's files" in error
+    assert error.startswith("storage_error: ")  # one line, with its code
     assert "Operation not permitted" in error or "Permission denied" in error
     assert visible_files(datasets) == []
 

@@ -20,7 +20,6 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.catalog import (
-    CatalogUnavailable,
     DatasetNotFound,
     JobQueue,
     JobStatus,
@@ -238,7 +237,9 @@ def test_an_orphan_of_an_uncertain_completion_is_removed_once_its_attempt_is_ove
     first = Worker(catalogue.queue, LocalExecutor(), layout, QUIET)
 
     def database_away(*args: object, **kwargs: object) -> None:
-        raise CatalogUnavailable("server closed the connection")
+        # Not an outage the catalogue recognised (that is waited out): an error that
+        # leaves the attempt unable to tell whether its commit landed.
+        raise RuntimeError("server closed the connection during COMMIT")
 
     with monkeypatch.context() as patched:
         patched.setattr(catalogue.queue, "complete", database_away)
