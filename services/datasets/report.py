@@ -25,6 +25,7 @@ import json
 import logging
 import math
 import re
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -60,6 +61,12 @@ if TYPE_CHECKING:
     from placeit.engine.scene import ResolvedScenario
 
 logger = logging.getLogger(__name__)
+
+MATPLOTLIB_LOCK = threading.Lock()
+"""matplotlib is not thread-safe (its font-pattern parser shares pyparsing state across
+threads): jobs that run in threads of one process (``placeit batch``, a worker with
+several jobs at once) draw their reports one at a time. Without it, two reports at once
+failed one job with a ``ParseException`` from the font parser."""
 
 _ROBUST = "#1a9850"
 _FRAGILE = "#9e9e9e"
@@ -1114,7 +1121,8 @@ def write_report(
     _jinja()  # before the work, not after it
     progress = on_progress or (lambda stage, done, total: None)
     data = gather_report(dataset_dir, on_progress=progress, **options)
-    rendered = render_report(data, interactive=interactive, tile=tile, on_progress=progress)
+    with MATPLOTLIB_LOCK:
+        rendered = render_report(data, interactive=interactive, tile=tile, on_progress=progress)
     progress("write", 0, 1)
     paths = write_rendered(rendered, out_dir)
     progress("write", 1, 1)

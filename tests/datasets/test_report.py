@@ -7,6 +7,8 @@ import io
 import json
 import re
 import shutil
+import subprocess
+import sys
 from html.parser import HTMLParser
 from pathlib import Path
 
@@ -298,3 +300,36 @@ def test_render_grid_selects_what_it_is_asked(datasets: dict[str, Path], tmp_pat
         render_grid(ds, tmp_path / "x.png", mode=99)
     same_seed = render_grid(ds, tmp_path / "again.png", n=4, robust_only=True, seed=1, tile=96)
     assert np.array_equal(same_seed.rows, grid_rows)
+
+
+CONCURRENT_REPORTS = """
+import concurrent.futures, sys
+from pathlib import Path
+from placeit.datasets.report import write_report
+dataset, out = Path(sys.argv[1]), Path(sys.argv[2])
+with concurrent.futures.ThreadPoolExecutor(4) as pool:
+    futures = [
+        pool.submit(write_report, dataset, out / str(i), examples=1, samples_per_mode=1, tile=64)
+        for i in range(4)
+    ]
+    failed = [repr(f.exception()) for f in futures if f.exception() is not None]
+print(failed)
+sys.exit(1 if failed else 0)
+"""
+"""Four reports drawn at once by threads of a fresh process, as ``placeit batch`` does:
+matplotlib is first used by all of them at the same time."""
+
+
+def test_reports_drawn_at_once_in_threads_of_a_fresh_process_all_succeed(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    """matplotlib is not thread-safe: without the report's lock, one of four reports
+    drawn at once failed about one run in three (a ValueError from its font parser),
+    and a batch job failed with it."""
+    for run in range(3):
+        done = subprocess.run(
+            [sys.executable, "-c", CONCURRENT_REPORTS, str(datasets["random"]),
+             str(tmp_path / str(run))],
+            capture_output=True, text=True, timeout=600, check=False,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-2000:]
