@@ -53,14 +53,14 @@ from placeit.catalog.records import (
     json_object,
     new_id,
 )
-from placeit.catalog.tables import DatasetFileRow, DatasetRow, JobRow, UTCDateTime, table_of
+from placeit.catalog.tables import UTCDateTime
+from placeit.catalog.tables import dataset_files_table as _dataset_files
+from placeit.catalog.tables import datasets_table as _datasets
+from placeit.catalog.tables import jobs_table as _jobs
 from placeit.catalog.transactions import Transactions
 
 logger = logging.getLogger(__name__)
 
-_jobs = table_of(JobRow)
-_datasets = table_of(DatasetRow)
-_dataset_files = table_of(DatasetFileRow)
 
 MAX_ERROR_CHARS = 20_000
 """``last_error`` is truncated to this many characters (tracebacks can be huge)."""

@@ -50,24 +50,17 @@ from placeit.catalog.records import (
 )
 from placeit.catalog.tables import (
     NAME_LENGTH,
-    ApiKeyRow,
-    DatasetFileRow,
-    DatasetRow,
-    MeshOwnerRow,
-    MeshRow,
-    ScenarioRow,
-    table_of,
 )
+from placeit.catalog.tables import api_keys_table as _api_keys
+from placeit.catalog.tables import dataset_files_table as _dataset_files
+from placeit.catalog.tables import datasets_table as _datasets
+from placeit.catalog.tables import mesh_owners_table as _mesh_owners
+from placeit.catalog.tables import meshes_table as _meshes
+from placeit.catalog.tables import scenarios_table as _scenarios
 from placeit.catalog.transactions import Transactions
 
 logger = logging.getLogger(__name__)
 
-_meshes = table_of(MeshRow)
-_mesh_owners = table_of(MeshOwnerRow)
-_scenarios = table_of(ScenarioRow)
-_datasets = table_of(DatasetRow)
-_dataset_files = table_of(DatasetFileRow)
-_api_keys = table_of(ApiKeyRow)
 
 API_KEY_BYTES = 32
 """Random bytes in a new API key (``secrets.token_urlsafe``)."""

@@ -280,3 +280,13 @@ def table_of(model: type[Base]) -> Table:
     if not isinstance(table, Table):
         raise TypeError(f"{model.__name__} is not mapped to a Table")
     return table
+
+
+api_keys_table = table_of(ApiKeyRow)
+meshes_table = table_of(MeshRow)
+mesh_owners_table = table_of(MeshOwnerRow)
+scenarios_table = table_of(ScenarioRow)
+jobs_table = table_of(JobRow)
+datasets_table = table_of(DatasetRow)
+dataset_files_table = table_of(DatasetFileRow)
+"""The Core tables, for the queue's and the repository's statements."""
