@@ -17,15 +17,19 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 DESIGN = ROOT / "docs" / "design.md"
-THIS = Path(__file__).resolve().relative_to(ROOT).as_posix()
 
-#: Citations of documents that are not in the repository. ``DESIGN.md`` (upper case)
-#: is the old name of the design notes, kept outside; ``docs/design.md`` is lower case.
+#: The outside names, spelt in parts so that this file cites none of them itself: the
+#: old, upper-case name of the design notes (kept outside the repository;
+#: ``docs/design.md`` is lower case) and the workplace folder beside the clone.
+OLD_DESIGN = "DE" + "SIGN"
+OUTSIDE_FOLDER = "sha" + "red"
+
+#: Citations of documents that are not in the repository.
 OUTSIDE_CITATIONS = {
-    "DESIGN.md": re.compile(r"DESIGN\.md"),
-    "DESIGN §N": re.compile(r"\bDESIGN\s*§"),
-    "../shared": re.compile(r"\.\./shared\b"),
-    "/work/shared": re.compile(r"/work/shared\b"),
+    f"{OLD_DESIGN}.md": re.compile(rf"{OLD_DESIGN}\.md"),
+    f"{OLD_DESIGN} §N": re.compile(rf"\b{OLD_DESIGN}\s*§"),
+    f"../{OUTSIDE_FOLDER}": re.compile(rf"\.\./{OUTSIDE_FOLDER}\b"),
+    f"/work/{OUTSIDE_FOLDER}": re.compile(rf"/work/{OUTSIDE_FOLDER}\b"),
 }
 #: ``docs/design.md §6c, §7`` or ``docs/design.md §6b/§6c``: the sections cited.
 DESIGN_CITATION = re.compile(r"docs/design\.md((?:[\s,/]*(?:and\s+)?§\d+[a-z]?)+)")
@@ -47,14 +51,11 @@ def tracked_files() -> list[str]:
 
 
 def tracked_texts() -> dict[str, str]:
-    """The tracked text files (UTF-8, no NUL byte) and their contents, by path.
-
-    This file is left out: it spells the patterns it looks for.
-    """
+    """The tracked text files (UTF-8, no NUL byte) and their contents, by path."""
     texts = {}
     for rel in tracked_files():
         path = ROOT / rel
-        if rel == THIS or not path.is_file():  # deleted in the work tree: not committed yet
+        if not path.is_file():  # deleted in the work tree: not committed yet
             continue
         data = path.read_bytes()
         if b"\0" in data:
@@ -113,21 +114,22 @@ def sql_imports(rel: str, source: str) -> list[str]:
 
 def test_outside_citations_are_found_and_the_repository_s_own_are_not() -> None:
     texts = {
-        "a.py": '"""Frames (DESIGN.md §3)."""\n',
-        "b.md": "see ../shared/paper and /work/shared/x\n",
-        "c.md": "The layering rule of DESIGN §2\n",
+        "a.py": f'"""Frames ({OLD_DESIGN}.md §3)."""\n',
+        "b.md": f"see ../{OUTSIDE_FOLDER}/paper and /work/{OUTSIDE_FOLDER}/x\n",
+        "c.md": f"The layering rule of {OLD_DESIGN} §2\n",
         "d.py": "# docs/design.md §3, ARCHITECTURE.md\n",
     }
     assert outside_citations(texts) == [
-        "a.py:1: cites DESIGN.md",
-        "b.md:1: cites ../shared",
-        "b.md:1: cites /work/shared",
-        "c.md:1: cites DESIGN §N",
+        f"a.py:1: cites {OLD_DESIGN}.md",
+        f"b.md:1: cites ../{OUTSIDE_FOLDER}",
+        f"b.md:1: cites /work/{OUTSIDE_FOLDER}",
+        f"c.md:1: cites {OLD_DESIGN} §N",
     ]
 
 
 def test_design_citations_name_their_sections() -> None:
-    texts = {"a.py": "x (docs/design.md §6c, §7) and docs/design.md §6b/§6c; docs/design.md §11"}
+    doc = "docs/design" + ".md"  # in parts: this file's own citations are checked too
+    texts = {"a.py": f"x ({doc} §6c, §7) and {doc} §6b/§6c; {doc} §11"}
     assert unknown_design_sections(texts, {"6b", "6c", "7"}) == ["a.py:1: §11"]
     assert design_sections("## 6b. Contracts\n## 10. Stages\n### not a section\n") == {"6b", "10"}
 
