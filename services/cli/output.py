@@ -77,8 +77,8 @@ class StageBars:
         from placeit.workers.pipeline import default_registry
 
         registry = default_registry()
-        self._LABELS = registry.labels()  # from each stage's declaration
-        self._COUNTED = registry.counted()
+        self._labels = registry.labels()  # from each stage's declaration
+        self._counted = registry.counted()
         self._bar = bar
         self._every_s = every_s
         self._clock = clock
@@ -103,8 +103,8 @@ class StageBars:
             self._stage = p.stage
             self._start = self._last_line = now
             if self._bar is None and p.stage != "done":  # the summary line follows
-                console.print(f"{self._LABELS.get(p.stage, p.stage)} …", highlight=False)
-        if p.stage not in self._COUNTED:
+                console.print(f"{self._labels.get(p.stage, p.stage)} …", highlight=False)
+        if p.stage not in self._counted:
             return
         info = self._info(p, now - self._start)
         if self._bar is None:
@@ -112,7 +112,7 @@ class StageBars:
                 self._last_line = now
                 eta = "" if p.eta_seconds is None else f", about {p.eta_seconds:.0f} s left"
                 console.print(
-                    f"  {self._LABELS[p.stage]}: {p.stage_done}/{p.stage_total} "
+                    f"  {self._labels[p.stage]}: {p.stage_done}/{p.stage_total} "
                     f"({100 * p.stage_done / p.stage_total:.0f} %) after {now - self._start:.0f} s"
                     f"{eta}" + (f" · {info}" if info else ""),
                     highlight=False,
@@ -121,7 +121,7 @@ class StageBars:
             return
         if p.stage not in self._tasks:
             self._tasks[p.stage] = self._bar.add_task(
-                self._LABELS[p.stage], total=p.stage_total or None, info=info
+                self._labels[p.stage], total=p.stage_total or None, info=info
             )
         self._bar.update(
             self._tasks[p.stage], completed=p.stage_done, total=p.stage_total or None, info=info

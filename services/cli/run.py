@@ -409,6 +409,7 @@ def report(
     """
     from placeit.datasets.analysis import AnalysisError
     from placeit.datasets.report import write_report
+    from placeit.workers.pipeline import default_registry
 
     folder, mesh_dir = dataset_folder(ident, data_dir, database_url)
     pooled = [dataset_folder(p, data_dir, database_url)[0] for p in pool or []]
@@ -429,6 +430,7 @@ def report(
                 folder, out, pooled=pooled, references=references, mesh_dir=mesh_dir,
                 exclude_edges=no_edges, interactive=not no_3d, seed=seed,
                 on_progress=on_progress,
+                extra_sections=default_registry().report_sections(None, folder),
             )  # fmt: skip
         except (AnalysisError, MeshError, ValueError) as exc:
             raise fail(str(exc)) from exc

@@ -28,6 +28,7 @@ from placeit.schemas.datasets import (
     PLACEMENTS_FILE,
     SCHEMA_VERSION,
 )
+from placeit.schemas.layout import DATASET_FILES
 
 _PACKAGES = ("placeit", "pybullet", "mujoco", "numpy", "scipy", "trimesh", "ribs", "pyarrow")
 
@@ -139,8 +140,7 @@ def write_dataset(
             )
         placements_tab = placements_tab.append_column(column_field, values)
     tables = dict(tables or {})
-    reserved = {EVALUATIONS_FILE, PLACEMENTS_FILE, GRASPS_FILE, GRASP_PLACE_PAIRS_FILE}
-    bad = [n for n in tables if n in reserved or not n.endswith(".parquet") or "/" in n]
+    bad = [n for n in tables if n in DATASET_FILES or not n.endswith(".parquet") or "/" in n]
     if bad:
         raise ValueError(f"stage tables must be new *.parquet names in the folder, got {bad}")
     out_dir = Path(out_dir)

@@ -54,6 +54,7 @@ from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE
+from placeit.schemas.layout import REPORT_HTML, REPORT_JSON
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -1074,10 +1075,10 @@ def write_rendered(rendered: RenderedReport, out_dir: str | Path) -> ReportPaths
             "heatmap": {k: str(v.relative_to(out)) for k, v in heat_paths.items()},
         },
     }
-    json_path = out / "report.json"
+    json_path = out / REPORT_JSON
     text = json.dumps(numbers, indent=1, allow_nan=False, default=_json_default)
     write_atomic(json_path, (text.encode("utf-8"),))
-    html_path = out / "report.html"
+    html_path = out / REPORT_HTML
     write_atomic(html_path, (rendered.html.encode("utf-8"),))
     return ReportPaths(html=html_path, json=json_path, figures=figures, heatmap=heat_paths)
 

@@ -63,8 +63,10 @@ def _run(ctx: StageContext, options: None) -> np.ndarray:
 def _report(dataset_dir):
     import pyarrow.parquet as pq
 
-    heights = pq.read_table(dataset_dir / "placements.parquet").column("toy_height")
-    top = max(heights.to_pylist(), default=0.0)
+    table = pq.read_table(dataset_dir / "placements.parquet")
+    if "toy_height" not in table.column_names:  # a dataset made without this stage
+        return []
+    top = max(table.column("toy_height").to_pylist(), default=0.0)
     return [ReportSection("toy", "Toy heights", f"<p>highest placement: {top:.4f} m</p>",
                           numbers={"highest": top})]
 
@@ -189,3 +191,20 @@ def test_the_toy_stage_shows_in_the_cli_and_the_report(toy_stage: str, tmp_path:
     report = json.loads((out / "report" / "report.json").read_text(encoding="utf-8"))
     heights = pq.read_table(out / "placements.parquet").column("toy_height").to_numpy()
     assert report["sections"]["toy"] == {"highest": pytest.approx(float(heights.max()))}
+
+
+def test_a_stage_adds_only_the_columns_and_files_it_declares() -> None:
+    import dataclasses
+
+    import pyarrow as pa
+
+    from placeit.workers.pipeline import DatasetPart
+    from placeit.workers.pipeline.run import _as_declared
+
+    stage = dataclasses.replace(discover().get("dr"), adds_columns=("a",), adds_tables=())
+    column = (pa.field("a", pa.float64()), pa.array([1.0]))
+    part = DatasetPart(columns=(column,))
+    assert _as_declared(stage, part) is part
+    undeclared = DatasetPart(columns=(column,), tables={"extra.parquet": pa.table({"x": [1]})})
+    with pytest.raises(ValueError, match=r"extra\.parquet"):
+        _as_declared(stage, undeclared)

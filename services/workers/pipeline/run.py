@@ -22,7 +22,7 @@ from placeit.schemas.search import method_parts
 from placeit.workers.checkpoints import job_identity
 from placeit.workers.pipeline.contracts import JobContext, JobSummary, Seams
 from placeit.workers.pipeline.registry import StageRegistry, default_registry
-from placeit.workers.pipeline.stage import DatasetPart, StageClock, StageContext
+from placeit.workers.pipeline.stage import DatasetPart, Stage, StageClock, StageContext
 
 __all__ = ["run_job"]
 
@@ -79,7 +79,8 @@ def run_job(
         executor_stats.update(backend.stats())
     for stage in (s for s in stages if not s.after_dataset):
         if stage.dataset is not None:
-            parts.append(stage.dataset(ctx.results[stage.name], ctx.for_stage(stage)))
+            part = stage.dataset(ctx.results[stage.name], ctx.for_stage(stage))
+            parts.append(_as_declared(stage, part))
     clock.enter("dataset")
     search = ctx.search
     part = DatasetPart.merge(parts)
@@ -125,3 +126,19 @@ def run_job(
         extra={"action": "job_done", **clock.log, "evaluations": result.evaluations},
     )
     return result
+
+
+def _as_declared(stage: Stage, part: DatasetPart) -> DatasetPart:
+    """``part``, once the columns and files it adds are among those ``stage`` declares.
+
+    Raises:
+        ValueError: the stage adds a column or a file it does not declare.
+    """
+    columns = {field.name for field, _ in part.columns} - set(stage.adds_columns)
+    tables = set(part.tables) - set(stage.adds_tables)
+    if columns or tables:
+        raise ValueError(
+            f"stage {stage.name!r} adds {sorted(columns | tables)} without declaring them "
+            "(Stage.adds_columns / adds_tables)"
+        )
+    return part

@@ -143,7 +143,9 @@ class Stage:
             of :class:`~placeit.workers.pipeline.contracts.JobSummary`; any other key
             lands in ``JobSummary.stages[name]``).
         report: ``(dataset folder) → sections``: what it adds to the report, read from
-            the written dataset (so that ``placeit report`` gives it too).
+            the written dataset, so that ``placeit report`` of a folder gives it too
+            (there, for any dataset: no section when the folder lacks the stage's files
+            or columns).
         adds_columns: the ``placements.parquet`` columns its ``dataset`` adds.
         adds_tables: the files its ``dataset`` adds.
     """
