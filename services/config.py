@@ -48,26 +48,21 @@ DEFAULT_DATA_DIR = Path("placeit-data")
 PARTIAL_PREFIX = ".partial-"
 
 
-def _setting(value: str | Path | None, env: str) -> str | None:
-    """``value`` if given, else the environment variable ``env``, else None (stripped)."""
-    if value is not None and str(value).strip():
-        return str(value).strip()
-    return os.environ.get(env, "").strip() or None
-
-
 def data_dir_from_env(value: str | Path | None = None) -> Path:
     """The data folder: ``value``, else ``PLACEIT_DATA_DIR``, else ``./placeit-data``."""
     if value is not None and str(value).strip():
-        return Path(value)  # as given (a path's own spaces are kept)
-    setting = _setting(None, DATA_DIR_ENV)
-    return Path(setting) if setting else DEFAULT_DATA_DIR
+        return Path(value)
+    env = os.environ.get(DATA_DIR_ENV, "").strip()
+    return Path(env) if env else DEFAULT_DATA_DIR
 
 
 def database_url_from_env(data_dir: Path, value: str | None = None) -> str:
     """The catalogue URL: ``value``, else ``PLACEIT_DATABASE_URL``, else SQLite in ``data_dir``."""
-    setting = _setting(value, DATABASE_URL_ENV)
-    if setting:
-        return setting
+    if value is not None and value.strip():
+        return value.strip()
+    env = os.environ.get(DATABASE_URL_ENV, "").strip()
+    if env:
+        return env
     from placeit.catalog import default_url  # the catalogue's own embedded default
 
     return default_url(data_dir)

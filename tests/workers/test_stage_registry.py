@@ -208,3 +208,18 @@ def test_a_stage_adds_only_the_columns_and_files_it_declares() -> None:
     undeclared = DatasetPart(columns=(column,), tables={"extra.parquet": pa.table({"x": [1]})})
     with pytest.raises(ValueError, match=r"extra\.parquet"):
         _as_declared(stage, undeclared)
+
+
+def test_a_job_sent_to_another_process_keeps_everything_but_its_hooks(spec: JobSpec) -> None:
+    """The ``ray-task`` executor sends ``without_hooks()``: the dataset id (the card's)
+    and the folders travel, the callbacks do not."""
+    job = JobContext(
+        spec, Path("out"), work_dir=Path("w"), mesh_dir=Path("m"), grasp_dir=Path("g"),
+        dataset_id="d" * 32, on_progress=print, should_cancel=bool, should_stop=bool,
+        on_mesh_event=print,
+    )  # fmt: skip
+    sent = job.without_hooks()
+    assert sent == job  # the hooks are not part of a job's equality
+    assert (sent.dataset_id, sent.work_dir, sent.grasp_dir) == ("d" * 32, Path("w"), Path("g"))
+    hooks = (sent.on_progress, sent.should_cancel, sent.should_stop, sent.on_mesh_event)
+    assert hooks == (None, None, None, None)

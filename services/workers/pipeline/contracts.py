@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from contextlib import AbstractContextManager
 from dataclasses import asdict, dataclass, field
@@ -86,7 +87,9 @@ class JobContext:
 
     def without_hooks(self) -> JobContext:
         """The same job without its callbacks (to send it to another process)."""
-        return JobContext(self.spec, self.out_dir, self.work_dir, self.mesh_dir, self.grasp_dir)
+        return dataclasses.replace(
+            self, on_progress=None, should_cancel=None, should_stop=None, on_mesh_event=None
+        )
 
 
 @dataclass(frozen=True)
