@@ -325,6 +325,19 @@ def process_tree(root: int) -> list[int]:
     return out
 
 
+def _first_word(path: Path) -> str:
+    """The first word of a /proc file, or ``""`` where the file is absent or empty.
+
+    ``/proc/<pid>/autogroup`` is empty on kernels built without autogroup scheduling
+    and in some containers, so its absence or emptiness is not an error.
+    """
+    try:
+        words = path.read_text().split()
+    except OSError:
+        return ""
+    return words[0] if words else ""
+
+
 def proc_sample(pid: int) -> dict[str, Any] | None:
     """CPU ticks, niceness, run delay and name of one process (``None`` if gone).
 
@@ -340,9 +353,7 @@ def proc_sample(pid: int) -> dict[str, Any] | None:
         for task in (base / "task").iterdir():
             with contextlib.suppress(OSError, ValueError, IndexError):
                 delay += int((task / "schedstat").read_text().split()[1])
-        autogroup = (
-            (base / "autogroup").read_text().split()[0] if (base / "autogroup").exists() else ""
-        )
+        autogroup = _first_word(base / "autogroup")
         cmdline = (base / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
     except OSError:
         return None

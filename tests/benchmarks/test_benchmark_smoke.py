@@ -321,3 +321,20 @@ def test_warm_start(tmp_path: Path) -> None:
     assert {"cold_first_batch_s", "prepared_first_batch_s", "prepare_s"} <= set(out)
     assert len(out["runs"]["cold"]) == len(out["runs"]["prepared"]) == 1
     assert out["runs"]["cold"][0]["prepare_s"] == 0.0
+
+
+def test_api_load_reads_an_empty_or_absent_proc_file_as_no_word(tmp_path: Path) -> None:
+    """CI's kernel leaves ``/proc/<pid>/autogroup`` empty; the sampler must not fail on it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("api_load", ROOT / "benchmarks" / "api_load.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    empty = tmp_path / "autogroup"
+    empty.write_text("")
+    assert module._first_word(empty) == ""
+    assert module._first_word(tmp_path / "absent") == ""
+    empty.write_text("/autogroup-12 nice 0\n")
+    assert module._first_word(empty) == "/autogroup-12"
+    assert module.proc_sample(os.getpid()) is not None
