@@ -1,0 +1,1 @@
+"""Simulated pick-and-place deployment: a Franka Panda arm executes grasp–place pairs."""
