@@ -104,6 +104,18 @@ def _lease_delta(lease_seconds: float) -> timedelta:
     return timedelta(seconds=float(lease_seconds))
 
 
+def _log_attempt(message: str, action: str, job_id: str, attempt: int, **fields: Any) -> None:
+    """Logs one transition of an attempt: ``action``, ``job_id``, ``attempt``, then ``fields``.
+
+    The record names the caller's line (``stacklevel=2``), as a direct call would.
+    """
+    logger.info(
+        message,
+        extra={"action": action, "job_id": job_id, "attempt": attempt, **fields},
+        stacklevel=2,
+    )
+
+
 def _out_of_attempts(row: Mapping[str, Any]) -> bool:
     """Whether a job row used up its attempts (graceful requeues do not count)."""
     return bool(row["attempts"] - row["requeues"] >= row["max_attempts"])
@@ -571,10 +583,7 @@ class JobQueue:
             row = self._fenced_update(
                 conn, job_id, attempt, {"checkpoint_path": str(path), "updated_at": self._now()}
             )
-        logger.info(
-            "checkpoint saved",
-            extra={"action": "checkpoint", "job_id": job_id, "attempt": attempt, "path": path},
-        )
+        _log_attempt("checkpoint saved", "checkpoint", job_id, attempt, path=path)
         return row_to_job(row)
 
     def complete(
@@ -652,17 +661,8 @@ class JobQueue:
                 f"job {job_id!r}: dataset {dataset.id!r} could not be recorded "
                 f"({exc.orig}); nothing was written and the job is still running"
             ) from exc
-        job = row_to_job(row)
-        logger.info(
-            "job succeeded",
-            extra={
-                "action": "complete",
-                "job_id": job_id,
-                "attempt": attempt,
-                "dataset_id": dataset.id,
-            },
-        )
-        return job
+        _log_attempt("job succeeded", "complete", job_id, attempt, dataset_id=dataset.id)
+        return row_to_job(row)
 
     def fail(self, job_id: str, attempt: int, error: str, *, permanent: bool = False) -> Job:
         """Reports that the attempt failed.
@@ -704,18 +704,10 @@ class JobQueue:
             if status.is_terminal:
                 values["finished_at"] = now
             row = self._fenced_update(conn, job_id, attempt, values)
-        job = row_to_job(row)
-        logger.info(
-            "attempt failed",
-            extra={
-                "action": "fail",
-                "job_id": job_id,
-                "attempt": attempt,
-                "status": str(status),
-                "permanent": permanent,
-            },
+        _log_attempt(
+            "attempt failed", "fail", job_id, attempt, status=str(status), permanent=permanent
         )
-        return job
+        return row_to_job(row)
 
     def requeue(self, job_id: str, attempt: int, *, reason: str | None = None) -> Job:
         """Hands a running attempt back to the queue without using up an attempt.
@@ -749,15 +741,8 @@ class JobQueue:
                 values.update(status=JobStatus.QUEUED, requeues=_jobs.c.requeues + 1)
             row = self._fenced_update(conn, job_id, attempt, values)
         job = row_to_job(row)
-        logger.info(
-            "attempt requeued",
-            extra={
-                "action": "requeue",
-                "job_id": job_id,
-                "attempt": attempt,
-                "status": str(job.status),
-                "reason": reason,
-            },
+        _log_attempt(
+            "attempt requeued", "requeue", job_id, attempt, status=str(job.status), reason=reason
         )
         return job
 
@@ -780,9 +765,7 @@ class JobQueue:
                     **_released(),
                 },
             )
-        logger.info(
-            "job cancelled", extra={"action": "cancel", "job_id": job_id, "attempt": attempt}
-        )
+        _log_attempt("job cancelled", "cancel", job_id, attempt)
         return row_to_job(row)
 
     # ----------------------------------------------------------------- reaper

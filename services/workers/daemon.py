@@ -367,37 +367,27 @@ class LeaseKeeper:
                 lease_seconds=self._config.lease_seconds,
             )
             if result.cancel_requested and not self.cancel_requested.is_set():
-                logger.info(
-                    "cancel seen",
-                    extra={"action": "cancel_seen", "job_id": job.id, "attempt": job.attempts},
-                )
+                _log_attempt(logging.INFO, "cancel seen", "cancel_seen", job.id, job.attempts)
                 self.cancel_requested.set()
             mtime = self._mtime()
             if mtime is not None and mtime != self._checkpoint_mtime:
                 self._queue.save_checkpoint(job.id, job.attempts, str(self._checkpoint))
                 self._checkpoint_mtime = mtime
         except (StaleAttempt, JobNotFound) as exc:
-            logger.warning(
-                "lease lost",
-                extra={
-                    "action": "lease_lost",
-                    "job_id": job.id,
-                    "attempt": job.attempts,
-                    "reason": str(exc),
-                },
+            _log_attempt(
+                logging.WARNING, "lease lost", "lease_lost", job.id, job.attempts, reason=str(exc)
             )
             self.lost.set()
         except Exception as exc:  # transient: the database may be back next tick
             if isinstance(exc, CatalogUnavailable) and self._on_outage is not None:
                 self._on_outage()
-            logger.warning(
+            _log_attempt(
+                logging.WARNING,
                 "heartbeat failed",
-                extra={
-                    "action": "heartbeat_error",
-                    "job_id": job.id,
-                    "attempt": job.attempts,
-                    "error": f"{type(exc).__name__}: {exc}",
-                },
+                "heartbeat_error",
+                job.id,
+                job.attempts,
+                error=f"{type(exc).__name__}: {exc}",
             )
 
 
@@ -802,15 +792,14 @@ class Worker:
             self._complete_when_reachable(job, record, final_progress)
         except (StaleAttempt, JobNotFound) as exc:
             remove_tree(final)
-            logger.warning(
+            _log_attempt(
+                logging.WARNING,
                 "completion refused; files removed",
-                extra={
-                    "action": "complete_refused",
-                    "job_id": job.id,
-                    "attempt": attempt,
-                    "dataset_id": dataset_id,
-                    "reason": str(exc),
-                },
+                "complete_refused",
+                job.id,
+                attempt,
+                dataset_id=dataset_id,
+                reason=str(exc),
             )
             return JobOutcome(job.id, attempt, "lost", error=str(exc))
         except DatasetConflict as exc:
@@ -821,15 +810,14 @@ class Worker:
             return self._resolve_uncertain_complete(job, dataset_id, final, exc)
         _drop_marker(final)  # a catalogue row owns the folder now
         remove_tree(self.layout.job_dir(job.id))
-        logger.info(
+        _log_attempt(
+            logging.INFO,
             "dataset published",
-            extra={
-                "action": "publish",
-                "job_id": job.id,
-                "attempt": attempt,
-                "dataset_id": dataset_id,
-                "path": str(final),
-            },
+            "publish",
+            job.id,
+            attempt,
+            dataset_id=dataset_id,
+            path=str(final),
         )
         return JobOutcome(job.id, attempt, str(JobStatus.SUCCEEDED), dataset_id=dataset_id)
 
@@ -932,16 +920,22 @@ class Worker:
             after = self.queue.requeue(job.id, job.attempts, reason=reason)
         except (StaleAttempt, JobNotFound):
             return self._lost(job)
-        logger.info(
+        _log_attempt(
+            logging.INFO,
             "job handed back to the queue; it resumes from its last checkpoint",
-            extra={"action": "requeued", "job_id": job.id, "attempt": job.attempts},
+            "requeued",
+            job.id,
+            job.attempts,
         )
         return JobOutcome(job.id, job.attempts, str(after.status))
 
     def _lost(self, job: Job) -> JobOutcome:
-        logger.warning(
+        _log_attempt(
+            logging.WARNING,
             "attempt abandoned: another worker owns the job",
-            extra={"action": "lost", "job_id": job.id, "attempt": job.attempts},
+            "lost",
+            job.id,
+            job.attempts,
         )
         return JobOutcome(job.id, job.attempts, "lost")
 
@@ -972,18 +966,32 @@ class Worker:
             return self._lost(job)
         if after.status.is_terminal:
             remove_tree(self.layout.job_dir(job.id))
-        logger.warning(
+        _log_attempt(
+            logging.WARNING,
             "job attempt failed",
-            extra={
-                "action": "job_failed",
-                "job_id": job.id,
-                "attempt": job.attempts,
-                "status": str(after.status),
-                "permanent": permanent,
-                "error": error.splitlines()[0] if error else "",
-            },
+            "job_failed",
+            job.id,
+            job.attempts,
+            status=str(after.status),
+            permanent=permanent,
+            error=error.splitlines()[0] if error else "",
         )
         return JobOutcome(job.id, job.attempts, str(after.status), error=error)
+
+
+def _log_attempt(
+    level: int, message: str, action: str, job_id: str, attempt: int, **fields: Any
+) -> None:
+    """Logs an event of one attempt: ``action``, ``job_id``, ``attempt``, then ``fields``.
+
+    The record names the caller's line (``stacklevel=2``), as a direct call would.
+    """
+    logger.log(
+        level,
+        message,
+        extra={"action": action, "job_id": job_id, "attempt": attempt, **fields},
+        stacklevel=2,
+    )
 
 
 def _drop_marker(folder: Path) -> None:
