@@ -53,6 +53,7 @@ from placeit.catalog.records import (
     json_object,
     new_id,
 )
+from placeit.catalog.rows import record_of
 from placeit.catalog.tables import UTCDateTime
 from placeit.catalog.tables import dataset_files_table as _dataset_files
 from placeit.catalog.tables import datasets_table as _datasets
@@ -66,19 +67,12 @@ MAX_ERROR_CHARS = 20_000
 """``last_error`` is truncated to this many characters (tracebacks can be huge)."""
 
 
-_JOB_COLUMNS_AS_STORED = (
-    "id", "owner", "attempts", "max_attempts", "lease_owner", "lease_expires_at",
-    "heartbeat_at", "evaluations", "budget", "last_error", "checkpoint_path", "dataset_id",
-    "idempotency_key", "created_at", "started_at", "finished_at", "updated_at", "requeues",
-)  # fmt: skip
-"""The ``jobs`` columns a :class:`Job` holds as they are stored."""
-
-
 def row_to_job(row: Row[Any]) -> Job:
     """Builds a :class:`Job` from a ``jobs`` row."""
     m = row._mapping
-    return Job(
-        **{name: m[name] for name in _JOB_COLUMNS_AS_STORED},
+    return record_of(
+        Job,
+        row,
         spec=dict(m["spec"] or {}),
         status=JobStatus(m["status"]),
         progress=dict(m["progress"] or {}),

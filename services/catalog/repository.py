@@ -48,6 +48,7 @@ from placeit.catalog.records import (
     json_object,
     new_id,
 )
+from placeit.catalog.rows import record_of
 from placeit.catalog.tables import (
     NAME_LENGTH,
 )
@@ -81,47 +82,13 @@ def _check_name(name: str, what: str) -> str:
 
 def _mesh(row: Row[Any]) -> Mesh:
     m = row._mapping
-    return Mesh(
-        id=m["upload_id"],
-        owner=m["owner"],
-        sha256=m["mesh_id"],
-        filename=m["filename"],
-        stored_path=m["stored_path"],
-        format=m["format"],
-        bytes=m["bytes"],
-        report=dict(m["report"] or {}),
-        created_at=m["created_at"],
+    return record_of(
+        Mesh, row, id=m["upload_id"], sha256=m["mesh_id"], report=dict(m["report"] or {})
     )
 
 
 def _scenario(row: Row[Any]) -> Scenario:
-    m = row._mapping
-    return Scenario(
-        id=m["id"],
-        owner=m["owner"],
-        name=m["name"],
-        spec=dict(m["spec"]),
-        created_at=m["created_at"],
-    )
-
-
-def _api_key(row: Row[Any]) -> ApiKey:
-    m = row._mapping
-    return ApiKey(
-        id=m["id"], name=m["name"], created_at=m["created_at"], revoked_at=m["revoked_at"]
-    )
-
-
-def _file(row: Row[Any]) -> DatasetFileRecord:
-    m = row._mapping
-    return DatasetFileRecord(
-        name=m["name"],
-        path=m["path"],
-        rows=m["rows"],
-        bytes=m["bytes"],
-        sha256=m["sha256"],
-        fingerprint=m["fingerprint"],
-    )
+    return record_of(Scenario, row, spec=dict(row._mapping["spec"]))
 
 
 class Repository:
@@ -363,7 +330,7 @@ class Repository:
                     .where(_dataset_files.c.dataset_id.in_(ids))
                     .order_by(_dataset_files.c.dataset_id, _dataset_files.c.name)
                 ):
-                    files[f._mapping["dataset_id"]].append(_file(f))
+                    files[f._mapping["dataset_id"]].append(record_of(DatasetFileRecord, f))
         return [self._dataset(r, files[r._mapping["id"]]) for r in rows]
 
     def dataset_folders(self) -> frozenset[str]:
@@ -399,7 +366,7 @@ class Repository:
             if row is None:
                 raise DatasetNotFound(ident)
             files = [
-                _file(f)
+                record_of(DatasetFileRecord, f)
                 for f in conn.execute(
                     select(_dataset_files)
                     .where(_dataset_files.c.dataset_id == row._mapping["id"])
@@ -410,16 +377,7 @@ class Repository:
 
     @staticmethod
     def _dataset(row: Row[Any], files: list[DatasetFileRecord]) -> Dataset:
-        m = row._mapping
-        return Dataset(
-            id=m["id"],
-            job_id=m["job_id"],
-            owner=m["owner"],
-            path=m["path"],
-            meta=dict(m["meta"] or {}),
-            created_at=m["created_at"],
-            files=tuple(files),
-        )
+        return record_of(Dataset, row, meta=dict(row._mapping["meta"] or {}), files=tuple(files))
 
     # ---------------------------------------------------------------- API keys
 
@@ -489,7 +447,7 @@ class Repository:
         if row is None:
             raise ApiKeyNotFound(key_id)
         logger.info("api key revoked", extra={"action": "revoke_api_key", "key_id": key_id})
-        return _api_key(row)
+        return record_of(ApiKey, row)
 
     def get_api_key(self, key_id: str) -> ApiKey:
         """Returns a key's public record.
@@ -512,7 +470,7 @@ class Repository:
             row = conn.execute(select(_api_keys).where(where)).one_or_none()
         if row is None:
             raise ApiKeyNotFound(named)
-        return _api_key(row)
+        return record_of(ApiKey, row)
 
     def list_api_keys(self) -> list[ApiKey]:
         """Lists all keys (public records), oldest first."""
@@ -520,4 +478,4 @@ class Repository:
             rows = conn.execute(
                 select(_api_keys).order_by(_api_keys.c.created_at, _api_keys.c.id)
             ).all()
-        return [_api_key(r) for r in rows]
+        return [record_of(ApiKey, r) for r in rows]
