@@ -35,25 +35,26 @@ down_revision: str | None = "0002"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
+
+def _record_columns() -> list[sa.ColumnClause[Any]]:
+    """The columns of a mesh record both tables have, made anew: a column has one table."""
+    return [
+        sa.column("owner", sa.String()),
+        sa.column("filename", sa.String()),
+        sa.column("stored_path", sa.String()),
+        sa.column("report", sa.JSON()),
+        sa.column("created_at", sa.DateTime(timezone=True)),
+    ]
+
+
 _meshes = sa.table(
-    "meshes",
-    sa.column("id", sa.String()),
-    sa.column("owner", sa.String()),
-    sa.column("filename", sa.String()),
-    sa.column("stored_path", sa.String()),
-    sa.column("format", sa.String()),
-    sa.column("report", sa.JSON()),
-    sa.column("created_at", sa.DateTime(timezone=True)),
+    "meshes", sa.column("id", sa.String()), sa.column("format", sa.String()), *_record_columns()
 )
 _mesh_owners = sa.table(
     "mesh_owners",
     sa.column("mesh_id", sa.String()),
-    sa.column("owner", sa.String()),
     sa.column("upload_id", sa.String()),
-    sa.column("filename", sa.String()),
-    sa.column("stored_path", sa.String()),
-    sa.column("report", sa.JSON()),
-    sa.column("created_at", sa.DateTime(timezone=True)),
+    *_record_columns(),
 )
 _OWNER_COLUMNS = ("upload_id", "filename", "stored_path", "report")
 
