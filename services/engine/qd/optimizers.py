@@ -342,11 +342,12 @@ class _Told(NamedTuple):
 class _BaseOptimizer:
     """Shared ask/tell bookkeeping and validation.
 
-    Subclasses implement ``_setup`` (called last by ``__init__``), ``_ask_batch``,
-    ``_tell_batch`` and ``elites``.
+    Subclasses implement ``_setup`` (called last by ``__init__``; it sets ``_archive``),
+    ``_ask_batch``, ``_tell_batch`` and ``elites``.
     """
 
     _name: ClassVar[OptimizerName]
+    _archive: GridArchive
 
     def __init__(
         self,
@@ -397,6 +398,16 @@ class _BaseOptimizer:
     def pending(self) -> bool:
         """True between :meth:`ask` and :meth:`tell`."""
         return self._pending is not None
+
+    @property
+    def archive(self) -> GridArchive:
+        """The pyribs archive the optimiser searches with (read it; do not add to it).
+
+        What it holds is the optimiser's own: successes (random sampling, ME_rand),
+        successes and failures (ME_scs), or CMA-MAE's thresholds (its best successes
+        are in :attr:`CmaMae.result_archive`).
+        """
+        return self._archive
 
     # -- the contract ----------------------------------------------------------------
 
@@ -575,11 +586,6 @@ class RandomSampler(_BaseOptimizer):
         self._rng = np.random.default_rng(sampling_seed)
         self._archive = _grid_archive(self.genome_dim, self.archive_resolution, archive_seed)
 
-    @property
-    def archive(self) -> GridArchive:
-        """The pyribs archive of successes (read it; do not add to it)."""
-        return self._archive
-
     def _ask_batch(self) -> np.ndarray:
         return self._rng.uniform(-1.0, 1.0, size=(self.params.batch_size, self.genome_dim))
 
@@ -674,11 +680,6 @@ class MapElites(_BaseOptimizer):
     def selection(self) -> Literal["rand", "scs"]:
         """The parent-selection rule."""
         return self._selection
-
-    @property
-    def archive(self) -> GridArchive:
-        """The pyribs archive (read it; do not add to it)."""
-        return self._archive
 
     @property
     def last_parents(self) -> np.ndarray | None:
@@ -870,11 +871,6 @@ class CmaMae(_BaseOptimizer):
             for i in range(n)
         ]
         self._scheduler = Scheduler(self._archive, emitters)
-
-    @property
-    def archive(self) -> GridArchive:
-        """The CMA-MAE optimisation archive, with thresholds (read it; do not add)."""
-        return self._archive
 
     @property
     def result_archive(self) -> GridArchive:
