@@ -41,6 +41,7 @@ from placeit.api.deps import Ctx, Owner
 from placeit.api.downloads import OpenFileResponse
 from placeit.api.errors import ApiError, is_disk_full, responses, storage_full
 from placeit.api.integrity import FileProblem, VerifiedFile
+from placeit.api.paging import Limit, Offset, page_of
 from placeit.api.views import (
     DatasetChecked,
     DatasetCheckedList,
@@ -56,7 +57,6 @@ from placeit.schemas.enums import Status
 
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
 
-MAX_PAGE = 200
 PARQUET_MEDIA_TYPE = "application/vnd.apache.parquet"
 ZIP_MEDIA_TYPE = "application/zip"
 SCAN_BATCH_ROWS = 128 * 1024
@@ -157,19 +157,13 @@ def _checked_page(ctx: ApiContext, rows: list[Dataset]) -> list[DatasetChecked]:
 async def list_datasets(
     ctx: Ctx,
     owner: Owner,
-    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Limit = 50,
+    offset: Offset = 0,
 ) -> DatasetCheckedList:
     """A page of this key's datasets, with the state of their files."""
     rows = await ctx.db(ctx.repo.list_datasets, owner, limit=limit + 1, offset=offset)
-    more = len(rows) > limit
-    items = await run_in_threadpool(_checked_page, ctx, rows[:limit])
-    return DatasetCheckedList(
-        items=items,
-        limit=limit,
-        offset=offset,
-        next_offset=offset + limit if more else None,
-    )
+    page = page_of(rows, limit, offset)
+    return page.answer(DatasetCheckedList, await run_in_threadpool(_checked_page, ctx, page.rows))
 
 
 # ---------------------------------------------------------------------------- detail

@@ -22,6 +22,7 @@ from pydantic import ValidationError
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner, bearer_scheme
 from placeit.api.errors import ApiError, responses
+from placeit.api.paging import Limit, Offset, page_of
 from placeit.api.views import job_public
 from placeit.catalog import InvalidApiKey, Job, JobStatus, MeshNotFound, ScenarioNotFound
 from placeit.schemas.api import JobCreate, JobList, JobPublic, JobStatusName
@@ -34,7 +35,6 @@ logger = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
-MAX_PAGE = 200
 IDEMPOTENCY_PATTERN = r"^[\x21-\x7e]{1,255}$"
 
 _EXAMPLES = {
@@ -193,18 +193,13 @@ async def list_jobs(
     status: Annotated[
         JobStatusName | None, Query(description="Only jobs with this status.")
     ] = None,
-    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Limit = 50,
+    offset: Offset = 0,
 ) -> JobList:
     """A page of this key's jobs."""
     rows = await ctx.db(ctx.queue.list_jobs, owner, status, limit=limit + 1, offset=offset)
-    more = len(rows) > limit
-    return JobList(
-        items=[job_public(j) for j in rows[:limit]],
-        limit=limit,
-        offset=offset,
-        next_offset=offset + limit if more else None,
-    )
+    page = page_of(rows, limit, offset)
+    return page.answer(JobList, [job_public(j) for j in page.rows])
 
 
 JobId = Annotated[str, Path(max_length=64, description="The job id.")]

@@ -5,13 +5,14 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Body, Path, Query
+from fastapi import APIRouter, Body, Path
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner
 from placeit.api.errors import ApiError, responses
+from placeit.api.paging import Limit, Offset, page_of
 from placeit.api.views import scenario_public
 from placeit.catalog import MeshNotFound
 from placeit.schemas.api import (
@@ -24,8 +25,6 @@ from placeit.schemas.api import (
 from placeit.schemas.scenario import ScenarioSpec
 
 router = APIRouter(prefix="/v1/scenarios", tags=["scenarios"])
-
-MAX_PAGE = 200
 
 _EXAMPLES = {
     "uploaded-on-builtin": {
@@ -230,18 +229,13 @@ async def list_builtin(owner: Owner) -> BuiltinScenarioList:
 async def list_scenarios(
     ctx: Ctx,
     owner: Owner,
-    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    limit: Limit = 50,
+    offset: Offset = 0,
 ) -> ScenarioList:
     """This key's scenarios."""
     rows = await ctx.db(ctx.repo.list_scenarios, owner, limit=limit + 1, offset=offset)
-    more = len(rows) > limit
-    return ScenarioList(
-        items=[scenario_public(s) for s in rows[:limit]],
-        limit=limit,
-        offset=offset,
-        next_offset=offset + limit if more else None,
-    )
+    page = page_of(rows, limit, offset)
+    return page.answer(ScenarioList, [scenario_public(s) for s in page.rows])
 
 
 @router.get(

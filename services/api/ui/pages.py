@@ -24,6 +24,7 @@ from placeit.api.deps import Ctx, current_owner
 from placeit.api.errors import ApiError
 from placeit.api.mesh_check import MESH_FORMATS
 from placeit.api.middleware import BodyLimitMiddleware
+from placeit.api.paging import Offset
 from placeit.api.routes import datasets as api_datasets
 from placeit.api.routes import jobs as api_jobs
 from placeit.api.routes import scenarios as api_scenarios
@@ -183,7 +184,7 @@ async def jobs_page(
     ctx: Ctx,
     caller: PageCaller,
     status: Annotated[JobStatusName | None, Query()] = None,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """This key's jobs with their status and progress."""
     page = await api_jobs.list_jobs(
@@ -301,7 +302,7 @@ async def datasets_page(
     request: Request,
     ctx: Ctx,
     caller: PageCaller,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    offset: Offset = 0,
 ) -> Response:
     """This key's datasets."""
     page = await api_datasets.list_datasets(
