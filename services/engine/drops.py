@@ -37,7 +37,7 @@ from placeit.engine.labels import (
     pose_variance,
     stays_put,
 )
-from placeit.engine.records import RowRecords
+from placeit.engine.records import StatusRecords
 from placeit.engine.simulation import Simulation
 from placeit.schemas.enums import STATUS_CODES
 from placeit.schemas.scenario import SimParams
@@ -50,7 +50,7 @@ __all__ = ["MEASURE_DIM", "DropResults", "DropSimulator", "drop_results", "pose_
 
 
 @dataclass(frozen=True)
-class DropResults(RowRecords):
+class DropResults(StatusRecords):
     """Outcomes of a batch of n drops (poses: object frame in the support frame).
 
     Attributes:
@@ -76,14 +76,8 @@ class DropResults(RowRecords):
     measures: np.ndarray
     steps: np.ndarray
 
-    @property
-    def success(self) -> np.ndarray:
-        """(n,) bool: status is success."""
-        return self.status == SUCCESS
-
-    def status_names(self) -> list[str]:
-        """Status values as strings."""
-        return [STATUS_CODES[int(s)].value for s in self.status]
+    status_codes = STATUS_CODES
+    success_code = SUCCESS
 
 
 def drop_results(

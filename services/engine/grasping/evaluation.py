@@ -39,7 +39,7 @@ from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import GraspScene
 from placeit.engine.grasping.spaces import GraspSpace, grasp_measures
 from placeit.engine.meshes import BodyGeometry
-from placeit.engine.records import Closing, RowRecords
+from placeit.engine.records import Closing, StatusRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import (
     GRASP_STATUS_CODES,
@@ -80,7 +80,7 @@ _RAMP_TIME = 0.1  # s, shake amplitude ramp at both ends
 
 
 @dataclass(frozen=True)
-class GraspResults(RowRecords):
+class GraspResults(StatusRecords):
     """Outcomes of a batch of n grasp evaluations (poses: hand frame in the object frame).
 
     Attributes:
@@ -113,14 +113,8 @@ class GraspResults(RowRecords):
     trials: np.ndarray
     steps: np.ndarray
 
-    @property
-    def success(self) -> np.ndarray:
-        """(n,) bool: the grasp held."""
-        return self.status == _SUCCESS
-
-    def status_names(self) -> list[str]:
-        """Status values as strings."""
-        return [GRASP_STATUS_CODES[int(s)].value for s in self.status]
+    status_codes = GRASP_STATUS_CODES
+    success_code = _SUCCESS  # the grasp held
 
 
 def draw_grasp_perturbations(rng: np.random.Generator, params: GraspEvalParams) -> np.ndarray:

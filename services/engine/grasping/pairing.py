@@ -42,7 +42,7 @@ from placeit.engine.bullet import pybullet
 from placeit.engine.grasping.hand import HandGeometry, hand_geometry
 from placeit.engine.grasping.scene import PlaceScene
 from placeit.engine.labels import REST_ANGULAR_SPEED, REST_LINEAR_SPEED
-from placeit.engine.records import Closing, RowRecords
+from placeit.engine.records import Closing, StatusRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import (
     PAIR_STATUS_CODES,
@@ -208,7 +208,7 @@ def rank_pairs(
 
 
 @dataclass(frozen=True)
-class PairResults(RowRecords):
+class PairResults(StatusRecords):
     """Validation of n (placement, grasp) pairs (poses in the support frame).
 
     Attributes:
@@ -241,9 +241,8 @@ class PairResults(RowRecords):
     status: np.ndarray
     steps: np.ndarray
 
-    def status_names(self) -> list[str]:
-        """Status values as strings."""
-        return [PAIR_STATUS_CODES[int(s)].value for s in self.status]
+    status_codes = PAIR_STATUS_CODES
+    success_code = _VALID  # success: the same rows as ``valid``
 
     @classmethod
     def empty(cls) -> PairResults:
