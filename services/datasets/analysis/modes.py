@@ -16,6 +16,7 @@ from placeit.datasets.analysis.segments import (
     mean_pose_of,
     sample_rows,
     segment_1d,
+    segment_modes,
     small_sample_factor,
     with_samples,
 )
@@ -217,10 +218,7 @@ def placement_modes(
     groups: list[np.ndarray] = []
     normal = np.flatnonzero(~edge)
     if len(normal):
-        widen = small_sample_factor(len(normal))
-        tilt_seg = segment_1d(
-            tilt[normal], 0.0, 180.0, tilt_bandwidth_deg * widen, min_count=MIN_MODE_COUNT
-        )
+        tilt_seg = segment_modes(tilt[normal], 0.0, 180.0, tilt_bandwidth_deg)
         for t in range(len(tilt_seg.bounds)):
             rows = normal[tilt_seg.labels == t]
             if len(rows) == 0:
@@ -228,13 +226,12 @@ def placement_modes(
             mean_tilt = float(np.mean(tilt[rows]))
             parts = [rows]
             if 20.0 <= mean_tilt <= 160.0:
-                roll_seg = segment_1d(
+                roll_seg = segment_modes(
                     roll[rows],
                     -180.0,
                     180.0,
-                    roll_bandwidth_deg * small_sample_factor(len(rows)),
+                    roll_bandwidth_deg,
                     circular=True,
-                    min_count=MIN_MODE_COUNT,
                     prominence=0.25,
                     min_share=0.05,
                 )

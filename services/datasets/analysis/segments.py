@@ -109,6 +109,26 @@ def small_sample_factor(n: int) -> float:
     return max(1.0, (_REFERENCE_COUNT / max(n, 1)) ** 0.2)
 
 
+def segment_modes(
+    values: np.ndarray, lo: float, hi: float, bandwidth: float, **options: Any
+) -> Segments:
+    """:func:`segment_1d` into modes: the bandwidth widened for few values, big enough modes.
+
+    The bandwidth is multiplied by :func:`small_sample_factor` of ``len(values)``; a mode
+    holds at least :data:`MIN_MODE_COUNT` values.
+
+    Args:
+        values: (n,) the values.
+        lo: the low end of the range the density is computed over.
+        hi: its high end.
+        bandwidth: the kernel bandwidth for 500 values or more (see
+            :func:`small_sample_factor`).
+        **options: ``circular``, ``prominence``, ``min_share`` of :func:`segment_1d`.
+    """
+    widened = bandwidth * small_sample_factor(len(values))
+    return segment_1d(values, lo, hi, widened, min_count=MIN_MODE_COUNT, **options)
+
+
 def mean_pose_of(placements: PlacementSet, rows: np.ndarray) -> dict[str, Any]:
     """``{"position", "quat"}``: the mean pose of some rows (None each when there are none)."""
     if len(rows) == 0:
