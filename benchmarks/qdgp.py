@@ -146,7 +146,7 @@ def placements(
     drops = outcome.log.drops
     pos, quat = drops.final_pos[idx], drops.final_quat[idx]
     if len(idx):
-        stab = ev.stability.test(pos, quat, draw_perturbations(rng, len(idx), dr_trials))
+        stab = ev.stability_test(pos, quat, draw_perturbations(rng, len(idx), dr_trials))
         robust = stab.robust
     else:
         robust = np.zeros(0, dtype=bool)

@@ -89,8 +89,24 @@ class EvaluatorBase(Closing):
         *,
         early_exit: bool | None = None,
     ) -> StabilityResults:
-        """DR-test final poses (n, 3), (n, 4); see :mod:`placeit.engine.stability`.
+        """DR-test object-frame poses in the support frame; see :mod:`placeit.engine.stability`.
 
-        ``early_exit`` overrides ``DRParams.early_exit`` (False: the full-length test).
+        Each pose's statistics depend only on that pose and its own perturbations: the
+        same bits alone or in any batch.
+
+        Args:
+            position: (n, 3) positions, m.
+            quat: (n, 4) orientations ``x, y, z, w``.
+            perturbations: from :func:`~placeit.engine.stability.draw_perturbations` with
+                the same n.
+            early_exit: override ``DRParams.early_exit`` (False: the full-length test,
+                the benchmark's reference).
+
+        Raises:
+            ValueError: poses and perturbations of different lengths, or an axis
+                outside 0-5.
         """
-        return self.stability.test(position, quat, perturbations, early_exit=early_exit)
+        from placeit.engine.stability import dr_batch  # here: this module loads no engine
+
+        fast = self.stability.params.early_exit if early_exit is None else early_exit
+        return self.stability.test(dr_batch(position, quat, perturbations, fast=fast))

@@ -53,7 +53,7 @@ class MujocoStability(DRTestBase):
         self.params = params
         self.mass = float(mass)
 
-    def _test(self, batch: DRBatch) -> StabilityResults:
+    def test(self, batch: DRBatch) -> StabilityResults:
         """The test of checked poses, trial for trial the Bullet test's.
 
         The trials of all poses run together on the runner, one round per trial

@@ -73,6 +73,7 @@ __all__ = [
     "Perturbations",
     "StabilityResults",
     "StabilityTester",
+    "dr_batch",
     "draw_perturbations",
     "paper_magnitudes",
 ]
@@ -203,50 +204,47 @@ class DRBatch:
     fast: bool
 
 
-class DRTestBase:
-    """The DR test's interface, one for both engines: checks the input, then ``_test``.
+def dr_batch(
+    position: np.ndarray, quat: np.ndarray, perturbations: Perturbations, *, fast: bool
+) -> DRBatch:
+    """Checks poses and their perturbations: the batch a DR test runs.
 
-    A subclass sets ``params`` and implements :meth:`_test`.
+    Args:
+        position: (n, 3) object-frame positions in the support frame, m.
+        quat: (n, 4) orientations ``x, y, z, w``.
+        perturbations: from :func:`draw_perturbations` with the same n.
+        fast: run the fast test (``DRParams.early_exit``, or its override).
+
+    Raises:
+        ValueError: poses and perturbations of different lengths, or an axis outside 0-5.
+    """
+    position, quat = check_poses(position, quat)
+    axis = np.asarray(perturbations.axis, dtype=np.int64)
+    sign = np.asarray(perturbations.sign, dtype=np.float64)
+    n = len(axis)
+    if len(position) != n:
+        raise ValueError(f"{len(position)} poses but perturbations for {n}")
+    if np.any((axis < 0) | (axis >= _AXES)):
+        raise ValueError(f"perturbation axes must be in 0..{_AXES - 1}, got {axis.min()}")
+    return DRBatch(position, quat, axis, sign, fast)
+
+
+class DRTestBase:
+    """The DR test's interface, one for both engines: :meth:`test` of a checked batch.
+
+    A subclass sets ``params`` and implements :meth:`test`; the evaluators
+    (:meth:`~placeit.engine.evaluator_base.EvaluatorBase.stability_test`) check the
+    input with :func:`dr_batch`.
     """
 
     params: DRParams
 
-    def test(
-        self,
-        position: np.ndarray,
-        quat: np.ndarray,
-        perturbations: Perturbations,
-        *,
-        early_exit: bool | None = None,
-    ) -> StabilityResults:
-        """DR-test object-frame poses in the support frame.
+    def test(self, batch: DRBatch) -> StabilityResults:
+        """DR-test the batch's poses.
 
-        Each pose's statistics depend only on that pose and its own perturbations:
-        the same bits alone or in any batch.
-
-        Args:
-            position: (n, 3) positions, m.
-            quat: (n, 4) orientations ``x, y, z, w``.
-            perturbations: from :func:`draw_perturbations` with the same n.
-            early_exit: override ``DRParams.early_exit`` (False: the full-length test,
-                the benchmark's reference).
-
-        Raises:
-            ValueError: poses and perturbations of different lengths, or an axis
-                outside 0-5.
+        Each pose's statistics depend only on that pose and its own perturbations: the
+        same bits alone or in any batch.
         """
-        position, quat = check_poses(position, quat)
-        axis = np.asarray(perturbations.axis, dtype=np.int64)
-        sign = np.asarray(perturbations.sign, dtype=np.float64)
-        n = len(axis)
-        if len(position) != n:
-            raise ValueError(f"{len(position)} poses but perturbations for {n}")
-        if np.any((axis < 0) | (axis >= _AXES)):
-            raise ValueError(f"perturbation axes must be in 0..{_AXES - 1}, got {axis.min()}")
-        fast = self.params.early_exit if early_exit is None else early_exit
-        return self._test(DRBatch(position, quat, axis, sign, fast))
-
-    def _test(self, batch: DRBatch) -> StabilityResults:
         raise NotImplementedError
 
 
@@ -283,7 +281,7 @@ class StabilityTester(DRTestBase):
         #: the ``"paper"`` displacement: (translation, m; rotation, rad).
         self.displacement = paper_magnitudes(self.mass, params)
 
-    def _test(self, batch: DRBatch) -> StabilityResults:
+    def test(self, batch: DRBatch) -> StabilityResults:
         """The test of checked poses: each pose's trials in turn, in this client."""
         position, quat, fast = batch.position, batch.quat, batch.fast
         n, trials = batch.axis.shape
