@@ -143,7 +143,6 @@ def _checked_page(ctx: ApiContext, rows: list[Dataset]) -> list[DatasetChecked]:
 
 @router.get(
     "",
-    response_model=DatasetCheckedList,
     summary="List your datasets",
     description=(
         "Datasets of this key's succeeded jobs, newest first. Each carries a `state` "
@@ -240,7 +239,6 @@ def _detail(ctx: ApiContext, dataset: Dataset) -> DatasetDetail:
 
 @router.get(
     "/{dataset_id}",
-    response_model=DatasetDetail,
     summary="Get a dataset",
     description="The catalogue row, the columns of each file, and counts (rows per file, "
     "robust placements, evaluations per status). The files are checked against the "

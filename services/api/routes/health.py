@@ -22,7 +22,6 @@ RAY_CURRENT_CLUSTER = Path("/tmp/ray/ray_current_cluster")
 
 @router.get(
     "/healthz",
-    response_model=Health,
     summary="Liveness",
     description="Answers 200 as long as the process serves requests. Needs no API key.",
 )

@@ -147,7 +147,6 @@ def _submit(ctx: ApiContext, owner: str, body: JobCreate, key: str | None) -> Jo
 @router.post(
     "",
     status_code=202,
-    response_model=JobPublic,
     summary="Submit a job",
     description=(
         "Queues a search job (scenario, method, budget, seed, DR and QDGP options). The job "
@@ -182,7 +181,6 @@ async def submit(
 
 @router.get(
     "",
-    response_model=JobList,
     summary="List your jobs",
     description="This key's jobs, newest first, optionally with one status.",
     responses=responses(401, 422),
@@ -207,7 +205,6 @@ JobId = Annotated[str, Path(max_length=64, description="The job id.")]
 
 @router.get(
     "/{job_id}",
-    response_model=JobPublic,
     summary="Get a job",
     description="Status, evaluations done / budget, coverage so far, ETA and the last error.",
     responses=responses(401, 404, 422),
@@ -221,7 +218,6 @@ async def get_job(ctx: Ctx, owner: Owner, job_id: JobId) -> JobPublic:
 @router.post(
     "/{job_id}/cancel",
     status_code=202,
-    response_model=JobPublic,
     summary="Cancel a job",
     description=(
         "A queued job is cancelled at once; a running one stops at its worker's next "

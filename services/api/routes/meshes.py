@@ -122,7 +122,6 @@ def _store(
 @router.post(
     "",
     status_code=201,
-    response_model=MeshPublic,
     summary="Upload a mesh",
     description=(
         "Uploads one mesh file as multipart/form-data in the field `file`. The body is "
@@ -191,7 +190,6 @@ async def upload_mesh(
 
 @router.get(
     "/{mesh_id}",
-    response_model=MeshPublic,
     summary="Get a mesh",
     description="The mesh's record and validation report. 404 unless this API key uploaded it.",
     responses=responses(401, 404, 422),

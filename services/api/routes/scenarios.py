@@ -167,7 +167,6 @@ def _create(ctx: ApiContext, owner: str, body: ScenarioCreate) -> ScenarioPublic
 @router.post(
     "",
     status_code=201,
-    response_model=ScenarioPublic,
     summary="Create a scenario",
     description=(
         "An object and a support, each an uploaded `mesh_id` (yours) or a `builtin` mesh, "
@@ -208,7 +207,6 @@ def _builtins() -> BuiltinScenarioList:
 
 @router.get(
     "/builtin",
-    response_model=BuiltinScenarioList,
     summary="List the built-in scenarios",
     description="The built-in scenarios (usable as `scenario` in POST /v1/jobs) and the "
     "built-in mesh names (usable as `builtin` in POST /v1/scenarios).",
@@ -221,7 +219,6 @@ async def list_builtin(owner: Owner) -> BuiltinScenarioList:
 
 @router.get(
     "",
-    response_model=ScenarioList,
     summary="List your scenarios",
     description="Scenarios created with this API key, newest first.",
     responses=responses(401, 422),
@@ -240,7 +237,6 @@ async def list_scenarios(
 
 @router.get(
     "/{scenario_id}",
-    response_model=ScenarioPublic,
     summary="Get a scenario",
     description="404 unless this API key created it.",
     responses=responses(401, 404, 422),
