@@ -2,79 +2,38 @@
 
 from __future__ import annotations
 
+from importlib import resources
 from pathlib import Path
 
 from placeit.schemas.scenario import ScenarioSpec
 
-_KIND = {
-    "table-top": "table-top",
-    "stacking": "stacking",
-    "insertion": "insertion",
-    "hanging": "hanging",
+#: The built-in scenarios, in the paper's order, and their kind. Each is a scenario file,
+#: ``assets/scenarios/<name>.yaml``, written as a user's scenario file would be.
+_KINDS: dict[str, str] = {
+    "banana-on-table": "table-top",
+    "mug-on-table": "table-top",
+    "power-drill-on-table": "table-top",
+    "stack-bowl": "stacking",
+    "peg-in-hole": "insertion",
+    "spoon-in-mug": "insertion",
+    "screwdriver-on-support": "insertion",
+    "hanging-mug": "hanging",
+    "bowl-on-plate": "stacking",
 }
 
-# name → (kind, description, spec fields). Masses of generated objects are our choice,
-# typical of the real object (steel peg, steel spoon, screwdriver).
-_BUILTINS: dict[str, tuple[str, str, dict[str, object]]] = {
-    "banana-on-table": (
-        "table-top",
-        "YCB banana dropped on a 0.6 m square table top.",
-        {"object": {"builtin": "banana"}, "support": {"builtin": "table"}},
-    ),
-    "mug-on-table": (
-        "table-top",
-        "YCB mug on a 0.6 m square table top.",
-        {"object": {"builtin": "mug"}, "support": {"builtin": "table"}},
-    ),
-    "power-drill-on-table": (
-        "table-top",
-        "YCB power drill on a 0.6 m square table top.",
-        {"object": {"builtin": "power_drill"}, "support": {"builtin": "table"}},
-    ),
-    "stack-bowl": (
-        "stacking",
-        "YCB bowl stacked on (or in) a second YCB bowl.",
-        {"object": {"builtin": "bowl"}, "support": {"builtin": "bowl"}},
-    ),
-    "peg-in-hole": (
-        "insertion",
-        "A 25 mm steel-like peg into a blind hole with 1.5 mm radial clearance.",
-        {"object": {"builtin": "peg", "mass": 0.08}, "support": {"builtin": "hole_block"}},
-    ),
-    "spoon-in-mug": (
-        "insertion",
-        "A generated spoon put into the YCB mug.",
-        {"object": {"builtin": "spoon", "mass": 0.035}, "support": {"builtin": "mug"}},
-    ),
-    "screwdriver-on-support": (
-        "insertion",
-        "A generated screwdriver stored tip-down in a rack with three holes.",
-        {
-            "object": {"builtin": "screwdriver", "mass": 0.09},
-            "support": {"builtin": "screwdriver_support"},
-        },
-    ),
-    "hanging-mug": (
-        "hanging",
-        "The YCB mug hung by its handle on a generated mug tree.",
-        {"object": {"builtin": "mug"}, "support": {"builtin": "mug_tree"}},
-    ),
-    "bowl-on-plate": (
-        "stacking",
-        "The YCB bowl on a generated dinner plate (the paper's real-world scenario).",
-        {"object": {"builtin": "bowl"}, "support": {"builtin": "plate"}},
-    ),
-}
+
+def _builtin_file(name: str) -> Path:
+    return Path(str(resources.files("placeit.engine") / "assets" / "scenarios" / f"{name}.yaml"))
 
 
 def builtin_scenario_names() -> list[str]:
     """Names of the built-in scenarios, in the paper's order."""
-    return list(_BUILTINS)
+    return list(_KINDS)
 
 
 def scenario_kind(name: str) -> str:
     """table-top, stacking, insertion or hanging."""
-    return _KIND[_BUILTINS[name][0]]
+    return _KINDS[name]
 
 
 def builtin_scenario(name: str) -> ScenarioSpec:
@@ -83,13 +42,12 @@ def builtin_scenario(name: str) -> ScenarioSpec:
     Raises:
         KeyError: unknown name; the message lists the valid ones.
     """
-    if name not in _BUILTINS:
+    if name not in _KINDS:
         raise KeyError(
-            f"unknown scenario {name!r}; built-in scenarios are: {', '.join(_BUILTINS)} "
+            f"unknown scenario {name!r}; built-in scenarios are: {', '.join(_KINDS)} "
             "(or give the path of a scenario YAML file)"
         )
-    _, description, fields = _BUILTINS[name]
-    return ScenarioSpec.model_validate({"name": name, "description": description, **fields})
+    return ScenarioSpec.from_yaml(_builtin_file(name))
 
 
 def load_scenario(name_or_path: str) -> ScenarioSpec:
@@ -99,7 +57,7 @@ def load_scenario(name_or_path: str) -> ScenarioSpec:
         KeyError: neither a built-in name nor an existing file.
         ValueError: the file does not validate.
     """
-    if name_or_path in _BUILTINS:
+    if name_or_path in _KINDS:
         return builtin_scenario(name_or_path)
     path = Path(name_or_path)
     if path.suffix.lower() in {".yaml", ".yml"} or path.exists():
