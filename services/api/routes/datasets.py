@@ -41,7 +41,7 @@ from placeit.api.deps import Ctx, Owner
 from placeit.api.downloads import OpenFileResponse
 from placeit.api.errors import ApiError, is_disk_full, responses, storage_full
 from placeit.api.integrity import FileProblem, VerifiedFile
-from placeit.api.paging import Limit, Offset, page_of
+from placeit.api.paging import Paging
 from placeit.api.views import (
     DatasetChecked,
     DatasetCheckedList,
@@ -153,15 +153,9 @@ def _checked_page(ctx: ApiContext, rows: list[Dataset]) -> list[DatasetChecked]:
     ),
     responses=responses(401, 422),
 )
-async def list_datasets(
-    ctx: Ctx,
-    owner: Owner,
-    limit: Limit = 50,
-    offset: Offset = 0,
-) -> DatasetCheckedList:
+async def list_datasets(ctx: Ctx, owner: Owner, paging: Paging) -> DatasetCheckedList:
     """A page of this key's datasets, with the state of their files."""
-    rows = await ctx.db(ctx.repo.list_datasets, owner, limit=limit + 1, offset=offset)
-    page = page_of(rows, limit, offset)
+    page = await paging.read(ctx, ctx.repo.list_datasets, owner)
     return page.answer(DatasetCheckedList, await run_in_threadpool(_checked_page, ctx, page.rows))
 
 

@@ -22,7 +22,7 @@ from pydantic import ValidationError
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner, bearer_scheme
 from placeit.api.errors import ApiError, responses
-from placeit.api.paging import Limit, Offset, page_of
+from placeit.api.paging import Paging
 from placeit.api.views import job_public
 from placeit.catalog import InvalidApiKey, Job, JobStatus, MeshNotFound, ScenarioNotFound
 from placeit.schemas.api import JobCreate, JobList, JobPublic, JobStatusName
@@ -191,12 +191,11 @@ async def list_jobs(
     status: Annotated[
         JobStatusName | None, Query(description="Only jobs with this status.")
     ] = None,
-    limit: Limit = 50,
-    offset: Offset = 0,
+    *,
+    paging: Paging,
 ) -> JobList:
     """A page of this key's jobs."""
-    rows = await ctx.db(ctx.queue.list_jobs, owner, status, limit=limit + 1, offset=offset)
-    page = page_of(rows, limit, offset)
+    page = await paging.read(ctx, ctx.queue.list_jobs, owner, status)
     return page.answer(JobList, [job_public(j) for j in page.rows])
 
 

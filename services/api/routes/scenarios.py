@@ -12,7 +12,7 @@ from starlette.concurrency import run_in_threadpool
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner
 from placeit.api.errors import ApiError, responses
-from placeit.api.paging import Limit, Offset, page_of
+from placeit.api.paging import Paging
 from placeit.api.views import scenario_public
 from placeit.catalog import MeshNotFound
 from placeit.schemas.api import (
@@ -223,15 +223,9 @@ async def list_builtin(owner: Owner) -> BuiltinScenarioList:
     description="Scenarios created with this API key, newest first.",
     responses=responses(401, 422),
 )
-async def list_scenarios(
-    ctx: Ctx,
-    owner: Owner,
-    limit: Limit = 50,
-    offset: Offset = 0,
-) -> ScenarioList:
+async def list_scenarios(ctx: Ctx, owner: Owner, paging: Paging) -> ScenarioList:
     """This key's scenarios."""
-    rows = await ctx.db(ctx.repo.list_scenarios, owner, limit=limit + 1, offset=offset)
-    page = page_of(rows, limit, offset)
+    page = await paging.read(ctx, ctx.repo.list_scenarios, owner)
     return page.answer(ScenarioList, [scenario_public(s) for s in page.rows])
 
 

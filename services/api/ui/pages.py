@@ -24,7 +24,7 @@ from placeit.api.deps import Ctx, current_owner
 from placeit.api.errors import ApiError
 from placeit.api.mesh_check import MESH_FORMATS
 from placeit.api.middleware import BodyLimitMiddleware
-from placeit.api.paging import Offset
+from placeit.api.paging import MAX_PAGE, Offset, PageQuery
 from placeit.api.routes import datasets as api_datasets
 from placeit.api.routes import jobs as api_jobs
 from placeit.api.routes import scenarios as api_scenarios
@@ -188,7 +188,7 @@ async def jobs_page(
 ) -> Response:
     """This key's jobs with their status and progress."""
     page = await api_jobs.list_jobs(
-        ctx=ctx, owner=caller.owner, status=status, limit=PAGE_SIZE, offset=offset
+        ctx=ctx, owner=caller.owner, status=status, paging=PageQuery(PAGE_SIZE, offset)
     )
     live = [j.id for j in page.items if j.status in LIVE_STATUSES]
     query = {"limit": PAGE_SIZE, "offset": offset, **({"status": status} if status else {})}
@@ -226,7 +226,9 @@ def upload_limit(request: Request, ctx: ApiContext) -> int:
 async def new_job_page(request: Request, ctx: Ctx, caller: PageCaller) -> Response:
     """The form: a built-in scenario, a saved one, or an uploaded mesh; then a job."""
     builtins = await api_scenarios.list_builtin(owner=caller.owner)
-    mine = await api_scenarios.list_scenarios(ctx=ctx, owner=caller.owner, limit=200, offset=0)
+    mine = await api_scenarios.list_scenarios(
+        ctx=ctx, owner=caller.owner, paging=PageQuery(MAX_PAGE, 0)
+    )
     settings = ctx.settings
     return await _page(
         request,
@@ -306,7 +308,7 @@ async def datasets_page(
 ) -> Response:
     """This key's datasets."""
     page = await api_datasets.list_datasets(
-        ctx=ctx, owner=caller.owner, limit=PAGE_SIZE, offset=offset
+        ctx=ctx, owner=caller.owner, paging=PageQuery(PAGE_SIZE, offset)
     )
     return await _page(
         request,
