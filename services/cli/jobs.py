@@ -257,6 +257,7 @@ def worker(
         float, typer.Option(help="Seconds between progress reports (status --watch).")
     ] = 2.0,
     executor: ExecutorOpt = "auto",
+    ray_address: RayAddressOpt = None,
     processes: Annotated[
         int, typer.Option(help="Local executor: evaluation processes (0: all cores).")
     ] = 0,
@@ -270,7 +271,6 @@ def worker(
     worker_id: Annotated[
         str | None, typer.Option(help="Lease owner id (default host:pid:random).")
     ] = None,
-    ray_address: RayAddressOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
     quiet: QuietOpt = False,
@@ -330,6 +330,7 @@ def batch(
         Path, typer.Argument(metavar="EXPERIMENT.yaml", help="The experiment grid (YAML).")
     ],
     executor: ExecutorOpt = "auto",
+    ray_address: RayAddressOpt = None,
     concurrency: Annotated[
         int | None, typer.Option(help="Jobs at once (default: from the cluster's CPUs).")
     ] = None,
@@ -337,7 +338,6 @@ def batch(
     checkpoint_every: Annotated[
         int | None, typer.Option(help="Local executors: evaluations between checkpoints.")
     ] = None,
-    ray_address: RayAddressOpt = None,
     data_dir: DataDirOpt = None,
     database_url: DatabaseUrlOpt = None,
     quiet: QuietOpt = False,
