@@ -153,6 +153,24 @@ def test_the_dashboard_in_a_real_browser(stack: Stack, tmp_path: Path) -> None:
                 ),
             )
 
+            # --- /docs renders the OpenAPI 3.1 document offline (Swagger UI 5, not 4)
+            assert mine.get("/openapi.json").json()["openapi"].startswith("3.1")
+            external: list[str] = []
+            page.on(
+                "request",
+                lambda r: external.append(r.url) if not r.url.startswith(stack.base_url) else None,
+            )
+            page.goto(f"{stack.base_url}/docs")
+            post_jobs = page.locator(
+                ".opblock.opblock-post:has(.opblock-summary-path[data-path='/v1/jobs'])"
+            )
+            expect(post_jobs).to_be_visible()
+            expect(post_jobs).to_contain_text("Submit")
+            expect(page.locator("body")).not_to_contain_text("Unable to render")
+            assert page.locator(".opblock").count() >= 10
+            assert external == [], external
+            _shoot(page, shots, "docs", readme=False)
+
             # --- log in: the form, then the page asked for
             page.goto(f"{stack.base_url}/ui/jobs/new")
             expect(page).to_have_url(re.compile(r"/ui/login\?next=/ui/jobs/new$"))
@@ -184,11 +202,20 @@ def test_the_dashboard_in_a_real_browser(stack: Stack, tmp_path: Path) -> None:
             )
             page.fill("#scenario-name", "cube-on-table")
             page.fill("#budget", "0")
-            page.click("#start")
+            page.check("#qdgp")  # the QDGP toggle adds qdgp: {} to the job sent
+            expect(page.locator("#request-preview")).to_contain_text('"qdgp": {}')
+            with page.expect_request(
+                lambda r: r.url.endswith("/v1/jobs") and r.method == "POST"
+            ) as sent:
+                page.click("#start")
+            assert sent.value.post_data_json["qdgp"] == {}
+            assert sent.value.post_data_json["budget"] == 0
             expect(error).to_contain_text(refused_budget["error"]["message"])
             expect(error).to_contain_text("Job refused (422")
             expect(page.locator("#budget")).to_have_class(re.compile(r"\binvalid\b"))
             expect(page.locator("#mesh-report")).to_contain_text("Uploaded cube.stl")
+            page.uncheck("#qdgp")
+            expect(page.locator("#request-preview")).not_to_contain_text("qdgp")
             page.click("#start")  # again: the same mesh and scenario are reused
             expect(error).to_be_visible()  # hidden by the submit, shown by the answer
             expect(error).to_contain_text("Job refused (422")
@@ -303,6 +330,7 @@ def test_the_dashboard_in_a_real_browser(stack: Stack, tmp_path: Path) -> None:
     assert sorted(p.name for p in shots.iterdir()) == [
         "dashboard.png",
         "dataset.png",
+        "docs.png",
         "jobs.png",
         "new_job.png",
         "report.png",

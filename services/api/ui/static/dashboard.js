@@ -358,6 +358,7 @@
         placements: $("placements").value,
         report: $("report").checked,
       };
+      if ($("qdgp").checked) body.qdgp = {};
       var trials = $("dr-trials").value;
       if (String(trials).trim() !== "") body.dr = { trials: intOrRaw(trials) };
       var current = source();
