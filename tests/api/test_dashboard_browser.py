@@ -205,7 +205,7 @@ def test_the_dashboard_in_a_real_browser(stack: Stack, tmp_path: Path) -> None:
             page.check("#qdgp")  # the QDGP toggle adds qdgp: {} to the job sent
             expect(page.locator("#request-preview")).to_contain_text('"qdgp": {}')
             with page.expect_request(
-                lambda r: r.url.endswith("/v1/jobs") and r.method == "POST"
+                lambda r: r.url.endswith("/ui/api/jobs") and r.method == "POST"
             ) as sent:
                 page.click("#start")
             assert sent.value.post_data_json["qdgp"] == {}
