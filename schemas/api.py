@@ -21,7 +21,7 @@ from typing import Annotated, Any, Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from placeit.schemas.jobs import MAX_BUDGET, JobOptions, QdgpRequestChoice
-from placeit.schemas.numbers import JsonFloat, JsonInt
+from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
 from placeit.schemas.references import SHA256_PATTERN, MeshReference
 from placeit.schemas.scenario import DRParams, Friction, Pose, SimParams
 
@@ -240,6 +240,11 @@ class _BodyRefCreate(_Strict):
         description="Name of a built-in mesh (see GET /v1/scenarios/builtin).",
     )
     scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
+    repair: JsonBool = Field(
+        default=False,
+        description="Repair the mesh before use (fill holes, fix winding and normals, merge "
+        "vertices): for an uploaded mesh that is not watertight.",
+    )
 
     @model_validator(mode="after")
     def _one_source(self) -> Self:

@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
 from placeit.schemas.references import MeshReference
@@ -54,6 +62,13 @@ class MeshRef(_Frozen):
         "for an object (at most 16) and for a concave support with support_collision "
         "'hulls'; computed with CoACD and cached when absent.",
     )
+    repair: JsonBool = Field(
+        default=False,
+        description="Repair the mesh before use: merge duplicate vertices, drop degenerate "
+        "triangles, fill holes, make the winding consistent and the normals point outwards "
+        "(what `placeit mesh repair FILE` does and reports). For scans and exports that "
+        "are not watertight.",
+    )
 
     @model_validator(mode="after")
     def _exactly_one_source(self) -> Self:
@@ -73,6 +88,15 @@ class MeshRef(_Frozen):
                 "(64 lowercase hex characters)"
             )
         return self
+
+    @model_serializer(mode="wrap")
+    def _omit_no_repair(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # ``repair: false`` is left out, so scenarios written before the key existed keep
+        # their dumps, hence their jobs' identities and checkpoints.
+        out = dict(handler(self))
+        if not self.repair:
+            out.pop("repair", None)
+        return out
 
     def describe(self) -> str:
         """A short human-readable name of the source."""
@@ -176,7 +200,7 @@ def _lift_mesh_ref(value: Any) -> Any:
         return value
     if isinstance(value.get("mesh"), dict | MeshRef):
         return value
-    ref_keys = ("mesh", "builtin", "mesh_id", "hulls")
+    ref_keys = ("mesh", "builtin", "mesh_id", "hulls", "repair")
     ref = {k: value[k] for k in ref_keys if k in value}
     rest = {k: v for k, v in value.items() if k not in ref_keys}
     return {**rest, "mesh": ref}

@@ -8,8 +8,9 @@
 * the commands: :mod:`~placeit.cli.scenarios` (``scenarios list|show``),
   :mod:`~placeit.cli.run` (``run``, ``sample``, ``render``, ``report``),
   :mod:`~placeit.cli.jobs` (``submit``, ``jobs``, ``status``, ``cancel``, ``worker``,
-  ``batch``), :mod:`~placeit.cli.datasets` (``datasets``, ``verify``, ``export``) and
-  :mod:`~placeit.cli.service` (``serve``, ``keys create|list|revoke``).
+  ``batch``), :mod:`~placeit.cli.datasets` (``datasets``, ``verify``, ``export``),
+  :mod:`~placeit.cli.service` (``serve``, ``keys create|list|revoke``) and
+  :mod:`~placeit.cli.mesh` (``mesh repair``).
 
 Importing this package registers every command on :data:`app`.
 """
@@ -20,7 +21,7 @@ from placeit.cli.app import app
 
 # isort: off
 # The command groups register on `app` in this order: the order of `placeit --help`.
-from placeit.cli import run, jobs, datasets, service, scenarios
+from placeit.cli import run, jobs, datasets, service, scenarios, mesh
 
 # isort: on
 from placeit.cli.output import StageBars, print_mesh_event
@@ -36,6 +37,7 @@ __all__ = [
     "datasets",
     "jobs",
     "main",
+    "mesh",
     "print_mesh_event",
     "run",
     "scenarios",

@@ -28,8 +28,10 @@ import trimesh
 import yaml
 
 from placeit.engine.meshes import (
+    DEFAULT_DECOMPOSITION_TIMEOUT_S,
     MAX_HULL_VERTICES,
     BodyGeometry,
+    DecompositionTimeoutError,
     MeshError,
     convex_decomposition,
     is_convex_solid,
@@ -38,6 +40,7 @@ from placeit.engine.meshes import (
     simplify_hull,
     validate_mesh,
 )
+from placeit.engine.repair import RepairReport, repair_mesh
 from placeit.schemas.scenario import Friction, MeshRef
 
 logger = logging.getLogger(__name__)
@@ -72,6 +75,7 @@ class Unscaled:
     mass: float | None
     friction: Friction | None
     description: str = ""
+    repair: RepairReport | None = None
 
 
 @dataclass(frozen=True)
@@ -249,8 +253,57 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache")) / "placeit"
 
 
+def default_decomposition_timeout_s() -> float:
+    """The time limit of a convex decomposition: ``PLACEIT_DECOMPOSITION_TIMEOUT_S`` or 600 s.
+
+    Raises:
+        ValueError: the variable is not a positive number of seconds.
+    """
+    env = os.environ.get("PLACEIT_DECOMPOSITION_TIMEOUT_S")
+    if not env:
+        return DEFAULT_DECOMPOSITION_TIMEOUT_S
+    try:
+        value = float(env)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise ValueError(
+            f"PLACEIT_DECOMPOSITION_TIMEOUT_S must be a positive number of seconds, got {env!r}"
+        )
+    return value
+
+
+#: Mixed into a repaired mesh's identity (a new repair procedure gets a new number).
+REPAIR_VERSION = "repair-1"
+
+
+def repaired(unscaled: Unscaled) -> Unscaled:
+    """``unscaled`` with its surface repaired (:func:`~placeit.engine.repair.repair_mesh`).
+
+    The repaired mesh is a different mesh: its identity is the sha256 of the source's
+    identity and :data:`REPAIR_VERSION`, so its convex decomposition is cached apart.
+    Given hulls are kept as they are.
+    """
+    result = repair_mesh(unscaled.mesh)
+    sha = hashlib.sha256(f"{unscaled.sha256}:{REPAIR_VERSION}".encode()).hexdigest()
+    return Unscaled(
+        name=unscaled.name,
+        sha256=sha,
+        mesh=result.mesh,
+        hulls=unscaled.hulls,
+        source=f"{unscaled.source} (repaired)",
+        licence=unscaled.licence,
+        mass=unscaled.mass,
+        friction=unscaled.friction,
+        description=unscaled.description,
+        repair=result.report,
+    )
+
+
 def load_unscaled(ref: MeshRef, *, mesh_dir: Path | None = None) -> Unscaled:
     """Resolve a mesh reference (file, built-in name or uploaded mesh id).
+
+    With ``ref.repair`` the mesh is repaired (:func:`repaired`).
 
     Args:
         ref: the reference.
@@ -259,6 +312,11 @@ def load_unscaled(ref: MeshRef, *, mesh_dir: Path | None = None) -> Unscaled:
     Raises:
         MeshError: the mesh cannot be found or parsed.
     """
+    unscaled = _load_unscaled(ref, mesh_dir=mesh_dir)
+    return repaired(unscaled) if ref.repair else unscaled
+
+
+def _load_unscaled(ref: MeshRef, *, mesh_dir: Path | None) -> Unscaled:
     if ref.builtin is not None:
         return load_builtin(ref.builtin)
     path = (
@@ -290,6 +348,7 @@ def body_geometry(
     max_hulls: int | None = None,
     on_event: MeshEventFn | None = None,
     role: str = "",
+    decomposition_timeout_s: float = DEFAULT_DECOMPOSITION_TIMEOUT_S,
 ) -> BodyGeometry:
     """Scale and validate a mesh; give it convex hulls (given or computed and cached).
 
@@ -310,13 +369,20 @@ def body_geometry(
             default.
         on_event: called with each :class:`MeshEvent`, in this thread.
         role: the body's role (``"object"``, ``"support"``), copied into the events.
+        decomposition_timeout_s: time limit of a convex decomposition, s.
 
     Raises:
+        DecompositionTimeoutError: the convex decomposition took longer than its limit.
         MeshError: the mesh is unusable, its decomposition is empty, or it has more
             than ``max_hulls`` given hulls.
     """
     report = validate_mesh(unscaled.mesh, unscaled.sha256, scale=scale)
     facts = {"role": role, "source": unscaled.source, "sha256": unscaled.sha256}
+    if unscaled.repair is not None:
+        logger.info(
+            f"{_label(role, unscaled)}: {unscaled.repair.summary()}",
+            extra={"action": "mesh_repaired", **facts},
+        )
     for warning in report.warnings:
         _emit(
             MeshEvent("warning", message=f"{_label(role, unscaled)}: {warning}", **facts), on_event
@@ -326,7 +392,9 @@ def body_geometry(
         hulls = (unscaled.mesh.convex_hull,)  # exact: no decomposition needed
     if hulls is None:
         if need_hulls or not unscaled.mesh.is_watertight:
-            limit = {} if max_hulls is None else {"max_hulls": max_hulls}
+            limit: dict[str, float | int] = {"timeout_s": decomposition_timeout_s}
+            if max_hulls is not None:
+                limit["max_hulls"] = max_hulls
             _emit(
                 MeshEvent(
                     "prepare",
@@ -338,7 +406,12 @@ def body_geometry(
                 on_event,
             )
             start = time.perf_counter()
-            hulls = tuple(convex_decomposition(unscaled.mesh, unscaled.sha256, cache_dir, **limit))
+            try:
+                hulls = tuple(
+                    convex_decomposition(unscaled.mesh, unscaled.sha256, cache_dir, **limit)
+                )
+            except DecompositionTimeoutError as exc:
+                raise DecompositionTimeoutError(f"{_label(role, unscaled)}: {exc}") from None
             _emit(
                 MeshEvent(
                     "prepared",

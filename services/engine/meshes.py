@@ -33,12 +33,21 @@ MAX_OBJECT_HULLS = 16
 #: Vertices per simulated convex hull at most (see :func:`simplify_hull`).
 MAX_HULL_VERTICES = 64
 
+#: Seconds a convex decomposition (CoACD) may take unless told otherwise; the
+#: environment variable ``PLACEIT_DECOMPOSITION_TIMEOUT_S`` changes it
+#: (:func:`placeit.engine.library.default_decomposition_timeout_s`).
+DEFAULT_DECOMPOSITION_TIMEOUT_S = 600.0
+
 #: File types the loader accepts (trimesh names).
 MESH_FILE_TYPES = ("obj", "stl", "ply", "off", "glb", "gltf")
 
 
 class MeshError(ValueError):
     """A mesh that cannot be used, with a message that says how to fix it."""
+
+
+class DecompositionTimeoutError(MeshError):
+    """A convex decomposition that did not finish within its time limit."""
 
 
 @dataclass(frozen=True)
@@ -169,7 +178,9 @@ def validate_mesh(mesh: trimesh.Trimesh, sha256: str, *, scale: float = 1.0) -> 
             raise MeshError(f"mesh encloses a volume of {volume:.3g} m³: it is flat or empty")
     else:
         warnings.append(
-            "mesh is not watertight: mass properties come from its convex decomposition"
+            "mesh is not watertight: mass properties come from its convex decomposition "
+            "(slow, and renders show its holes); repair it with `placeit mesh repair FILE` "
+            "or `repair: true` on its mesh in the scenario"
         )
     if float(np.sort(extents)[0]) < MIN_EXTENT_M:
         warnings.append("mesh is thinner than 1 mm in one direction; collisions may tunnel")
@@ -193,8 +204,12 @@ def convex_decomposition(
     threshold: float = 0.05,
     max_hulls: int = 32,
     seed: int = 0,
+    timeout_s: float = DEFAULT_DECOMPOSITION_TIMEOUT_S,
 ) -> list[trimesh.Trimesh]:
     """Split a mesh into convex hulls with CoACD, cached by the mesh's sha256.
+
+    CoACD runs in a child process killed after ``timeout_s``
+    (:mod:`placeit.engine.coacd_process`); a cached decomposition takes no time.
 
     Args:
         mesh: the unscaled mesh.
@@ -203,9 +218,14 @@ def convex_decomposition(
         threshold: CoACD concavity threshold (smaller: more, tighter hulls).
         max_hulls: upper bound on the number of hulls.
         seed: CoACD's seed (deterministic decomposition).
+        timeout_s: wall-clock limit of a decomposition that is not cached, s.
 
     Returns:
         Convex hull meshes in the mesh's frame.
+
+    Raises:
+        DecompositionTimeoutError: CoACD did not finish in ``timeout_s`` (nothing is cached).
+        MeshError: CoACD failed.
     """
     key = f"{sha256}-coacd-{threshold:g}-{max_hulls}-{seed}.npz"
     path = cache_dir / key if cache_dir is not None else None
@@ -215,14 +235,15 @@ def convex_decomposition(
             return [
                 trimesh.Trimesh(data[f"v{i}"], data[f"f{i}"], process=False) for i in range(count)
             ]
-    import coacd  # local: a heavy native import only needed on a cache miss
+    from placeit.engine.coacd_process import run_coacd_limited  # it imports this module
 
-    coacd.set_log_level("error")
-    parts = coacd.run_coacd(
-        coacd.Mesh(np.asarray(mesh.vertices), np.asarray(mesh.faces)),
+    parts = run_coacd_limited(
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.faces),
         threshold=threshold,
-        max_convex_hull=max_hulls,
+        max_hulls=max_hulls,
         seed=seed,
+        timeout_s=timeout_s,
     )
     hulls = [trimesh.Trimesh(v, f, process=True).convex_hull for v, f in parts]
     logger.info(

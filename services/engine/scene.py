@@ -5,7 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from placeit.engine.library import MeshEventFn, body_geometry, default_cache_dir, load_unscaled
+from placeit.engine.library import (
+    MeshEventFn,
+    body_geometry,
+    default_cache_dir,
+    default_decomposition_timeout_s,
+    load_unscaled,
+)
 from placeit.engine.meshes import MAX_OBJECT_HULLS, BodyGeometry, MeshError
 from placeit.schemas.scenario import Friction, ScenarioSpec
 
@@ -60,6 +66,7 @@ def resolve_scenario(
     mesh_dir: Path | None = None,
     cache_dir: Path | None = None,
     on_mesh_event: MeshEventFn | None = None,
+    decomposition_timeout_s: float | None = None,
 ) -> ResolvedScenario:
     """Load the meshes of ``spec``.
 
@@ -69,11 +76,19 @@ def resolve_scenario(
         cache_dir: cache of convex decompositions (default: ``default_cache_dir()``).
         on_mesh_event: told when a convex decomposition starts and ends (seconds to
             minutes on a mesh's first use) and of every validation warning.
+        decomposition_timeout_s: time limit of each convex decomposition, s (default:
+            ``default_decomposition_timeout_s()``, 600 s or
+            ``PLACEIT_DECOMPOSITION_TIMEOUT_S``).
 
     Raises:
         MeshError: a mesh is missing, malformed or unusable, or a mass is missing.
     """
     cache = cache_dir if cache_dir is not None else default_cache_dir()
+    timeout_s = (
+        decomposition_timeout_s
+        if decomposition_timeout_s is not None
+        else default_decomposition_timeout_s()
+    )
     obj_raw = load_unscaled(spec.object.mesh, mesh_dir=mesh_dir)
     sup_raw = load_unscaled(spec.support.mesh, mesh_dir=mesh_dir)
     mass = spec.object.mass if spec.object.mass is not None else obj_raw.mass
@@ -90,6 +105,7 @@ def resolve_scenario(
         max_hulls=MAX_OBJECT_HULLS,
         on_event=on_mesh_event,
         role="object",
+        decomposition_timeout_s=timeout_s,
     )
     sup = body_geometry(
         sup_raw,
@@ -99,6 +115,7 @@ def resolve_scenario(
         simplify_hulls=False,  # static: its parts' vertex count costs little
         on_event=on_mesh_event,
         role="support",
+        decomposition_timeout_s=timeout_s,
     )
     return ResolvedScenario(
         spec=spec,

@@ -102,7 +102,7 @@ def _mesh_ref(ctx: ApiContext, owner: str, role: str, body: Any) -> dict[str, An
         upload_scale = float(report.get("scale") or 1.0)
         if extents.shape == (3,) and upload_scale > 0:
             _check_extents(extents / upload_scale * body.scale, role)
-        return {"mesh_id": body.mesh_id}
+        return {"mesh_id": body.mesh_id, **({"repair": True} if body.repair else {})}
     names = builtin_mesh_names()
     if body.builtin not in names:
         raise ApiError(
@@ -112,7 +112,7 @@ def _mesh_ref(ctx: ApiContext, owner: str, role: str, body: Any) -> dict[str, An
             field=f"{role}.builtin",
         )
     _check_extents(np.asarray(_builtin_extents(body.builtin)) * body.scale, role)
-    return {"builtin": body.builtin}
+    return {"builtin": body.builtin, **({"repair": True} if body.repair else {})}
 
 
 def build_scenario(ctx: ApiContext, owner: str, body: ScenarioCreate) -> ScenarioSpec:
