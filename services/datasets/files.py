@@ -17,6 +17,7 @@ import hashlib
 import json
 import logging
 import os
+import re
 import shutil
 import uuid
 from collections.abc import Iterable, Iterator
@@ -127,6 +128,34 @@ DATASET_MARKERS: tuple[str, ...] = (
 
 _STAGING_TAG = ".partial-"
 _OLD_TAG = ".replaced-"
+
+
+_STAGED_NAME = re.compile(r"^\.(?P<name>.+)\.partial-[0-9a-f]{32}$")
+"""The staging folder of :func:`replace_folder`: ``.<name>.partial-<uuid hex>``."""
+_WORKER_PARTIAL = re.compile(r"^\.partial-[0-9a-f]+-\d+-(?P<name>[^-]+)$")
+"""A worker's attempt folder: ``.partial-<job>-<attempt>-<dataset>`` (``partial_dir``)."""
+
+
+def published_folder(folder: str | Path) -> Path:
+    """The folder a dataset is published as, for one still in its hidden staging folder.
+
+    A dataset is written into a hidden folder and renamed when complete (by
+    :func:`replace_folder` for ``placeit run --out``, by the worker for a job), so
+    what is written during the run (the report's header, ``report.json``) names the
+    folder the dataset will have, not the temporary one.
+
+    Args:
+        folder: a dataset folder, staged or not.
+
+    Returns:
+        ``folder`` itself, or the final folder of a staging folder's name.
+    """
+    folder = Path(folder)
+    for pattern in (_STAGED_NAME, _WORKER_PARTIAL):
+        match = pattern.match(folder.name)
+        if match:
+            return folder.with_name(match["name"])
+    return folder
 
 
 class OutputFolderError(FileExistsError):

@@ -50,6 +50,7 @@ from placeit.datasets.analysis import (
     scene_geometry,
     write_heatmap,
 )
+from placeit.datasets.files import published_folder
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
@@ -1008,7 +1009,7 @@ def render_report(
     )
     context: dict[str, Any] = {
         "title": f"Placeit report: {analysis.scene.name}",
-        "dataset": str(data.dataset_dir),
+        "dataset": str(published_folder(data.dataset_dir)),  # not the staging folder
         "meta": meta,
         "scenario": meta.get("scenario", {}),
         "parameters_json": json.dumps(_parameters(meta), indent=1, default=_json_default),

@@ -89,3 +89,13 @@ def test_metadata_missing_is_a_clear_error(tmp_path: Path) -> None:
     pq.write_table(_table(), tmp_path / "plain.parquet")
     with pytest.raises(ValueError, match="not a placeit file"):
         read_metadata(tmp_path / "plain.parquet")
+
+
+def test_published_folder_names_the_folder_a_staged_dataset_gets(tmp_path: Path) -> None:
+    from placeit.datasets.files import published_folder
+
+    assert published_folder(tmp_path / f".mug.partial-{'0f' * 16}") == tmp_path / "mug"
+    job, dataset = "9" * 32, "d" * 32
+    assert published_folder(tmp_path / f".partial-{job}-3-{dataset}") == tmp_path / dataset
+    for name in ("mug", ".mug", ".mug.partial-xyz", ".partial-job", "a.partial-" + "0" * 32):
+        assert published_folder(tmp_path / name) == tmp_path / name

@@ -220,6 +220,26 @@ def test_report_of_a_dataset_without_dr(datasets: dict[str, Path], tmp_path: Pat
     assert "DR did not run on this dataset" in paths.html.read_text(encoding="utf-8")
 
 
+def test_a_report_written_in_a_staging_folder_names_the_final_folder(
+    datasets: dict[str, Path], tmp_path: Path
+) -> None:
+    # `placeit run --out` and the worker both write a dataset (and its report) into a
+    # hidden folder renamed once complete: the header must name the folder that stays.
+    for staged, final in (
+        (f".mug-run.partial-{'a1' * 16}", "mug-run"),
+        (f".partial-{'b2' * 16}-1-{'c3' * 16}", "c3" * 16),
+    ):
+        folder = tmp_path / staged
+        shutil.copytree(datasets["random"], folder)
+        data = gather_report(folder, examples=1, samples_per_mode=1)
+        rendered = render_report(data, interactive=False, tile=48)
+        header = re.search(r'<p class="sub">Dataset <code>([^<]+)</code>', rendered.html)
+        assert header is not None
+        assert header[1] == str(tmp_path / final)
+        assert ".partial-" not in rendered.html
+        assert rendered.numbers["dataset"] == str(tmp_path / final)
+
+
 def _png(colour: tuple[int, int, int]) -> bytes:
     buffer = io.BytesIO()
     Image.new("RGB", (8, 6), colour).save(buffer, format="PNG")

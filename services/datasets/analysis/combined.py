@@ -23,6 +23,7 @@ from placeit.datasets.analysis.modes import PoseModes, placement_modes
 from placeit.datasets.analysis.placements import PlacementSet, load_placements
 from placeit.datasets.analysis.reading import read_metadata
 from placeit.datasets.analysis.scene import SceneGeometry, edge_mask, scene_geometry
+from placeit.datasets.files import published_folder
 from placeit.engine.atomic_files import write_atomic
 from placeit.schemas.scenario import ScenarioSpec
 
@@ -79,7 +80,7 @@ class DatasetAnalysis:
     def to_dict(self) -> dict[str, Any]:
         """Every number of the analysis, JSON-ready."""
         return {
-            "dataset": str(self.dataset_dir),
+            "dataset": str(published_folder(self.dataset_dir)),
             "scenario": self.scene.name,
             "pooled": list(self.pooled),
             "params": self.params,
