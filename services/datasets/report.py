@@ -73,6 +73,7 @@ failed one job with a ``ParseException`` from the font parser."""
 _ROBUST = "#1a9850"
 _FRAGILE = "#9e9e9e"
 _EDGE = "#d73027"
+_ALL_BAR = "#bdbdbd"
 
 
 # --------------------------------------------------------------------------------------
@@ -423,12 +424,19 @@ def _modes_figure(analysis: DatasetAnalysis) -> Figure:
     robust = np.array(
         [m.count * (m.robust_share if math.isfinite(m.robust_share) else 0.0) for m in modes]
     )
-    ax.barh(y, counts, color=[_EDGE if m.edge else "#bdbdbd" for m in modes], label="all")
-    ax.barh(y, robust, color=_ROBUST, alpha=0.85, label="robust")
+    from matplotlib.patches import Patch
+
+    ax.barh(y, counts, color=[_EDGE if m.edge else _ALL_BAR for m in modes])
+    ax.barh(y, robust, color=_ROBUST, alpha=0.85)
     ax.set_yticks(y, [f"{m.index}: {m.name}" for m in modes], fontsize=8)
     ax.set_xlabel("placements")
     ax.set_title("Placement modes", fontsize=10)
-    ax.legend(fontsize=8)
+    # Explicit entries: one per bar colour drawn (an edge mode's bar has its own colour).
+    handles = [Patch(color=_ALL_BAR, label="all")]
+    if any(m.edge for m in modes):
+        handles.append(Patch(color=_EDGE, label="all, edge poses (held by the support's edge)"))
+    handles.append(Patch(color=_ROBUST, alpha=0.85, label="robust"))
+    ax.legend(handles=handles, fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -438,8 +446,13 @@ def _modes_figure(analysis: DatasetAnalysis) -> Figure:
 # --------------------------------------------------------------------------------------
 
 
-def _qdgp_section(dataset_dir: Path, placements: PlacementSet) -> dict[str, Any]:
+def _qdgp_section(
+    dataset_dir: Path, placements: PlacementSet, metadata: Mapping[str, Any]
+) -> dict[str, Any]:
     out: dict[str, Any] = {"present": False}
+    options = (metadata.get("qdgp") or {}).get("options") or {}
+    if isinstance(options.get("pairs_per_placement"), int):
+        out["pairs_per_placement_cap"] = options["pairs_per_placement"]
     grasps = dataset_dir / GRASPS_FILE
     pairs = dataset_dir / GRASP_PLACE_PAIRS_FILE
     if grasps.is_file():
@@ -544,6 +557,19 @@ def _qdgp_figure(section: dict[str, Any]) -> Figure:
     )
     keys = sorted(int(k) for k in hist)
     ax.bar(keys, [hist[str(k)] for k in keys], color="#4575b4")
+    cap = section.get("pairs_per_placement_cap")
+    if cap is not None:
+        # Placements with every grasp tried valid pile up at the cap: not a natural mode.
+        ax.axvline(cap + 0.5, color="#555", lw=0.8, ls="--")
+        ax.annotate(
+            f"cap: pairs_per_placement = {cap}\n(at most {cap} grasps tried per placement)",
+            (cap - 0.7, 0.97),
+            xycoords=("data", "axes fraction"),
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            color="#333",
+        )
     ax.set_xlabel(
         "valid grasps per placement" if "valid_grasps" in section else "pairs per placement"
     )
@@ -888,7 +914,7 @@ def gather_report(
         examples_per_row=examples,
         mode_samples=tuple(strips),
         samples_per_mode=samples_per_mode,
-        qdgp=_qdgp_section(dataset_dir, p),
+        qdgp=_qdgp_section(dataset_dir, p, analysis.metadata),
         cross=_cross_check_section(p),
         extra_sections=list(extra_sections),
     )

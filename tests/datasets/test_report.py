@@ -167,7 +167,10 @@ def test_report_shows_qdgp_and_cross_check_when_present(
     flip = rng.choice(n, size=n // 10, replace=False)
     mj_robust[flip] = ~mj_robust[flip]
     valid = rng.integers(0, 4, size=n)
-    meta = table.schema.metadata
+    meta = dict(table.schema.metadata)
+    record = json.loads(meta[METADATA_KEY])
+    record["qdgp"] = {"options": {"pairs_per_placement": 3}}  # what the pairs stage records
+    meta[METADATA_KEY] = json.dumps(record).encode()
     for name, values in (
         ("valid_grasps", pa.array(valid, pa.int64())),
         ("mj_stays", pa.array(np.ones(n, dtype=bool))),
@@ -203,9 +206,47 @@ def test_report_shows_qdgp_and_cross_check_when_present(
     assert qdgp["pairs_per_placement"] == {
         str(k): int((valid == k).sum()) for k in np.unique(valid)
     }
+    assert qdgp["pairs_per_placement_cap"] == 3
     assert "qdgp" in paths.figures and "cross_check" in paths.figures
     page = paths.html.read_text(encoding="utf-8")
     assert "QDGP did not run" not in page and "MuJoCo robust" in page
+
+
+def _texts(fig) -> list[str]:
+    return [t.get_text() for ax in fig.axes for t in ax.texts]
+
+
+def test_the_qdgp_histogram_says_its_pile_at_the_cap_is_the_cap() -> None:
+    from placeit.datasets.report import _qdgp_figure
+
+    section = {"valid_grasps": {"histogram": {"0": 5, "3": 9, "20": 40}}}
+    assert not any("pairs_per_placement" in t for t in _texts(_qdgp_figure(section)))
+    fig = _qdgp_figure({**section, "pairs_per_placement_cap": 20})
+    (note,) = [t for t in _texts(fig) if "cap" in t]
+    assert "pairs_per_placement = 20" in note and "at most 20 grasps" in note
+
+
+def test_every_bar_colour_of_the_modes_figure_is_in_its_legend() -> None:
+    from types import SimpleNamespace
+
+    from matplotlib.colors import to_hex
+
+    from placeit.datasets.report import _modes_figure
+
+    modes = [
+        SimpleNamespace(index=0, name="upright", count=50, robust_share=0.6, edge=False),
+        SimpleNamespace(index=1, name="on its side", count=20, robust_share=0.2, edge=False),
+        SimpleNamespace(index=2, name="edge", count=8, robust_share=0.0, edge=True),
+    ]
+    for shown in (modes, modes[:2]):
+        analysis = SimpleNamespace(pose_modes=SimpleNamespace(modes=shown))
+        ax = _modes_figure(analysis).axes[0]  # type: ignore[arg-type]
+        bars = {to_hex(p.get_facecolor(), keep_alpha=False) for p in ax.patches}
+        legend = ax.get_legend()
+        keyed = {to_hex(h.get_facecolor(), keep_alpha=False) for h in legend.legend_handles}
+        assert bars == keyed, (bars, keyed)
+        labels = [t.get_text() for t in legend.get_texts()]
+        assert any("edge" in label for label in labels) == (shown is modes)
 
 
 def test_report_of_a_dataset_without_dr(datasets: dict[str, Path], tmp_path: Path) -> None:
