@@ -106,6 +106,14 @@ YCB_ATTRIBUTION = (
     "education; credit it wherever these meshes or data derived from them are used."
 )
 
+PLACEIT_CITATION = (
+    'A. Ferrad, J. Huber, F. Hélénon, J. Gleyze, M. Khoramshahi, S. Doncieux, "Placeit! '
+    'A Framework for Learning Robot Object Placement Skills", Sorbonne Université, '
+    "CNRS, ISIR."
+)
+"""The paper of the Placeit method (authors, title and affiliation only: no venue,
+year or identifier is given here that the project has not been told)."""
+
 _TAGS = ["robotics", "placement", "physics-simulation", "pybullet", "quality-diversity"]
 
 
@@ -216,6 +224,7 @@ class CardFacts(TypedDict, total=False):
         bundle: the folder is an exported bundle (``placeit.bundle/2``) rather than a
             dataset folder (``placeit.dataset/1``; the default).
         notes: warnings for the reader (e.g. why a bundle carries no meshes).
+        report_file: the bundle's report page (relative to the folder), if it has one.
     """
 
     dataset_id: str | None
@@ -225,6 +234,7 @@ class CardFacts(TypedDict, total=False):
     licence: str | None
     bundle: bool
     notes: Sequence[str]
+    report_file: str | None
 
 
 def build_info(folder: Path, **facts: Unpack[CardFacts]) -> dict[str, Any]:
@@ -285,6 +295,9 @@ def build_info(folder: Path, **facts: Unpack[CardFacts]) -> dict[str, Any]:
         info["meshes"] = dict(meshes)
     if scenario_file is not None:
         info["scenario_file"] = scenario_file
+    report_file = facts.get("report_file")
+    if report_file is not None:
+        info["report_file"] = report_file
     if licence is not None:
         info["licence"] = licence
     if notes:
@@ -532,6 +545,12 @@ def render_card(info: Mapping[str, Any]) -> str:
             f"- `{info['scenario_file']}`: the scenario, with mesh paths relative to it "
             "(`placeit run` / `placeit sample` accept it as it is)."
         )
+    if info.get("report_file"):
+        lines.append(
+            f"- `{info['report_file']}`: the dataset's report (coverage, contact heatmap, "
+            "perturbation histogram, pose modes, renders), one self-contained page; the "
+            "numbers behind it are in `report.json` beside it."
+        )
     lines += [
         "",
         *_usage(info),
@@ -600,7 +619,12 @@ def render_card(info: Mapping[str, Any]) -> str:
         "## Citation",
         "",
         "Generated with Placeit (quality-diversity search for robot object placement). "
-        "Cite the YCB set when YCB meshes are listed above.",
+        "When you use this dataset, cite the Placeit paper:",
+        "",
+        f"> {PLACEIT_CITATION}",
+        "",
+        "and, when YCB meshes are listed above, the YCB Object and Model Set (Calli et "
+        "al., ICAR 2015; the reference is under Attribution).",
         "",
     ]
     return "\n".join(lines)

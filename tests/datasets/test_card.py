@@ -92,6 +92,12 @@ def test_a_dataset_folder_gets_its_card_and_info(
     assert front["license"] == "other" and "ycb" in front["license_name"]  # YCB bowl
     assert "robotics" in front["task_categories"] and "placeit" in front["tags"]
     assert "YCB Object and Model Set" in text
+    citation = text.split("## Citation", 1)[1]
+    assert "Placeit! A Framework for Learning Robot Object Placement Skills" in citation
+    for author in ("Ferrad", "Huber", "Hélénon", "Gleyze", "Khoramshahi", "Doncieux"):
+        assert author in citation
+    assert "Sorbonne Université, CNRS, ISIR" in citation
+    assert "Calli" in citation  # and the YCB set, whose meshes it uses
     # A card rendered again from info.json is the same card.
     assert render_card(info) == text
     # And the folder itself loads with Hugging Face datasets.
