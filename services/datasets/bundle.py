@@ -14,6 +14,8 @@ worker's published folder, or another bundle) into a folder that stands alone::
       meshes/object/collision/part_NN.obj   its convex parts as simulated, before scale
       meshes/support/...           the same for the support
       meshes/ATTRIBUTION-YCB.md    when a YCB mesh is used
+      report/report.html           the dataset's report (and report.json, figures/, the
+                                   heatmap files) when the dataset has one
 
 ``placeit.engine.scenarios.load_scenario("bundle/scenario.yaml")`` gives a scenario that
 simulates exactly what the dataset's job simulated: the collision parts are the convex
@@ -43,9 +45,15 @@ import yaml
 
 from placeit.datasets.card import INFO_FILE, data_files, placeit_meta, write_card
 from placeit.datasets.files import replace_folder, sha256_file
-from placeit.engine.library import load_builtin, visual_file, ycb_attribution_file
+from placeit.engine.library import (
+    load_builtin,
+    repaired_sha256,
+    visual_file,
+    ycb_attribution_file,
+)
 from placeit.engine.meshes import BodyGeometry, MeshError
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
+from placeit.schemas.layout import REPORT_FOLDER, REPORT_HTML
 from placeit.schemas.scenario import MeshRef, ScenarioSpec
 
 __all__ = [
@@ -213,7 +221,11 @@ def _write_body(plan: _BodyPlan, root: Path) -> dict[str, Any]:
         visual = folder / f"{name}{plan.source_file.suffix.lower()}"
         shutil.copyfile(plan.source_file, visual)
         origin = "copy of the source file"
-        if sha256_file(visual) != plan.body.sha256:
+        copied = sha256_file(visual)
+        if plan.ref.repair:  # the body is the file's repair (repair: true in scenario.yaml)
+            copied = repaired_sha256(copied)
+            origin = "copy of the source file (repaired on load: repair: true)"
+        if copied != plan.body.sha256:
             raise BundleError(f"{plan.source_file} changed while it was copied; export again")
     else:
         visual = folder / f"{name}.obj"
@@ -252,7 +264,8 @@ def _bundle_scenario(
     def mesh_ref(role: str) -> dict[str, Any]:
         entry = manifest[role]
         parts = [p["path"] for p in entry["collision"]]
-        return {"mesh": entry["visual"]["path"], **({"hulls": parts} if parts else {})}
+        repair = {"repair": True} if getattr(spec, role).mesh.repair else {}
+        return {"mesh": entry["visual"]["path"], **({"hulls": parts} if parts else {}), **repair}
 
     rest = spec.model_dump(mode="json", exclude={"name", "description", "object", "support"})
     doc: dict[str, Any] = {"name": spec.name, "description": spec.description}
@@ -369,8 +382,13 @@ def export_bundle(
             if any("YCB" in (m.get("licence") or "") for m in manifest.values()):
                 shutil.copyfile(ycb_attribution_file(), tmp / YCB_ATTRIBUTION_FILE)
                 manifest["attribution"] = YCB_ATTRIBUTION_FILE
+        report_file: str | None = None
+        if (source / REPORT_FOLDER / REPORT_HTML).is_file():
+            shutil.copytree(source / REPORT_FOLDER, tmp / REPORT_FOLDER)
+            report_file = f"{REPORT_FOLDER}/{REPORT_HTML}"
         write_card(
             tmp,
+            report_file=report_file,
             dataset_id=dataset_id,
             catalogue=catalogue,
             meshes=manifest,

@@ -277,6 +277,11 @@ def default_decomposition_timeout_s() -> float:
 REPAIR_VERSION = "repair-1"
 
 
+def repaired_sha256(sha256: str) -> str:
+    """The identity of the repair of the mesh whose identity is ``sha256`` (hex)."""
+    return hashlib.sha256(f"{sha256}:{REPAIR_VERSION}".encode()).hexdigest()
+
+
 def repaired(unscaled: Unscaled) -> Unscaled:
     """``unscaled`` with its surface repaired (:func:`~placeit.engine.repair.repair_mesh`).
 
@@ -285,10 +290,9 @@ def repaired(unscaled: Unscaled) -> Unscaled:
     Given hulls are kept as they are.
     """
     result = repair_mesh(unscaled.mesh)
-    sha = hashlib.sha256(f"{unscaled.sha256}:{REPAIR_VERSION}".encode()).hexdigest()
     return Unscaled(
         name=unscaled.name,
-        sha256=sha,
+        sha256=repaired_sha256(unscaled.sha256),
         mesh=result.mesh,
         hulls=unscaled.hulls,
         source=f"{unscaled.source} (repaired)",

@@ -262,8 +262,11 @@ def _to_trimesh(solid: manifold3d.Manifold) -> trimesh.Trimesh:
     if solid.status() != manifold3d.Error.NoError or solid.is_empty():
         raise RuntimeError(f"boolean produced an invalid or empty solid: {solid.status()}")
     out = solid.to_mesh64()
-    vertices = np.asarray(out.vert_properties, dtype=np.float64)[:, :3]
-    faces = np.asarray(out.tri_verts, dtype=np.int64)
+    # Copies, not views: a view keeps the nanobind Mesh64 alive as long as the trimesh
+    # (a cached built-in lives until exit, where nanobind reports it as leaked).
+    vertices = np.array(np.asarray(out.vert_properties)[:, :3], dtype=np.float64)
+    faces = np.array(out.tri_verts, dtype=np.int64)
+    del out
     # manifold3d already returns unique, indexed vertices; process=False keeps them as is.
     return trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
 

@@ -32,6 +32,7 @@ def make_dataset(
     seed: int = 0,
     cache_dir: Path | None = None,
     with_spec: bool = True,
+    mesh_dir: Path | None = None,
 ) -> Path:
     """Write ``out/placements.parquet`` and ``out/evaluations.parquet`` for ``spec``.
 
@@ -43,8 +44,9 @@ def make_dataset(
         cache_dir: convex-decomposition cache.
         with_spec: record ``scenario_spec`` in the metadata (as the job pipeline does);
             False writes what older datasets hold (``scenario`` only).
+        mesh_dir: the uploaded-mesh store (for ``mesh_id`` meshes).
     """
-    resolved = resolve_scenario(spec, cache_dir=cache_dir)
+    resolved = resolve_scenario(spec, cache_dir=cache_dir, mesh_dir=mesh_dir)
     params = SearchParams(batch_size=100)
     with Evaluator(resolved) as evaluator:
         space = make_search_space(SearchSpaceName.NAIVE, space_geometry(evaluator))

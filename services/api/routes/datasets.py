@@ -53,6 +53,7 @@ from placeit.datasets.catalogue import FileHealth, FileState
 from placeit.schemas.api import ColumnPublic, DatasetCounts, DatasetDetail
 from placeit.schemas.datasets import EVALUATIONS_FILE, GRASP_PLACE_PAIRS_FILE, PLACEMENTS_FILE
 from placeit.schemas.enums import Status
+from placeit.schemas.layout import REPORT_FOLDER, REPORT_HTML, REPORT_JSON
 
 router = APIRouter(prefix="/v1/datasets", tags=["datasets"])
 
@@ -494,8 +495,16 @@ _head_route("/{dataset_id}/files/{name}", download_file)
 # ---------------------------------------------------------------------------- bundle
 
 
+_REPORT_TEXT_FILES = (f"{REPORT_FOLDER}/{REPORT_HTML}", f"{REPORT_FOLDER}/{REPORT_JSON}")
+"""The bundle's report files that may name server folders (scrubbed like the card)."""
+
+
 def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPath]:
-    """Exports the dataset with its card and zips it; returns ``(zip, scratch folder)``.
+    """Exports the dataset as ``placeit export ID`` does and zips it; ``(zip, scratch)``.
+
+    The zip holds the same files as the bundle folder ``placeit export`` writes (data,
+    card, ``meta/info.json``, ``scenario.yaml``, meshes, report) under one top folder,
+    with the server's data folder replaced in the card, ``info.json`` and the report.
 
     Raises:
         FileProblem: A file is missing or corrupt (checked before anything is copied).
@@ -514,7 +523,8 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
     folder.mkdir(parents=True)
     try:
         try:
-            export = export_dataset(dataset, job, folder / "bundle")
+            # As `placeit export ID`: the uploaded meshes are in the bundle too.
+            export = export_dataset(dataset, job, folder / "bundle", mesh_dir=ctx.layout.meshes)
         except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
             with _opened(ctx, dataset):  # it went away meanwhile: say which file
                 pass
@@ -524,7 +534,7 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
                 409, "dataset_inconsistent", f"{exc}; the operator should run placeit verify"
             ) from None
         roots = (str(ctx.layout.root),)
-        for text_name in ("meta/info.json", "README.md"):
+        for text_name in ("meta/info.json", "README.md", *_REPORT_TEXT_FILES):
             path = export.folder / text_name
             if path.is_file():
                 path.write_text(
@@ -547,9 +557,11 @@ def _bundle(ctx: ApiContext, dataset: Dataset, owner: str) -> tuple[FsPath, FsPa
     "/{dataset_id}/bundle.zip",
     response_class=ZipFileResponse,
     summary="Download a dataset bundle",
-    description="A zip of the data files, `meta/info.json` (catalogue rows, schema, "
-    "parameters) and a `README.md` dataset card (conventions, parameters, mesh sources "
-    "and licences). 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged. "
+    description="The bundle `placeit export` writes, zipped: the data files, "
+    "`meta/info.json` (catalogue rows, schema, parameters), a `README.md` dataset card "
+    "(conventions, parameters, mesh sources and licences), `scenario.yaml` with the "
+    "object's and support's meshes, and the report (`report/report.html`) when the job "
+    "wrote one. 410 `file_missing` or 409 `dataset_corrupt` if a file is damaged. "
     "`HEAD` answers the same headers without the body.",
     responses=_binary(ZIP_MEDIA_TYPE, "The zip bundle.")
     | responses(401, 404, 409, 410, 422, 507, json_route=False),
