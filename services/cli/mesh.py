@@ -11,7 +11,9 @@ from placeit.cli.app import app
 from placeit.cli.output import fail, print_json, stdout
 from placeit.engine.meshes import MESH_FILE_TYPES, MeshError
 
-mesh_app = typer.Typer(help="Check and repair mesh files.", no_args_is_help=True)
+mesh_app = typer.Typer(
+    help="Repair mesh files (holes, winding, duplicate vertices).", no_args_is_help=True
+)
 app.add_typer(mesh_app, name="mesh")
 
 
@@ -22,7 +24,10 @@ def default_repaired_path(path: Path) -> Path:
 
 @mesh_app.command("repair")
 def mesh_repair(
-    file: Annotated[Path, typer.Argument(help="The mesh file (obj, stl, ply, off, glb, gltf).")],
+    file: Annotated[
+        Path,
+        typer.Argument(metavar="FILE", help="The mesh file (obj, stl, ply, off, glb, gltf)."),
+    ],
     out: Annotated[
         Path | None,
         typer.Option(
@@ -37,7 +42,9 @@ def mesh_repair(
     """Fill holes, fix winding and normals, merge vertices; report what changed.
 
     The repaired mesh keeps the file's frame and units. Use it in a scenario, or set
-    ``repair: true`` on the scenario's mesh to have it repaired on load.
+    `repair: true` on the scenario's mesh to have it repaired on load.
+
+    Example: placeit mesh repair scan.obj --out scan_fixed.obj
     """
     from placeit.engine.atomic_files import write_atomic
     from placeit.engine.meshes import load_mesh_file
