@@ -1,6 +1,6 @@
 """One bundle format: the REST ``bundle.zip`` holds what ``placeit export ID`` writes.
 
-A real dataset of an uploaded mesh (a cube STL on the built-in table: 300 random drops)
+A real dataset of an uploaded mesh (a cube STL on the built-in table: 150 random drops)
 with its real report is catalogued as a worker publishes it. The zip and the exported
 folder list the same files: data, card, ``meta/info.json``, ``scenario.yaml``, the
 meshes (the uploaded one too) and the report; the zip names no server folder, and
@@ -59,13 +59,13 @@ def dataset(api: Harness, tmp_path_factory: pytest.TempPathFactory) -> Dataset:
     job = ctx.queue.submit(
         {"scenario": spec.model_dump(mode="json"), "method": "rand_sample", "seed": 0},
         owner=api.key_ids["alice"],
-        budget=300,
+        budget=150,
     )
     claimed = ctx.queue.claim("test-worker", 60.0)
     assert claimed is not None and claimed.id == job.id
     folder = ctx.layout.datasets / f"ds-{job.id}"
     cache = tmp_path_factory.mktemp("coacd")
-    make_dataset(spec, folder, n=300, cache_dir=cache, mesh_dir=ctx.layout.meshes)
+    make_dataset(spec, folder, n=150, cache_dir=cache, mesh_dir=ctx.layout.meshes)
     write_report(
         folder, folder / REPORT_FOLDER, mesh_dir=ctx.layout.meshes, examples=1,
         samples_per_mode=1, tile=48, interactive=False,
