@@ -91,8 +91,14 @@ LEGACY_FIELDS: dict[str, dict[str, object]] = {
 
 #: The SearchParams fields each search space reads (the optimisers' are
 #: ``OPTIMIZER_PARAMS``); a run's config holds them under ``space`` when its method's
-#: space reads any.
-SPACE_PARAMS: dict[str, tuple[str, ...]] = {"contact": ("contact_orientation", "contact_axis")}
+#: space reads any — those of ``DEFAULT_OMITTED`` (issue 30: ``face_support``,
+#: ``pca_offset``) only when not at their default, so the runs cached before the
+#: switches keep their keys.
+SPACE_PARAMS: dict[str, tuple[str, ...]] = {
+    "contact": ("contact_orientation", "contact_axis"),
+    "face_alignment": ("face_support",),
+    "pca_alignment": ("pca_offset",),
+}
 
 #: Reachable-set runs for the scenarios outside the 100k set: per scenario the best
 #: QD method at 20 000 evaluations (RESULTS §3b), rand_sample (uniform in the naive
@@ -112,7 +118,7 @@ REACH_SET: dict[str, tuple[str, ...]] = {
 
 def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, str]) -> dict:
     """A run's identity: only what changes its outcome (the optimiser's own parameters)."""
-    from placeit.schemas.search import SearchParams, method_parts, params_for
+    from placeit.schemas.search import DEFAULT_OMITTED, SearchParams, method_parts, params_for
 
     params = SearchParams(**variant) if variant else SearchParams()
     optimizer, space = method_parts(method)
@@ -126,10 +132,19 @@ def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[st
         "cache_version": CACHE_VERSION,
     }
     read = [f for f in SPACE_PARAMS.get(space.value, ()) if f in SearchParams.model_fields]
-    if read:
-        dumped = params.model_dump(mode="json")
-        config["space"] = {f: dumped[f] for f in read}
+    space_values = {
+        f: _json_value(getattr(params, f))
+        for f in read
+        if f not in DEFAULT_OMITTED or getattr(params, f) != SearchParams.model_fields[f].default
+    }
+    if space_values:
+        config["space"] = space_values
     return config
+
+
+def _json_value(value: object) -> object:
+    """A SearchParams value as its JSON dump has it (tuples as lists)."""
+    return list(value) if isinstance(value, tuple) else value
 
 
 @functools.cache
@@ -260,7 +275,7 @@ def _label(config: dict) -> str:
 
     defaults = {
         **params_for(method_parts(config["method"])[0], SearchParams()),
-        **SearchParams().model_dump(mode="json"),
+        **{f: _json_value(getattr(SearchParams(), f)) for f in SearchParams.model_fields},
     }
     ours = {**config["search"], **config.get("space", {})}
     changed = {k: v for k, v in ours.items() if k in defaults and defaults[k] != v}

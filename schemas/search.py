@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, field_validator
 from placeit.schemas.numbers import JsonFloat, JsonInt
 
 __all__ = [
+    "DEFAULT_OMITTED",
     "METHOD_PARTS",
     "MethodName",
     "OptimizerName",
@@ -300,6 +301,35 @@ class SearchParams(BaseModel):
         ),
     )
 
+    face_support: Literal["upward", "any"] = Field(
+        "upward",
+        exclude_if=lambda v: v == "upward",
+        description=(
+            "Face alignment (face_alignment method): which support triangles are "
+            "sampled. 'upward' (default, our choice): only those one can put something "
+            "on (normal · up > 1e-6; every triangle when there is none). 'any': every "
+            "positive-area triangle of the support, area-weighted, whatever its normal "
+            "— the paper's 'randomly sampling … a triangle mesh from both the object "
+            "… and the support object' (§IV). Read by the search space, not the "
+            "optimiser; left out of the job identity at its default "
+            "(docs/design.md §5)."
+        ),
+    )
+    pca_offset: Literal["capped", "paper"] = Field(
+        "capped",
+        exclude_if=lambda v: v == "capped",
+        description=(
+            "PCA alignment (pca_alignment method): how far the object's COM may start "
+            "from the support's centroid axis, per horizontal axis. 'capped' (default, "
+            "our choice): a tenth of the support's smaller horizontal half-extent "
+            "(about ±3 cm on the table, 5 mm on the hole block), so the drop stays over "
+            "the support's centre. 'paper': the whole half-extent, the COM anywhere "
+            "over the support's footprint box — the paper (§IV) states no bound on the "
+            "offset. Read by the search space, not the optimiser; left out of the job "
+            "identity at its default (docs/design.md §5)."
+        ),
+    )
+
     @field_validator("contact_axis")
     @classmethod
     def _nonzero_axis(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
@@ -308,6 +338,11 @@ class SearchParams(BaseModel):
             raise ValueError(f"contact_axis must be a finite non-zero vector; got {v}")
         return v
 
+
+#: :class:`SearchParams` fields added after job identities were first stored: a dump
+#: leaves each out while it holds its default (``exclude_if``), so the job identity and
+#: checkpoints of a job that does not use the switch are the ones it had before it.
+DEFAULT_OMITTED: tuple[str, ...] = ("face_support", "pca_offset")
 
 #: The :class:`SearchParams` fields each optimiser reads; the others do not change its
 #: genomes. Two runs of one optimiser with equal values for these fields (and equal

@@ -40,6 +40,7 @@ if TYPE_CHECKING:
     from placeit.engine.evaluator import Evaluator
 
 __all__ = [
+    "PCA_OFFSET_SHARE",
     "ContactSpace",
     "FaceAlignmentSpace",
     "NaiveSpace",
@@ -124,6 +125,10 @@ class NaiveSpace:
 # -- the prior-based spaces (paper §IV "Compared methods") --------------------------
 
 _UP_TOLERANCE = 1e-6  # a support face "faces up" when n · up exceeds this
+
+#: ``SearchParams.pca_offset`` → the share of the support's smaller horizontal
+#: half-extent that the PCA prior's COM offset may reach, per horizontal axis.
+PCA_OFFSET_SHARE: dict[str, float] = {"capped": 0.1, "paper": 1.0}
 _DEGENERATE_EIGEN = 1e-6  # relative gap under which principal moments are equal
 
 
@@ -213,12 +218,14 @@ def make_search_space(
         name: ``naive``, ``contact``, ``face_alignment`` or ``pca_alignment``.
         geometry: the scene (see :func:`space_geometry`).
         params: the search-space options it reads (``contact_orientation`` and
-            ``contact_axis`` for ``contact``); default ``SearchParams()``.
+            ``contact_axis`` for ``contact``, ``face_support`` for ``face_alignment``,
+            ``pca_offset`` for ``pca_alignment``); default ``SearchParams()``.
 
     Raises:
         ValueError: unknown name (the message lists the valid ones).
     """
     space = named(SearchSpaceName, name, "search space")
+    params = SearchParams() if params is None else params
     if space is SearchSpaceName.NAIVE:
         box = geometry.naive_box
         if box is None:
@@ -226,13 +233,12 @@ def make_search_space(
             box[1, 2] += geometry.object_radius
         return NaiveSpace(box, geometry.object_com)
     if space is SearchSpaceName.CONTACT:
-        params = SearchParams() if params is None else params
         return ContactSpace(
             geometry, orientation=params.contact_orientation, axis=params.contact_axis
         )
     if space is SearchSpaceName.FACE_ALIGNMENT:
-        return FaceAlignmentSpace(geometry)
-    return PcaAlignmentSpace(geometry)
+        return FaceAlignmentSpace(geometry, support_faces=params.face_support)
+    return PcaAlignmentSpace(geometry, offset_share=PCA_OFFSET_SHARE[params.pca_offset])
 
 
 # -- shared geometric helpers --------------------------------------------------------
@@ -567,7 +573,8 @@ class FaceAlignmentSpace:
 
     - θ[0]: an object triangle, by an area-weighted CDF over the object's triangles;
     - θ[1]: a support triangle, by an area-weighted CDF over the support triangles one
-      can put something on (normal · up > 1e-6; all triangles if there is none);
+      can put something on (normal · up > 1e-6; all triangles if there is none) —
+      or, with ``support_faces="any"`` (the paper's), over every support triangle;
     - θ[2:4]: a point on the support triangle, two barycentric genes (folded);
     - θ[4]: the spin θ[4] · π about the support triangle's normal.
 
@@ -595,9 +602,12 @@ class FaceAlignmentSpace:
             above the overlap tolerance of the drop test, short enough not to bounce).
         object_faces: ``"mesh"`` (the paper: the object mesh's triangles) or
             ``"hull"`` (its convex hull's).
+        support_faces: ``"upward"`` (our default: the support triangles facing up) or
+            ``"any"`` (the paper: every positive-area support triangle, whatever its
+            normal; ``SearchParams.face_support``).
 
     Raises:
-        ValueError: a negative gap or an unknown ``object_faces``.
+        ValueError: a negative gap, an unknown ``object_faces`` or ``support_faces``.
     """
 
     name = "face_alignment"
@@ -609,14 +619,18 @@ class FaceAlignmentSpace:
         *,
         gap: float = 0.002,
         object_faces: Literal["mesh", "hull"] = "mesh",
+        support_faces: Literal["upward", "any"] = "upward",
     ) -> None:
         if not gap >= 0.0 or not math.isfinite(gap):
             raise ValueError(f"gap must be a finite distance ≥ 0 m; got {gap}")
         if object_faces not in ("mesh", "hull"):
             raise ValueError(f"object_faces must be 'mesh' or 'hull'; got {object_faces!r}")
+        if support_faces not in ("upward", "any"):
+            raise ValueError(f"support_faces must be 'upward' or 'any'; got {support_faces!r}")
         self.geometry = geometry
         self.gap = float(gap)
         self.object_faces = object_faces
+        self.support_faces = support_faces
         #: the object surface whose triangles are sampled (object frame, m).
         self.object_surface = (
             geometry.object_mesh if object_faces == "mesh" else geometry.object_mesh.convex_hull
@@ -624,7 +638,9 @@ class FaceAlignmentSpace:
         self._object_faces = _Faces.of(self.object_surface)
         up_facing = np.asarray(geometry.support_mesh.face_normals) @ geometry.up > _UP_TOLERANCE
         area = np.asarray(geometry.support_mesh.area_faces)
-        if not np.any(up_facing & (area > 0.0)):
+        if support_faces == "any":
+            up_facing = None
+        elif not np.any(up_facing & (area > 0.0)):
             logger.warning(
                 "face_alignment: no support triangle faces up; sampling all %d triangles",
                 len(area),
@@ -691,10 +707,14 @@ class PcaAlignmentSpace:
         max_perturbation: rad per rotation-vector component (our choice: 3°; at 10°
             the peg of peg-in-hole almost never enters its hole, which defeats the
             prior's purpose — AnyPlace-style alignment relies on small perturbations).
-        max_offset: m per horizontal axis; ``None`` is a tenth of the support's
-            smaller horizontal half-extent (our choice: the drop stays over the
-            support's centre, where symmetric features such as holes are; 5 mm for
-            the hole block).
+        max_offset: m per horizontal axis; ``None`` is ``offset_share`` of the
+            support's smaller horizontal half-extent.
+        offset_share: the share of the support's smaller horizontal half-extent that
+            ``max_offset=None`` allows (``PCA_OFFSET_SHARE``): 0.1 (our default,
+            ``pca_offset="capped"``: the drop stays over the support's centre, where
+            symmetric features such as holes are; 5 mm for the hole block, about 3 cm
+            on the table) or 1.0 (``"paper"``: anywhere over the support's footprint
+            box; the paper states no bound).
         gap: extra clearance above the support's top at h = 0, m (our choice: 2 mm).
 
     Raises:
@@ -710,8 +730,11 @@ class PcaAlignmentSpace:
         *,
         max_perturbation: float = math.radians(3.0),
         max_offset: float | None = None,
+        offset_share: float = 0.1,
         gap: float = 0.002,
     ) -> None:
+        if not offset_share >= 0.0 or not math.isfinite(offset_share):
+            raise ValueError(f"offset_share must be finite and ≥ 0; got {offset_share}")
         up = geometry.up
         self.geometry = geometry
         self.object_centroid, self.object_axes, _ = surface_principal_axes(geometry.object_mesh)
@@ -722,7 +745,7 @@ class PcaAlignmentSpace:
         support_vertices = np.asarray(geometry.support_mesh.vertices, dtype=np.float64)
         if max_offset is None:
             spans = support_vertices @ self._horizontal.T
-            max_offset = 0.1 * 0.5 * float(np.min(spans.max(axis=0) - spans.min(axis=0)))
+            max_offset = offset_share * 0.5 * float(np.min(spans.max(axis=0) - spans.min(axis=0)))
         for label, value in (
             ("max_perturbation", max_perturbation),
             ("max_offset", max_offset),
