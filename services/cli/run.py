@@ -8,7 +8,7 @@ import json
 import logging
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import typer
 
@@ -398,6 +398,14 @@ def report(
     no_3d: Annotated[
         bool, typer.Option("--no-3d", help="No interactive 3-D heatmap view.")
     ] = False,
+    heatmap_weight: Annotated[
+        Literal["robustness", "paper", "frequency"] | None,
+        typer.Option(
+            "--heatmap-weight",
+            help="Heatmap weight: robustness (−log σ_DR; default with DR labels, it shows "
+            "quality), paper (fitness − f_min, ≈ frequency) or frequency.",
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the choice of rendered placements.")] = 0,
     as_json: JsonOpt = False,
     data_dir: DataDirOpt = None,
@@ -429,7 +437,7 @@ def report(
             paths = write_report(
                 folder, out, pooled=pooled, references=references, mesh_dir=mesh_dir,
                 exclude_edges=no_edges, interactive=not no_3d, seed=seed,
-                on_progress=on_progress,
+                heatmap_weight=heatmap_weight, on_progress=on_progress,
                 extra_sections=default_registry().report_sections(None, folder),
             )  # fmt: skip
         except (AnalysisError, MeshError, ValueError) as exc:

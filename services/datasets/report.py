@@ -50,6 +50,7 @@ from placeit.datasets.analysis import (
     scene_geometry,
     write_heatmap,
 )
+from placeit.datasets.analysis.heatmap import HeatmapWeight
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
@@ -320,6 +321,14 @@ def heatmap_views(heatmap: Heatmap, *, size: int = 300) -> tuple[list[np.ndarray
     return images, [v[2] for v in views]
 
 
+#: How the heatmap's caption names its weight (``placeit.datasets.analysis.heatmap``).
+HEATMAP_WEIGHT_NOTE: dict[str, str] = {
+    "robustness": "−log σ_DR, so the colour shows how robust the contacts are",
+    "paper": "appendix A's fitness − f_min, ≈ a contact frequency",
+    "frequency": "contact frequency, quality not shown",
+}
+
+
 def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heatmap) -> Figure:
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -336,7 +345,7 @@ def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heat
     fig.suptitle(
         f"Contact heatmap ({heatmap.placements} placements, chunk "
         f"{heatmap.params['height_fraction']:.0%} of the object's height, "
-        f"{heatmap.params['criterion']})",
+        f"{heatmap.params['criterion']}, weight: {HEATMAP_WEIGHT_NOTE[heatmap.params['weight']]})",
         fontsize=10,
     )
     return fig
@@ -781,6 +790,9 @@ class ReportOptions(TypedDict, total=False):
         examples: placements per row of the random-vs-robust figure (default 6).
         samples_per_mode: renders per pose mode and per variance mode (default 4).
         exclude_edges: leave edge poses out of the heatmap and histogram (default no).
+        heatmap_weight: the heatmap's weight, ``"robustness"``, ``"paper"`` or
+            ``"frequency"`` (default: robustness when the placements have DR labels,
+            which shows quality, else frequency; see :func:`analyse_dataset`).
         seed: seeds every random choice of placements (default 0).
         extra_sections: sections added after the report's own (:class:`ReportSection`;
             default none).
@@ -792,6 +804,7 @@ class ReportOptions(TypedDict, total=False):
     examples: int
     samples_per_mode: int
     exclude_edges: bool
+    heatmap_weight: HeatmapWeight | None
     seed: int
     extra_sections: Sequence[ReportSection]
 
@@ -836,6 +849,7 @@ def gather_report(
         references=references,
         mesh_dir=mesh_dir,
         exclude_edges=options.get("exclude_edges", False),
+        heatmap_weight=options.get("heatmap_weight"),
         seed=int(seeds[0].generate_state(1)[0]),
     )
     progress("analysis", 1, 1)

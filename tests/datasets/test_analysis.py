@@ -221,7 +221,7 @@ def test_heatmap_credits_the_bottom_chunk_with_shifted_fitness(
     placements = analysis.PlacementSet.from_poses(
         np.stack([p1, p2]), np.stack([q1, q2]), np.array([-0.5, -0.1])
     )
-    heat = analysis.contact_heatmap(placements, cube_on_plate, fitness_offset=-1.0)
+    heat = analysis.contact_heatmap(placements, cube_on_plate, weight="paper", fitness_offset=-1.0)
     v = heat.vertices
     assert len(v) > 8 * 20  # the 8-vertex cube is densified
     assert heat.params["criterion"] == "height"
@@ -239,7 +239,7 @@ def test_heatmap_credits_the_bottom_chunk_with_shifted_fitness(
         np.stack([p3, p4]), np.stack([q3, q4]), np.array([-0.5, -0.1])
     )
     np.testing.assert_allclose(
-        analysis.contact_heatmap(moved, cube_on_plate, fitness_offset=-1.0).score,
+        analysis.contact_heatmap(moved, cube_on_plate, weight="paper", fitness_offset=-1.0).score,
         heat.score,
         atol=1e-9,
     )
@@ -249,7 +249,10 @@ def test_heatmap_ignores_points_beside_the_support(cube_on_plate: analysis.Scene
     # Half the cube beyond the plate's edge (x = 0.5): its bottom there is not over the plate.
     p, q = _resting("-z", xy=(0.5, 0.0))
     heat = analysis.contact_heatmap(
-        analysis.PlacementSet.from_poses(p, q, [-0.5]), cube_on_plate, fitness_offset=-1.0
+        analysis.PlacementSet.from_poses(p, q, [-0.5]),
+        cube_on_plate,
+        weight="paper",
+        fitness_offset=-1.0,
     )
     bottom = heat.vertices[:, 2] <= -SIDE / 2 + 1e-9
     over = heat.vertices[:, 0] < -1e-9
@@ -261,7 +264,10 @@ def test_heatmap_rejects_fitness_below_the_offset(cube_on_plate: analysis.SceneG
     p, q = _resting("-z")
     with pytest.raises(ValueError, match="fitness_offset"):
         analysis.contact_heatmap(
-            analysis.PlacementSet.from_poses(p, q, [-2.0]), cube_on_plate, fitness_offset=-1.0
+            analysis.PlacementSet.from_poses(p, q, [-2.0]),
+            cube_on_plate,
+            weight="paper",
+            fitness_offset=-1.0,
         )
 
 
@@ -272,7 +278,7 @@ def test_concave_support_uses_the_distance_to_its_surface() -> None:
     assert not scene.support_convex
     # The peg standing on the hole's floor (z = 0.01), 4 of its 8 cm inside the hole.
     placements = analysis.PlacementSet.from_poses([0.0, 0.0, 0.01], [0, 0, 0, 1], [-1e-9])
-    heat = analysis.contact_heatmap(placements, scene)
+    heat = analysis.contact_heatmap(placements, scene, weight="paper")
     assert heat.params["criterion"] == "distance"
     v, s = heat.vertices, heat.score
     band = 0.1 * 0.08
@@ -281,7 +287,7 @@ def test_concave_support_uses_the_distance_to_its_surface() -> None:
     assert np.all(s[side & (v[:, 2] < 0.039)] == 1.0)  # the side inside the hole (1.5 mm gap)
     assert np.all(s[v[:, 2] > 0.04 + band + 0.003] == 0.0)  # above the block's top, far from it
     # Height above the block's top would miss everything inside the hole.
-    by_height = analysis.contact_heatmap(placements, scene, criterion="height")
+    by_height = analysis.contact_heatmap(placements, scene, weight="paper", criterion="height")
     assert np.all(by_height.score[v[:, 2] < 0.03] == 0.0)
     assert by_height.score.max() == 1.0  # only the band around the block's top level
 

@@ -14,7 +14,9 @@ import numpy as np
 from placeit.datasets.analysis.coverage import CoverageCurve, coverage_curve
 from placeit.datasets.analysis.heatmap import (
     DEFAULT_FITNESS_OFFSET,
+    DEFAULT_HEATMAP_WEIGHT,
     Heatmap,
+    HeatmapWeight,
     contact_heatmap,
     write_heatmap,
 )
@@ -102,6 +104,7 @@ def analyse_dataset(
     scenario: ScenarioSpec | None = None,
     exclude_edges: bool = False,
     robust_only_heatmap: bool = False,
+    heatmap_weight: HeatmapWeight | None = None,
     detect_edges: bool | None = None,
     seed: int = 0,
 ) -> DatasetAnalysis:
@@ -118,6 +121,10 @@ def analyse_dataset(
         scenario: the scenario, when the dataset does not record it (see :func:`scenario_of`).
         exclude_edges: leave edge poses out of the heatmap and the histogram.
         robust_only_heatmap: the heatmap of the robust placements only.
+        heatmap_weight: the heatmap's weight (``placeit.datasets.analysis.heatmap``:
+            ``"robustness"``, ``"paper"`` or ``"frequency"``); ``None`` is
+            ``"robustness"`` (it shows quality) when every placement has a DR label,
+            else ``"frequency"`` (a dataset made without the DR filter).
         detect_edges: see :func:`edge_mask`.
         seed: seeds the choice of sample placements.
 
@@ -137,7 +144,10 @@ def analyse_dataset(
     if robust_only_heatmap:
         heat_rows &= own.robust
     offset = float(meta.get("search", {}).get("f_min", DEFAULT_FITNESS_OFFSET))
-    heatmap = contact_heatmap(own.subset(heat_rows), scene, fitness_offset=offset)
+    heat_set = own.subset(heat_rows)
+    if heatmap_weight is None:
+        heatmap_weight = DEFAULT_HEATMAP_WEIGHT if heat_set.dr_ran.all() else "frequency"
+    heatmap = contact_heatmap(heat_set, scene, weight=heatmap_weight, fitness_offset=offset)
     hist_set = everything
     hist_modes = (
         modes if not pooled else placement_modes(everything, scene, detect_edges=detect_edges)
@@ -167,6 +177,7 @@ def analyse_dataset(
         params={
             "exclude_edges": exclude_edges,
             "robust_only_heatmap": robust_only_heatmap,
+            "heatmap_weight": heatmap_weight,
             "detect_edges": detect_edges,
             "seed": seed,
             "fitness_offset": offset,

@@ -1,4 +1,21 @@
-"""The contact heatmap (paper Fig. 5, appendix A): its computation, colours and files."""
+"""The contact heatmap (paper Fig. 6, appendix A): its computation, colours and files.
+
+What a placement credits to the points of its contact chunk is the heatmap's *weight*
+(:data:`HeatmapWeight`):
+
+* ``"robustness"`` (the default): −log₁₀ σ_DR, the placement's mean DR variance,
+  normalised over the placements to [0, 1] (the least robust placement 0, the most
+  robust 1; all 1 when they are equal). It needs the DR filter's labels.
+* ``"paper"``: appendix A's shifted fitness, fitness − f_min. With the paper's
+  f_min = −10⁴ and fitnesses −σ ≥ −10⁻², every weight is 10⁴ to within 10⁻⁶ relative:
+  the map is then a contact frequency, and the placements' quality has no effect.
+* ``"frequency"``: 1 per placement, the contact frequency itself.
+
+The default is the one of the three that shows quality, as the paper's caption says
+the heatmap does ("the relative quality of placement contacts"): a region touched
+only by placements that barely survive the perturbations scores low under it, however
+often it is touched.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +24,7 @@ import logging
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pyarrow as pa
@@ -29,6 +46,15 @@ DEFAULT_FITNESS_OFFSET = -10_000.0
 #: diagonal are subdivided (4.3 mm on the YCB mug, whose mean edge is 2.9 mm).
 DEFAULT_EDGE_FRACTION = 0.025
 
+HeatmapWeight = Literal["robustness", "paper", "frequency"]
+"""What a placement credits to its contact chunk (see the module docstring)."""
+HEATMAP_WEIGHTS: tuple[str, ...] = ("robustness", "paper", "frequency")
+#: The default weight: the one that shows quality (module docstring).
+DEFAULT_HEATMAP_WEIGHT: HeatmapWeight = "robustness"
+#: Floor of σ_DR before its logarithm, m² + rad²: (1 µm)², below what the simulator
+#: resolves, so a placement that did not move at all gets a finite weight.
+ROBUSTNESS_VARIANCE_FLOOR = 1e-12
+
 _MAX_HEATMAP_VERTICES = 200_000
 _MAX_SUPPORT_SAMPLES = 400_000
 
@@ -43,13 +69,15 @@ class Heatmap:
             subdividing edges longer than ``max_edge``.
         faces: (F, 3) triangles.
         score: (V,) in [0, 1]: Σ weights of the placements in which the vertex is in
-            the contact chunk, divided by the largest such sum.
+            the contact chunk, divided by the largest such sum (the weight is
+            ``params["weight"]``: robustness, paper or frequency).
         weight: (V,) the sums, before normalisation.
         contacts: (V,) number of placements in which the vertex is in the chunk.
         original_vertices: vertices of the visual mesh before subdivision.
         placements: placements summed.
-        params: how it was computed (``height_fraction``, ``fitness_offset``,
-            ``max_edge``, ``criterion`` "height" or "distance", ``support_spacing``).
+        params: how it was computed (``weight``, ``height_fraction``,
+            ``fitness_offset``, ``max_edge``, ``criterion`` "height" or "distance",
+            ``support_spacing``).
     """
 
     vertices: np.ndarray
@@ -140,24 +168,76 @@ def _support_samples(mesh: trimesh.Trimesh, spacing: float) -> tuple[np.ndarray,
     return v, spacing
 
 
+def placement_weights(
+    placements: PlacementSet, weight: HeatmapWeight, fitness_offset: float
+) -> np.ndarray:
+    """What each placement credits to its contact chunk.
+
+    Args:
+        placements: n placements.
+        weight: ``"robustness"``, ``"paper"`` or ``"frequency"`` (module docstring).
+        fitness_offset: f_min, for ``"paper"``; must be below every fitness.
+
+    Returns:
+        (n,) weights ≥ 0: for ``"robustness"`` in [0, 1], −log₁₀ max(σ_DR, 10⁻¹²)
+        mapped linearly from the placements' least robust (0) to their most robust (1);
+        for ``"paper"`` fitness − fitness_offset; for ``"frequency"`` ones.
+
+    Raises:
+        ValueError: an unknown weight, a fitness not above ``fitness_offset``
+            (``"paper"``), or placements without a DR label (``"robustness"``).
+    """
+    if weight not in HEATMAP_WEIGHTS:
+        raise ValueError(f"weight must be one of {', '.join(HEATMAP_WEIGHTS)}; got {weight!r}")
+    n = len(placements)
+    if weight == "frequency":
+        return np.ones(n)
+    if weight == "paper":
+        fitness = placements.fitness
+        if n and not np.all(fitness > fitness_offset):
+            raise ValueError(
+                f"every fitness must be above fitness_offset={fitness_offset} (lowest: "
+                f"{np.nanmin(fitness):.6g}); give a lower offset"
+            )
+        return fitness - fitness_offset
+    sigma = placements.dr_variance_mean
+    if n and not (np.all(placements.dr_ran) and np.all(np.isfinite(sigma))):
+        missing = int(np.sum(~placements.dr_ran | ~np.isfinite(sigma)))
+        raise ValueError(
+            f"the robustness weight needs the DR variance of every placement; {missing} of "
+            f"{n} have none (run the DR filter, or use weight='frequency' or 'paper')"
+        )
+    if n == 0:
+        return np.ones(0)
+    quality = -np.log10(np.maximum(sigma, ROBUSTNESS_VARIANCE_FLOOR))
+    lo, hi = float(quality.min()), float(quality.max())
+    if hi - lo <= 0.0:
+        return np.ones(n)
+    return (quality - lo) / (hi - lo)
+
+
 def contact_heatmap(
     placements: PlacementSet,
     scene: SceneGeometry,
     *,
+    weight: HeatmapWeight = DEFAULT_HEATMAP_WEIGHT,
     height_fraction: float = DEFAULT_HEIGHT_FRACTION,
     fitness_offset: float = DEFAULT_FITNESS_OFFSET,
     max_edge: float | None = None,
     criterion: str | None = None,
 ) -> Heatmap:
-    """Contact heatmap as the paper's appendix A defines it.
+    """Contact heatmap as the paper's appendix A defines it, with a choice of weight.
 
     For each placement, the object's surface points within ``height_fraction`` of the
     object's height (its extent along gravity in that pose) from the support surface
-    form the contact chunk; each point of the chunk is credited the placement's fitness
-    shifted positive (``fitness − fitness_offset``; the offset is the QD-score offset
-    f_min, so the weights are positive and, with the paper's f_min = −10⁴ and
-    σ ≤ 10⁻⁶, equal to within 10⁻¹⁰ — the map is then a contact frequency). The
-    credits are summed over the placements and divided by their maximum.
+    form the contact chunk; each point of the chunk is credited the placement's weight
+    (:func:`placement_weights`). Appendix A's weight is the fitness shifted positive
+    (``weight="paper"``: ``fitness − fitness_offset``, the offset being the QD-score
+    offset f_min; with the paper's f_min = −10⁴ and σ ≤ 10⁻⁶ the weights are equal to
+    within 10⁻¹⁰ and the map is a contact frequency, ``weight="frequency"``). The
+    default, ``"robustness"``, weights by −log σ_DR instead, so that the map shows the
+    quality of the contacts, as the paper's caption says it does. The credits are
+    summed over the placements and divided by their maximum.
 
     The distance to the support surface is measured two ways:
 
@@ -172,26 +252,25 @@ def contact_heatmap(
     Args:
         placements: the placements (e.g. :func:`exclude_edge_poses` first).
         scene: their scene.
+        weight: ``"robustness"`` (default; needs the DR labels), ``"paper"`` or
+            ``"frequency"``.
         height_fraction: size of the chunk as a share of the object's height.
-        fitness_offset: subtracted from the fitness; must be below every fitness.
+        fitness_offset: subtracted from the fitness (``weight="paper"``); must be
+            below every fitness.
         max_edge: subdivide the visual mesh's edges longer than this (m); default
             ``DEFAULT_EDGE_FRACTION`` × the object's bounding-box diagonal.
         criterion: ``"height"`` or ``"distance"``; default by the support's convexity.
 
     Raises:
-        ValueError: invalid parameters, or a fitness not above ``fitness_offset``.
+        ValueError: invalid parameters, a fitness not above ``fitness_offset``
+            (``"paper"``), or a placement without DR variance (``"robustness"``).
     """
     if not 0.0 < height_fraction <= 1.0:
         raise ValueError(f"height_fraction must be in (0, 1], got {height_fraction}")
     criterion = criterion or ("height" if scene.support_convex else "distance")
     if criterion not in {"height", "distance"}:
         raise ValueError(f"criterion must be 'height' or 'distance', got {criterion!r}")
-    fitness = placements.fitness
-    if len(fitness) and not np.all(fitness > fitness_offset):
-        raise ValueError(
-            f"every fitness must be above fitness_offset={fitness_offset} (lowest: "
-            f"{np.nanmin(fitness):.6g}); give a lower offset"
-        )
+    credit = placement_weights(placements, weight, fitness_offset)
     diag = scene.object_diagonal
     edge = float(max_edge) if max_edge is not None else DEFAULT_EDGE_FRACTION * diag
     if edge <= 0:
@@ -201,9 +280,10 @@ def contact_heatmap(
         edge *= 1.5
         vertices, faces = densified_mesh(scene.object_mesh, edge)
     n_orig = len(scene.object_mesh.vertices)
-    weight = np.zeros(len(vertices))
+    sums = np.zeros(len(vertices))
     contacts = np.zeros(len(vertices), dtype=np.int64)
     params: dict[str, Any] = {
+        "weight": weight,
         "height_fraction": height_fraction,
         "fitness_offset": fitness_offset,
         "max_edge": edge,
@@ -249,11 +329,10 @@ def contact_heatmap(
                 hit = dist <= np.repeat(band, h.shape[1])[near]
                 hits[near[hit]] = True
         chunk = hits.reshape(h.shape)
-        w = fitness[start:stop] - fitness_offset
-        weight += w @ chunk
+        sums += credit[start:stop] @ chunk
         contacts += chunk.sum(axis=0)
-    top_weight = float(weight.max()) if len(weight) else 0.0
-    score = weight / top_weight if top_weight > 0 else np.zeros_like(weight)
+    top_weight = float(sums.max()) if len(sums) else 0.0
+    score = sums / top_weight if top_weight > 0 else np.zeros_like(sums)
     logger.info(
         "contact heatmap",
         extra={
@@ -262,13 +341,14 @@ def contact_heatmap(
             "placements": len(placements),
             "vertices": len(vertices),
             "criterion": criterion,
+            "weight": params["weight"],
         },
     )
     return Heatmap(
         vertices=vertices,
         faces=faces,
         score=score,
-        weight=weight,
+        weight=sums,
         contacts=contacts,
         original_vertices=n_orig,
         placements=len(placements),
