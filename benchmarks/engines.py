@@ -22,7 +22,7 @@ Usage:
    the share of Bullet-robust placements MuJoCo confirms (``mj_stays``,
    ``mj_robust``), the same for non-robust ones, the disagreements grouped by kind
    with one described example each, and for mug-on-table the robust rate per
-   resting mode (upright, side, flipped: the paper's Fig. 6 artefact).
+   resting mode (upright, side, flipped: the paper's Fig. 7 artefact).
 
 ``--optimizer`` replaces CMA-MAE in parts 2 and 3 and in the warm-up search
 (``--warm-up-budget`` evaluations before anything is timed; 0 skips it): small runs

@@ -1,8 +1,8 @@
 """A dataset's report: figures, renders and numbers in one self-contained HTML page.
 
 :func:`write_report` runs :func:`placeit.datasets.analysis.analyse_dataset`, draws the
-paper's figures with matplotlib (coverage curve — Fig. 7; contact heatmap — Fig. 5;
-DR-variance histogram with its modes — Fig. 6; random vs robust examples — Fig. 4),
+paper's figures with matplotlib (coverage curve — Fig. 5; contact heatmap — Fig. 6;
+DR-variance histogram with its modes — Fig. 7; random vs robust examples — Fig. 4),
 renders placements with :mod:`placeit.engine.render`, and writes
 
 * ``report.html`` — every figure embedded as a ``data:`` URI, no external reference

@@ -7,12 +7,12 @@ arrays with a ``to_dict()`` for JSON. One module per role:
 * :mod:`~placeit.datasets.analysis.reading`: a dataset's files, metadata and scenario;
 * :mod:`~placeit.datasets.analysis.placements`: its placements as named arrays;
 * :mod:`~placeit.datasets.analysis.scene`: the scene geometry and the edge poses;
-* :mod:`~placeit.datasets.analysis.heatmap`: the contact heatmap (Fig. 5);
+* :mod:`~placeit.datasets.analysis.heatmap`: the contact heatmap (Fig. 6);
 * :mod:`~placeit.datasets.analysis.segments`: the 1-D density segmentation the pose
   modes and the histogram share;
 * :mod:`~placeit.datasets.analysis.modes`: the placement (pose) modes;
-* :mod:`~placeit.datasets.analysis.histogram`: the σ_DR histogram and its modes (Fig. 6);
-* :mod:`~placeit.datasets.analysis.coverage`: the coverage curve (Fig. 7);
+* :mod:`~placeit.datasets.analysis.histogram`: the σ_DR histogram and its modes (Fig. 7);
+* :mod:`~placeit.datasets.analysis.coverage`: the coverage curve (Fig. 5);
 * :mod:`~placeit.datasets.analysis.combined`: all of it for one dataset.
 
 This package re-exports every public name of those modules.

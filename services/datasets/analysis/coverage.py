@@ -1,4 +1,4 @@
-"""The coverage curve: the measurement archive's coverage against evaluations (paper Fig. 7)."""
+"""The coverage curve: the measurement archive's coverage against evaluations (paper Fig. 5)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The perturbation-variance (σ_DR) histogram and its modes (paper Fig. 6)."""
+"""The perturbation-variance (σ_DR) histogram and its modes (paper Fig. 7)."""
 
 from __future__ import annotations
 

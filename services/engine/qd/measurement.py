@@ -403,7 +403,7 @@ class CurvePoint:
     """Scores of a measurement archive after some number of evaluations.
 
     Attributes:
-        evaluations: Evaluations added so far (the x axis of the paper's Fig. 3).
+        evaluations: Evaluations added so far (the x axis of the paper's Fig. 5).
         coverage: ``filled / cells``.
         filled: Filled cells.
         qd_score: ``Σ (best fitness − f_min)`` over filled cells.
