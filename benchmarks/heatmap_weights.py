@@ -6,7 +6,7 @@ Usage:
 
 Computes the contact heatmap of the dataset's placements with each weight
 (``robustness``, ``paper``, ``frequency``; ``placeit.datasets.analysis.heatmap``) and
-prints one JSON object: Spearman's rank correlation (scipy.stats.spearmanr) between the
+prints one JSON object (one line): Spearman's rank correlation (scipy.stats.spearmanr) between the
 per-vertex scores of each pair, over every vertex and over the vertices some placement
 touches, and the largest score difference.
 """
@@ -51,6 +51,7 @@ def compare(dataset: Path) -> dict:
             "max_abs_difference": float(np.max(np.abs(sa - sb))),
         }
     return {
+        "benchmark": "heatmap_weights",
         "dataset": str(dataset),
         "placements": len(placements),
         "robust": int((placements.robust & placements.dr_ran).sum()),
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("dataset", type=Path, help="a dataset folder made with the DR filter")
     args = parser.parse_args(argv)
-    print(json.dumps(compare(args.dataset), indent=1))
+    print(json.dumps(compare(args.dataset)))
     return 0
 
 

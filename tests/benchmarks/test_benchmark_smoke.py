@@ -275,6 +275,30 @@ def test_pairing_replays_a_qdgp_dataset(tmp_path: Path) -> None:
     assert row["agreement_with_stored"] == 1.0
 
 
+@pytest.mark.slow
+@smoke("heatmap_weights.py")
+def test_heatmap_weights_compares_the_three_maps(tmp_path: Path) -> None:
+    dataset = tmp_path / "mug"
+    made = subprocess.run(
+        [
+            str(PLACEIT),
+            *("run", "mug-on-table", "--method", "rand_sample", "--budget", "100"),
+            *("--seed", "0", "--dr-trials", "1", "--workers", "1", "--no-report"),
+            *("--out", str(dataset)),
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert made.returncode == 0, made.stderr[-4000:]
+    out = run_benchmark("heatmap_weights.py", str(dataset), cwd=tmp_path)
+    assert out["benchmark"] == "heatmap_weights" and out["placements"] > 0
+    assert set(out["pairs"]) == {"robustness~paper", "robustness~frequency", "paper~frequency"}
+    # f_min = −10⁴: the paper's weight is the contact frequency.
+    assert out["pairs"]["paper~frequency"]["max_abs_difference"] < 1e-9
+
+
 # -- services and Ray --------------------------------------------------------------------
 
 
