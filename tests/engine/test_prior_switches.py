@@ -12,6 +12,7 @@ import trimesh
 from pydantic import ValidationError
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.search_spaces import (
     PCA_OFFSET_SHARE,
     FaceAlignmentSpace,
@@ -19,7 +20,9 @@ from placeit.engine.search_spaces import (
     SpaceGeometry,
     make_search_space,
 )
+from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import DEFAULT_OMITTED, SearchParams
+from placeit.workers.checkpoints import job_identity
 
 N = 6000  # genomes; the standard error of a share of 1/6 is 0.005
 
@@ -155,3 +158,13 @@ def test_switches_validate_and_stay_out_of_the_dump_at_their_default() -> None:
         SearchParams(face_support="down")  # type: ignore[arg-type]
     with pytest.raises(ValidationError, match="pca_offset"):
         SearchParams(pca_offset=0.5)  # type: ignore[arg-type]
+
+
+def test_job_identity_keeps_without_the_switches_and_changes_with_them() -> None:
+    base = JobSpec(scenario=builtin_scenario("mug-on-table"), method="face_alignment", budget=9)
+    explicit = base.model_copy(update={"search": SearchParams(face_support="upward")})
+    assert "face_support" not in base.to_catalogue()["search"]
+    assert job_identity(explicit) == job_identity(base)
+    for change in ({"face_support": "any"}, {"pca_offset": "paper"}):
+        other = base.model_copy(update={"search": SearchParams(**change)})
+        assert job_identity(other) != job_identity(base), change
