@@ -1,8 +1,8 @@
 """A dataset's report: figures, renders and numbers in one self-contained HTML page.
 
 :func:`write_report` runs :func:`placeit.datasets.analysis.analyse_dataset`, draws the
-paper's figures with matplotlib (coverage curve — Fig. 7; contact heatmap — Fig. 5;
-DR-variance histogram with its modes — Fig. 6; random vs robust examples — Fig. 4),
+paper's figures with matplotlib (coverage curve — Fig. 5; contact heatmap — Fig. 6;
+DR-variance histogram with its modes — Fig. 7; random vs robust examples — Fig. 4),
 renders placements with :mod:`placeit.engine.render`, and writes
 
 * ``report.html`` — every figure embedded as a ``data:`` URI, no external reference
@@ -50,6 +50,7 @@ from placeit.datasets.analysis import (
     scene_geometry,
     write_heatmap,
 )
+from placeit.datasets.analysis.heatmap import HeatmapWeight
 from placeit.datasets.files import published_folder
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
@@ -322,6 +323,14 @@ def heatmap_views(heatmap: Heatmap, *, size: int = 300) -> tuple[list[np.ndarray
     return images, [v[2] for v in views]
 
 
+#: How the heatmap's caption names its weight (``placeit.datasets.analysis.heatmap``).
+HEATMAP_WEIGHT_NOTE: dict[str, str] = {
+    "robustness": "−log σ_DR, so the colour shows how robust the contacts are",
+    "paper": "appendix A's fitness − f_min, ≈ a contact frequency",
+    "frequency": "contact frequency, quality not shown",
+}
+
+
 def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heatmap) -> Figure:
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -338,7 +347,7 @@ def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heat
     fig.suptitle(
         f"Contact heatmap ({heatmap.placements} placements, chunk "
         f"{heatmap.params['height_fraction']:.0%} of the object's height, "
-        f"{heatmap.params['criterion']})",
+        f"{heatmap.params['criterion']}, weight: {HEATMAP_WEIGHT_NOTE[heatmap.params['weight']]})",
         fontsize=10,
     )
     return fig
@@ -808,6 +817,9 @@ class ReportOptions(TypedDict, total=False):
         examples: placements per row of the random-vs-robust figure (default 6).
         samples_per_mode: renders per pose mode and per variance mode (default 4).
         exclude_edges: leave edge poses out of the heatmap and histogram (default no).
+        heatmap_weight: the heatmap's weight, ``"robustness"``, ``"paper"`` or
+            ``"frequency"`` (default: robustness when the placements have DR labels,
+            which shows quality, else frequency; see :func:`analyse_dataset`).
         seed: seeds every random choice of placements (default 0).
         extra_sections: sections added after the report's own (:class:`ReportSection`;
             default none).
@@ -819,6 +831,7 @@ class ReportOptions(TypedDict, total=False):
     examples: int
     samples_per_mode: int
     exclude_edges: bool
+    heatmap_weight: HeatmapWeight | None
     seed: int
     extra_sections: Sequence[ReportSection]
 
@@ -863,6 +876,7 @@ def gather_report(
         references=references,
         mesh_dir=mesh_dir,
         exclude_edges=options.get("exclude_edges", False),
+        heatmap_weight=options.get("heatmap_weight"),
         seed=int(seeds[0].generate_state(1)[0]),
     )
     progress("analysis", 1, 1)
