@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.2"
+SCHEMA_VERSION = "1.3"
 """1.1 (2026-12-16): placements gain dr_trials_run, dr_steps_run, mj_* and engines_agree
 (additive). 1.2 (2026-12-16): QDGP — grasps.parquet, grasp_place_pairs.parquet and
-placements' valid_grasps (additive)."""
+placements' valid_grasps (additive). 1.3 (2026-12-24): placements gain the labels
+edge, mode and com_height (:data:`LABEL_FIELDS`) and the metadata ``resting_poses``
+(additive)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
@@ -186,6 +188,37 @@ _PLACEMENT_ONLY: list[pa.Field] = [
         "not pair this placement (qdgp.max_placements)",
     ),
 ]
+
+#: The placements' labels (the ``labels`` stage; docs/design.md §6e), appended after
+#: the columns of :data:`PLACEMENTS_SCHEMA` and the other stages'.
+LABEL_FIELDS: tuple[pa.Field, ...] = (
+    _doc(
+        pa.field("edge", pa.bool_(), nullable=False),
+        "edge pose: held by the support's edge rather than resting on its top. On a "
+        "convex support (a table-top) a placement is an edge pose when the vertical line "
+        "through its centre of mass misses the support's convex hull or meets it above "
+        "the COM, or when a vertex of the object's hull is beside the hull's footprint "
+        "and more than 1 % of the object's bounding-box diagonal below the top under the "
+        "COM; always false on a non-convex support (a rack, a mug tree, a hole), where "
+        "resting beside or below the top is the scenario's point",
+    ),
+    _doc(
+        pa.field("mode", pa.int32(), nullable=False),
+        "pose mode: how the object rests, as the report's 'Placement modes' number them "
+        "(0 = the most populated; the edge poses are the last mode), found by splitting "
+        "the placements at the minima of kernel densities of the tilt of the object's "
+        "+z from the support's up, the roll about it and com_height; -1 for none",
+    ),
+    _doc(
+        pa.field("com_height", pa.float64(), nullable=False),
+        "height along the support's up (against gravity) of the object's centre of mass "
+        "above the support surface under it, m: the upper face of the support's convex "
+        "hull on the vertical line through the COM (a table's top; the top of the object "
+        "stacked on; the rim plane of a block with a hole, so an inserted peg is below 0; "
+        "the top of a mug tree's hull for a mug hanging inside it, below 0), or the "
+        "support frame's origin where that line misses the hull (beside the support)",
+    ),
+)
 
 #: One row per elite: the dataset's placements.
 PLACEMENTS_SCHEMA = pa.schema([*_COMMON, *_PLACEMENT_ONLY])

@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
 from placeit.schemas.references import MeshReference
@@ -132,6 +140,51 @@ class Pose(_Frozen):
         return q  # type: ignore[return-value]
 
 
+def _unit_vector(v: tuple[float, float, float], what: str) -> tuple[float, float, float]:
+    norm = math.sqrt(sum(x * x for x in v))
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f"{what} must be a finite non-zero vector, got {list(v)}")
+    return (v[0] / norm, v[1] / norm, v[2] / norm)
+
+
+class ObjectSymmetry(_Frozen):
+    """The object's rotational symmetry, declared (else it is detected from the mesh).
+
+    The rotations are about the object's centre of mass, in the object frame; they
+    only merge resting poses into classes (``resting_poses``, docs/design.md §6e), never
+    change the simulation. ``{axis: [0, 0, 1], order: 1}`` declares "no symmetry".
+    """
+
+    axis: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
+        description="Symmetry axis in the object frame (normalised)."
+    )
+    order: JsonInt = Field(
+        ge=0,
+        le=64,
+        description="Turns about ``axis`` that leave the object unchanged: n = every 360°/n; "
+        "0 = every angle (a body of revolution); 1 = none.",
+    )
+    flip: tuple[JsonFloat, JsonFloat, JsonFloat] | None = Field(
+        default=None,
+        description="An axis perpendicular to ``axis`` about which a half turn leaves the "
+        "object unchanged (a torus or a cylinder is the same upside down), or none.",
+    )
+
+    @field_validator("axis")
+    @classmethod
+    def _unit_axis(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _unit_vector(v, "symmetry.axis")
+
+    @model_validator(mode="after")
+    def _flip_perpendicular(self) -> Self:
+        if self.flip is not None:
+            flip = _unit_vector(self.flip, "symmetry.flip")
+            if abs(sum(a * b for a, b in zip(flip, self.axis, strict=True))) > 1e-3:
+                raise ValueError("symmetry.flip must be perpendicular to symmetry.axis")
+            object.__setattr__(self, "flip", flip)
+        return self
+
+
 class ObjectSpec(_Frozen):
     """The dynamic object ``o`` that is placed."""
 
@@ -146,11 +199,24 @@ class ObjectSpec(_Frozen):
     friction: Friction | None = Field(
         default=None, description="Friction; defaults to the built-in's or Friction()."
     )
+    symmetry: ObjectSymmetry | None = Field(
+        default=None,
+        description="The object's rotational symmetry (resting-pose classes only); "
+        "default: detected from the mesh.",
+    )
 
     @model_validator(mode="before")
     @classmethod
     def _flatten(cls, value: Any) -> Any:
         return _lift_mesh_ref(value)
+
+    @model_serializer(mode="wrap")
+    def _without_default_symmetry(self, handler: SerializerFunctionWrapHandler) -> Any:
+        """Leave ``symmetry`` out when not declared: job identities stay as they were."""
+        out = handler(self)
+        if isinstance(out, dict) and out.get("symmetry") is None:
+            out.pop("symmetry", None)
+        return out
 
 
 class SupportSpec(_Frozen):

@@ -178,7 +178,8 @@ def _run(
         f"[bold green]done[/] {d['evaluations']} evaluations in {d['search_seconds']:.1f} s "
         f"({d['evals_per_s'] or 0:.0f} evals/s) · success rate {d['success_rate']:.3f} · "
         f"coverage {d['coverage']:.4f} ({d['filled_cells']} cells) · "
-        f"{d['placements']} placements"
+        + (f"{d['resting_poses']} resting poses · " if d["resting_poses"] is not None else "")
+        + f"{d['placements']} placements"
         + (
             f", {d['robust']} robust (DR {d['dr_seconds']:.1f} s)"
             if d["robust"] is not None

@@ -190,6 +190,9 @@ def _summary(files: Mapping[str, Path], meta: Mapping[str, Any]) -> dict[str, An
         summary["filled_cells"] = len(pc.unique(success["cell"].drop_null()))
     if "coverage" in meta:
         summary["coverage"] = meta["coverage"]
+    resting = meta.get("resting_poses")
+    if isinstance(resting, Mapping) and "count" in resting:
+        summary["resting_poses"] = resting["count"]
     if PLACEMENTS_FILE in files:
         placements = pq.read_table(files[PLACEMENTS_FILE], columns=["robust"])
         summary["placements"] = placements.num_rows
@@ -580,9 +583,18 @@ def render_card(info: Mapping[str, Any]) -> str:
         "",
     ]
     if summary:
-        keys = ("evaluations", "statuses", "success_rate", "coverage", "filled_cells",
-                "placements", "robust")  # fmt: skip
+        keys = ("evaluations", "statuses", "success_rate", "coverage", "resting_poses",
+                "filled_cells", "placements", "robust")  # fmt: skip
         lines += ["Outcome:", "", *_table([(k, summary[k]) for k in keys if k in summary]), ""]
+        resting = params.get("resting_poses")
+        if "resting_poses" in summary and isinstance(resting, Mapping):
+            lines += [
+                f"`resting_poses` answers \"in how many different ways does the object rest\": "
+                f"{_escape(str(resting.get('definition', '')))}. `coverage` (the paper's "
+                "measure) counts cells of the 6-D measurement archive, position and yaw "
+                "included.",
+                "",
+            ]
     lines += ["## Meshes: sources and licences", "", *_mesh_section(info)]
     if _uses_ycb(info):
         lines += ["### Attribution", "", YCB_ATTRIBUTION, ""]

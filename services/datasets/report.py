@@ -43,9 +43,9 @@ from placeit.datasets.analysis import (
     PlacementSet,
     analyse_dataset,
     colormap,
+    dataset_labels,
     edge_mask,
     load_placements,
-    placement_modes,
     scenario_of,
     scene_geometry,
     write_heatmap,
@@ -245,7 +245,8 @@ def render_grid(
     resolved = resolve_scenario(spec, mesh_dir=mesh_dir)
     scene = scene_geometry(dataset_dir, mesh_dir=mesh_dir, scenario=spec)
     placements = load_placements(dataset_dir)
-    edge = edge_mask(placements, scene)
+    labels = dataset_labels(dataset_dir, placements, scene)
+    edge = labels.edge
     keep = np.ones(len(placements), dtype=bool)
     what = []
     if robust_only:
@@ -255,7 +256,7 @@ def render_grid(
         keep &= ~edge
         what.append("no edge poses")
     if mode is not None:
-        modes = placement_modes(placements, scene)
+        modes = labels.modes(placements, scene, rng=np.random.default_rng(0))
         if not 0 <= mode < len(modes.modes):
             raise AnalysisError(
                 f"no pose mode {mode}: the dataset has {len(modes.modes)} "
@@ -1018,6 +1019,7 @@ def render_report(
         "heatmap": analysis.heatmap,
         "histogram": analysis.histogram,
         "pose_modes": analysis.pose_modes.modes,
+        "resting": analysis.resting_poses,
         "figures": {k: figure_uri(v) for k, v in figures.items()},
         "mode_mark": _mode_mark,
         "qdgp": data.qdgp,

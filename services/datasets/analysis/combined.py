@@ -19,9 +19,11 @@ from placeit.datasets.analysis.heatmap import (
     write_heatmap,
 )
 from placeit.datasets.analysis.histogram import VarianceHistogram, variance_histogram
+from placeit.datasets.analysis.labels import dataset_labels
 from placeit.datasets.analysis.modes import PoseModes, placement_modes
 from placeit.datasets.analysis.placements import PlacementSet, load_placements
-from placeit.datasets.analysis.reading import read_metadata
+from placeit.datasets.analysis.reading import read_metadata, scenario_of
+from placeit.datasets.analysis.resting import resting_poses, symmetry_of
 from placeit.datasets.analysis.scene import SceneGeometry, edge_mask, scene_geometry
 from placeit.engine.atomic_files import write_atomic
 from placeit.schemas.scenario import ScenarioSpec
@@ -44,6 +46,8 @@ class DatasetAnalysis:
         coverage: coverage curve of the dataset.
         references: coverage curves of reference datasets (random sampling).
         params: the options used.
+        resting_poses: the distinct resting poses (the metadata's ``resting_poses``, or
+            computed for a dataset written before it; :func:`resting_poses`).
     """
 
     dataset_dir: Path
@@ -58,6 +62,7 @@ class DatasetAnalysis:
     coverage: CoverageCurve
     references: tuple[CoverageCurve, ...]
     params: dict[str, Any]
+    resting_poses: dict[str, Any]
 
     def statistics(self) -> dict[str, Any]:
         """Counts of the placements: total, robust, edge, by dataset."""
@@ -71,6 +76,7 @@ class DatasetAnalysis:
             "robust_share": float(p.robust[dr].mean()) if dr.any() else None,
             "edge_poses": int(self.edge.sum()),
             "edge_robust": int((self.edge & p.robust & dr).sum()),
+            "resting_poses": int(self.resting_poses["count"]),
             "frame_off_footprint": int((~self.scene.support_top(p.position)[1]).sum()),
             "fitness_median": float(np.median(p.fitness)) if len(p) else None,
             "dr_variance_median": float(np.nanmedian(p.dr_variance_mean)) if dr.any() else None,
@@ -85,6 +91,7 @@ class DatasetAnalysis:
             "params": self.params,
             "statistics": self.statistics(),
             "coverage": self.coverage.to_dict(),
+            "resting_poses": self.resting_poses,
             "coverage_references": [c.to_dict() for c in self.references],
             "heatmap": self.heatmap.to_dict(),
             "pose_modes": self.pose_modes.to_dict(self.placements),
@@ -127,12 +134,21 @@ def analyse_dataset(
     """
     dataset_dir = Path(dataset_dir)
     meta = read_metadata(dataset_dir)
-    scene = scene_geometry(dataset_dir, mesh_dir=mesh_dir, cache_dir=cache_dir, scenario=scenario)
+    spec = scenario if scenario is not None else scenario_of(dataset_dir, mesh_dir)
+    scene = scene_geometry(dataset_dir, mesh_dir=mesh_dir, cache_dir=cache_dir, scenario=spec)
     own = load_placements(dataset_dir)
     everything = load_placements([dataset_dir, *pooled]) if pooled else own
     rng_modes, rng_hist = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
-    edge = edge_mask(own, scene, detect=detect_edges)
-    modes = placement_modes(own, scene, detect_edges=detect_edges, rng=rng_modes)
+    if detect_edges is None:  # the default rule: the labels the dataset stores
+        labels = dataset_labels(dataset_dir, own, scene)
+        edge = labels.edge
+        modes = labels.modes(own, scene, rng=rng_modes)
+    else:
+        edge = edge_mask(own, scene, detect=detect_edges)
+        modes = placement_modes(own, scene, detect_edges=detect_edges, rng=rng_modes)
+    resting = meta.get("resting_poses")
+    if not isinstance(resting, dict):  # a dataset written before the measure
+        resting = resting_poses(own, scene, symmetry_of(scene, spec.object.symmetry)).to_dict()
     heat_rows = ~edge if exclude_edges else np.ones(len(own), dtype=bool)
     if robust_only_heatmap:
         heat_rows &= own.robust
@@ -171,6 +187,7 @@ def analyse_dataset(
             "seed": seed,
             "fitness_offset": offset,
         },
+        resting_poses=resting,
     )
 
 

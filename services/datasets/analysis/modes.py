@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from placeit.datasets.analysis.placements import PlacementSet, float_or_none, floats
-from placeit.datasets.analysis.scene import SceneGeometry, com_in_support, edge_mask
+from placeit.datasets.analysis.scene import SceneGeometry, com_heights, edge_mask
 from placeit.datasets.analysis.segments import (
     MIN_MODE_COUNT,
     mean_pose_of,
@@ -160,6 +160,8 @@ def placement_modes(
     detect_edges: bool | None = None,
     samples: int = 6,
     rng: np.random.Generator | None = None,
+    labels: np.ndarray | None = None,
+    edge: np.ndarray | None = None,
 ) -> PoseModes:
     """Cluster the placements by how the object rests.
 
@@ -191,12 +193,26 @@ def placement_modes(
         detect_edges: see :func:`edge_mask`.
         samples: sample placements per mode.
         rng: draws the samples (default: ``np.random.default_rng(0)``).
+        labels: (n,) int mode of each placement as this function gave it before (the
+            ``mode`` column of ``placements.parquet``): the modes are described, not
+            found again. Give ``edge`` (the ``edge`` column) with it.
+        edge: (n,) bool edge poses as :func:`edge_mask` gave them (with ``labels``).
+
+    Raises:
+        ValueError: ``labels`` without ``edge`` (or the reverse), or of the wrong
+            length, or not the modes' numbering (0…k-1, each used, the edge mode last;
+            -1 for a placement in no mode).
     """
     rng = rng if rng is not None else np.random.default_rng(0)
     axis = np.asarray(reference_axis, dtype=np.float64)
     axis = axis / np.linalg.norm(axis)
     n = len(placements)
-    edge = edge_mask(placements, scene, detect=detect_edges)
+    if (labels is None) != (edge is None):
+        raise ValueError("give both the stored mode labels and edge flags, or neither")
+    if edge is None:
+        edge = edge_mask(placements, scene, detect=detect_edges)
+    else:
+        edge = np.asarray(edge, dtype=bool)
     if n == 0:
         return PoseModes(
             (), np.zeros(0, np.int64), np.zeros(0), np.zeros((0, 3)), np.zeros(0), edge, axis
@@ -204,16 +220,18 @@ def placement_modes(
     rotation = placements.rotation
     down = rotation.inv().apply(-scene.up)  # gravity in the object frame
     tilt = np.degrees(np.arccos(np.clip(-(down @ axis), -1.0, 1.0)))
-    com = com_in_support(placements, scene)
-    top, over = scene.support_top(com)
-    base = np.where(over, top, 0.0)
-    com_height = scene.heights(com) - base
+    com_height = com_heights(placements, scene)
     # A basis orthogonal to the reference axis for the roll angle.
     helper = _AXES[int(np.argmin(np.abs(_AXES[::2] @ axis))) * 2]
     e1 = np.cross(axis, helper)
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(axis, e1)
     roll = np.degrees(np.arctan2(down @ e2, down @ e1))
+    if labels is not None:
+        return _described(
+            placements, scene, _stored_groups(labels, edge, n), edge, tilt, down, com_height,
+            axis, samples, rng,
+        )  # fmt: skip
     groups: list[np.ndarray] = []
     normal = np.flatnonzero(~edge)
     if len(normal):
@@ -261,6 +279,37 @@ def placement_modes(
     groups.sort(key=lambda g: -len(g))
     if edge.any():
         groups.append(np.flatnonzero(edge))
+    return _described(placements, scene, groups, edge, tilt, down, com_height, axis, samples, rng)
+
+
+def _stored_groups(labels: np.ndarray, edge: np.ndarray, n: int) -> list[np.ndarray]:
+    """The rows of each mode from stored labels (checked against the modes' numbering)."""
+    labels = np.asarray(labels, dtype=np.int64)
+    if labels.shape != (n,) or edge.shape != (n,):
+        raise ValueError(f"stored labels and edge flags must have shape ({n},)")
+    k = int(labels.max()) + 1 if n else 0
+    groups = [np.flatnonzero(labels == m) for m in range(k)]
+    if labels.min(initial=0) < -1 or any(len(g) == 0 for g in groups):
+        raise ValueError("stored mode labels must number the modes 0…k-1 (-1: none), each used")
+    if edge.any() and not np.array_equal(np.flatnonzero(edge), groups[-1]):
+        raise ValueError("stored labels: the edge poses must be the last mode")
+    return groups
+
+
+def _described(
+    placements: PlacementSet,
+    scene: SceneGeometry,
+    groups: list[np.ndarray],
+    edge: np.ndarray,
+    tilt: np.ndarray,
+    down: np.ndarray,
+    com_height: np.ndarray,
+    axis: np.ndarray,
+    samples: int,
+    rng: np.random.Generator,
+) -> PoseModes:
+    """The modes of the placements, given the rows of each (largest first, edge last)."""
+    n = len(placements)
     labels = np.full(n, -1, dtype=np.int64)
     names: list[str] = []
     heights: list[float] = []

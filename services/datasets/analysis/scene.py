@@ -102,6 +102,17 @@ class SceneGeometry:
         )
 
     @property
+    def flat_top(self) -> bool:
+        """Whether the support is a convex solid with a horizontal top face (a table-top).
+
+        A resting pose on such a top is unchanged by a shift over the top and by a turn
+        about the vertical: the support is invariant to them.
+        """
+        if not self.support_convex or len(self.hull_normals) == 0:
+            return False
+        return bool(np.max(self.hull_normals @ self.up) > 1.0 - 1e-6)
+
+    @property
     def object_diagonal(self) -> float:
         """The object's bounding-box diagonal, m."""
         return float(np.linalg.norm(np.ptp(np.asarray(self.object_mesh.vertices), axis=0)))
@@ -182,6 +193,25 @@ def com_in_support(placements: PlacementSet, scene: SceneGeometry) -> np.ndarray
     if len(placements) == 0:
         return np.zeros((0, 3))
     return placements.rotation.apply(scene.object_com) + placements.position
+
+
+def com_heights(placements: PlacementSet, scene: SceneGeometry) -> np.ndarray:
+    """The height of the object's centre of mass above the support surface, m.
+
+    The support surface under a centre of mass is the upper face of the support's
+    convex hull on the vertical line (along ``scene.up``) through it: a table's top, the
+    top of the object stacked on, the rim plane of a block with a hole (an inserted
+    peg's height is negative, minus its insertion depth), the top of a mug tree's
+    hull for a mug hanging inside it (negative). Where that line misses the hull (the
+    object hangs beside the support, or is held over its edge), the surface is the
+    support frame's origin (height 0 along ``up``).
+
+    Returns:
+        (n,) heights along ``up``, m.
+    """
+    com = com_in_support(placements, scene)
+    top, over = scene.support_top(com)
+    return scene.heights(com) - np.where(over, top, 0.0)
 
 
 def edge_mask(

@@ -143,7 +143,10 @@ class JobSummary:
         evaluations: evaluations made.
         statuses: evaluations per status.
         success_rate: share of successful evaluations.
-        coverage: measurement-archive coverage at the end.
+        coverage: measurement-archive coverage at the end (the paper's measure).
+        resting_poses: distinct resting poses of the placements (the ``labels``
+            stage; docs/design.md §6e): how many different ways the object rests, the
+            position on a flat top and the yaw not counted (None: not computed).
         filled_cells: filled cells at the end.
         placements: placements in the dataset.
         robust: robust placements (None when DR did not run).
@@ -172,6 +175,7 @@ class JobSummary:
     filled_cells: int
     placements: int
     robust: int | None = None
+    resting_poses: int | None = None
     search_seconds: float = 0.0
     evals_per_s: float | None = None
     dr_seconds: float = 0.0
