@@ -7,12 +7,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 from typer.testing import CliRunner
 
 from placeit.cli import app
-from placeit.schemas.datasets import EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
+from placeit.schemas.datasets import EVALUATIONS_SCHEMA, LABEL_FIELDS, PLACEMENTS_SCHEMA
 
 runner = CliRunner()
 
@@ -62,7 +63,8 @@ def test_sample_writes_both_files_with_the_contract_columns(sample_dir: Path) ->
         assert col in placements.schema.names
         assert col in evaluations.schema.names
     assert "status" in evaluations.schema.names
-    assert placements.schema.remove_metadata().equals(PLACEMENTS_SCHEMA.remove_metadata())
+    expected = pa.schema([*PLACEMENTS_SCHEMA, *LABEL_FIELDS])  # the labels stage's, appended
+    assert placements.schema.remove_metadata().equals(expected.remove_metadata())
     assert evaluations.schema.remove_metadata().equals(EVALUATIONS_SCHEMA.remove_metadata())
     assert evaluations.num_rows == 150
     assert 0 < placements.num_rows <= evaluations.num_rows

@@ -52,7 +52,7 @@ def tables_equal(a: Path, b: Path) -> None:
 def test_stage_seeds_are_fixed_children_of_the_job_seed() -> None:
     keys = default_registry().seed_keys()
     # search and dr are SeedSequence(seed).spawn(2): datasets of earlier versions hold.
-    assert keys == {"search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4}
+    assert keys == {"search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4, "labels": 5}
     for stage, child in zip(("search", "dr"), np.random.SeedSequence(7).spawn(2), strict=True):
         state = stage_seed(7, keys[stage]).generate_state(4).tolist()
         assert state == child.generate_state(4).tolist()
@@ -79,7 +79,9 @@ def test_a_pool_and_a_checkpointed_run_give_the_reference_dataset(
     assert [p.evaluations for p in progress if p.stage == "search"][-1] == 200
     last_dr = [p for p in progress if p.stage == "dr"][-1]
     assert last_dr.stage_done == last_dr.stage_total == summary.placements
-    assert set(summary.stage_seconds) == {"prepare", "search", "dr", "crosscheck", "dataset"}
+    assert set(summary.stage_seconds) == {
+        "prepare", "search", "dr", "crosscheck", "labels", "dataset",
+    }  # fmt: skip
     # Every stage left its checkpoint in the working folder, for the caller to delete.
     assert sorted(p.name for p in (tmp_path / "job").iterdir()) == [
         "crosscheck.ckpt",
