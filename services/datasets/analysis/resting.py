@@ -21,9 +21,9 @@ faces is one resting pose, a box with three different sides has three.
 Classes are complete-linkage clusters (:func:`scipy.cluster.hierarchy.linkage`): every
 two placements of a class differ by at most the angular tolerance (default 10°) and
 the height tolerance (2 % of the object's bounding-box diagonal) or, off a flat top,
-the position tolerance (10 % of the diagonal); the tolerances are one distance (each
-scaled to the angular one's chord), so a pair within all of them can still be cut by
-their sum.
+the position tolerance (10 % of the diagonal). The tolerances make one Euclidean
+distance (the height or position scaled so that its tolerance is the angle's chord),
+so two placements each at the limit of two tolerances at once are apart.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ RESTING_POSES_DEFINITION = (
     "top its orientation modulo yaw plus its COM height, elsewhere its full pose — "
     "modulo the object's symmetry, within 10° (and 2 % / 10 % of its size)"
 )
-"""The one-line definition the summary, the card and the report give."""
+"""The one-line definition the summary, the card and the report give (default tolerances)."""
 
 _MAX_REPRESENTATIVES = 3000
 _CONTINUOUS_ANGLES = (0.7, 1.9, 2.8, 4.4)  # rad: turns that test a continuous symmetry
@@ -287,7 +287,9 @@ def detect_symmetry(
     return SymmetryGroup(_closure(generators), None, False, "detected")
 
 
-def _perpendicular_candidates(axis: np.ndarray, generators: Sequence[np.ndarray]) -> list:
+def _perpendicular_candidates(
+    axis: np.ndarray, generators: Sequence[np.ndarray]
+) -> list[np.ndarray]:
     """Axes of the half-turns found that are perpendicular to ``axis``."""
     out = []
     for g in generators:
@@ -324,8 +326,13 @@ def _features(
     The distance between two placements is the least distance between the first's
     image 0 and any image of the second: within ``radius`` when they rest the same way.
     """
-    n = len(placements)
     rotation = placements.rotation.as_matrix()  # (n, 3, 3): object → support
+    # The symmetry turns about the COM: the COM's place is the same in every image.
+    where = (
+        (com_heights(placements, scene) * radius / height_tol)[:, None]
+        if invariant
+        else com_in_support(placements, scene) * radius / position_tol
+    )
     images: list[np.ndarray] = []
     for s in symmetry.rotations:
         r = rotation @ s  # the same placement with the object turned by s
@@ -345,11 +352,8 @@ def _features(
                 # |q1 − q2| is 2 sin(θ/4) for a relative turn θ: scaled to the chord's 2 sin(θ/2).
                 q = Rotation.from_matrix(r).as_quat()
                 parts.append(q * (radius / (2.0 * math.sin(_tolerance_angle(radius) / 4.0))))
-        if invariant:
-            parts.append((com_heights(placements, scene) * radius / height_tol)[:, None])
-        else:
-            parts.append(com_in_support(placements, scene) * radius / position_tol)
-        images.append(np.column_stack(parts) if parts else np.zeros((n, 0)))
+        parts.append(where)
+        images.append(np.column_stack(parts))
         if not invariant and not symmetry.spherical and symmetry.axis is None:
             flipped = images[-1].copy()
             flipped[:, :4] *= -1.0  # q and −q are one rotation
