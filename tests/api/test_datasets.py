@@ -12,12 +12,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.catalog import Dataset
-from placeit.schemas.datasets import (
-    EVALUATIONS_FILE,
-    LABEL_FIELDS,
-    PLACEMENTS_FILE,
-    PLACEMENTS_SCHEMA,
-)
+from placeit.schemas.datasets import EVALUATIONS_FILE, PLACEMENTS_FILE, PLACEMENTS_SCHEMA
 from tests.api.api_testing import Harness, error_of
 
 
@@ -48,7 +43,7 @@ def test_list_and_detail(api: Harness, dataset: Dataset) -> None:
 
     detail = api.client.get(f"/v1/datasets/{dataset.id}", headers=api.auth()).json()
     columns = [c["name"] for c in detail["schema"][PLACEMENTS_FILE]]
-    assert columns == [*PLACEMENTS_SCHEMA.names, *(f.name for f in LABEL_FIELDS)]
+    assert columns == PLACEMENTS_SCHEMA.names
     robust = int(pc.sum(_stored(dataset, PLACEMENTS_FILE)["robust"]).as_py())
     assert detail["counts"]["robust"] == robust
     assert detail["counts"]["placements"] == 80
