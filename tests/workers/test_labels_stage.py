@@ -118,3 +118,16 @@ def test_the_report_counts_what_the_columns_hold(labelled: tuple[Path, JobSummar
     assert numbers["statistics"]["resting_poses"] == rest["count"]
     card = render_card(build_info(out))
     assert f"| resting_poses | {rest['count']} |" in card
+
+
+def test_stored_labels_must_be_the_modes_numbering(labelled: tuple[Path, JobSummary]) -> None:
+    out, _ = labelled
+    placements, scene = load_placements(out), scene_geometry(out)
+    mode = pq.read_table(out / "placements.parquet")["mode"].to_numpy()
+    edge = pq.read_table(out / "placements.parquet")["edge"].to_numpy()
+    with pytest.raises(ValueError, match="both"):
+        placement_modes(placements, scene, labels=mode)
+    with pytest.raises(ValueError, match="each used"):
+        placement_modes(placements, scene, labels=mode + 1, edge=edge)
+    with pytest.raises(ValueError, match="shape"):
+        placement_modes(placements, scene, labels=mode[:-1], edge=edge[:-1])
