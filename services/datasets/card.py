@@ -589,7 +589,7 @@ def render_card(info: Mapping[str, Any]) -> str:
         resting = params.get("resting_poses")
         if "resting_poses" in summary and isinstance(resting, Mapping):
             lines += [
-                f"`resting_poses` answers \"in how many different ways does the object rest\": "
+                f'`resting_poses` answers "in how many different ways does the object rest": '
                 f"{_escape(str(resting.get('definition', '')))}. `coverage` (the paper's "
                 "measure) counts cells of the 6-D measurement archive, position and yaw "
                 "included.",
