@@ -270,7 +270,11 @@ class ObjectCreate(_BodyRefCreate):
 class SupportCreate(_BodyRefCreate):
     """The static support: an uploaded or built-in mesh."""
 
-    friction: Friction | None = None
+    friction: Friction | None = Field(
+        default=None,
+        description="[lateral, spinning, rolling] or an object; default: the built-in's, "
+        "else 1, 0.01, 0.001.",
+    )
     pose: Pose | None = Field(
         default=None, description="Pose of the support frame in the world (default identity)."
     )

@@ -6,8 +6,8 @@ A scenario file (YAML) loads into :class:`ScenarioSpec`::
     object:  {mesh: meshes/apple.obj, scale: 1.0, mass: 0.1, friction: [1.0, 0.01, 0.001]}
     support: {builtin: table}
 
-All quantities are SI (metres, kilograms, seconds, radians). Quaternions are
-``x, y, z, w``.
+A friction list is ``[lateral, spinning, rolling]``, in that order. All quantities
+are SI (metres, kilograms, seconds, radians). Quaternions are ``x, y, z, w``.
 """
 
 from __future__ import annotations
@@ -84,7 +84,10 @@ class MeshRef(_Frozen):
 
 
 class Friction(_Frozen):
-    """Coulomb friction coefficients as PyBullet uses them (dimensionless)."""
+    """Coulomb friction coefficients as PyBullet uses them (dimensionless).
+
+    Given as a mapping or as a list ``[lateral, spinning, rolling]``, in that order.
+    """
 
     lateral: JsonFloat = Field(default=1.0, ge=0.0, le=10.0, description="Sliding friction.")
     spinning: JsonFloat = Field(default=0.01, ge=0.0, le=10.0, description="Torsional friction.")
@@ -144,7 +147,9 @@ class ObjectSpec(_Frozen):
         description="Mass in kg; defaults to the built-in mesh's mass, required for files.",
     )
     friction: Friction | None = Field(
-        default=None, description="Friction; defaults to the built-in's or Friction()."
+        default=None,
+        description="Friction, [lateral, spinning, rolling] or a mapping; defaults to the "
+        "built-in's, else 1.0, 0.01, 0.001.",
     )
 
     @model_validator(mode="before")
@@ -158,7 +163,11 @@ class SupportSpec(_Frozen):
 
     mesh: MeshRef
     scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
-    friction: Friction | None = None
+    friction: Friction | None = Field(
+        default=None,
+        description="Friction, [lateral, spinning, rolling] or a mapping; defaults to the "
+        "built-in's, else 1.0, 0.01, 0.001.",
+    )
     pose: Pose = Field(
         default_factory=Pose,
         description="Pose of the support frame in the world (gravity is -z in the world).",
