@@ -38,8 +38,8 @@ README = ROOT / "README.md"
 #: A fenced code block: its info string and its body.
 FENCE = re.compile(r"^```([^\n`]*)\n(.*?)^```", re.MULTILINE | re.DOTALL)
 SHELL_LANGUAGES = frozenset({"bash", "sh", "shell", "console"})
-#: An inline code span (outside fenced blocks).
-INLINE_CODE = re.compile(r"`([^`\n]+)`")
+#: An inline code span (outside fenced blocks; it may go on over a line break).
+INLINE_CODE = re.compile(r"`([^`]+)`")
 #: A markdown link or image target.
 LINK = re.compile(r"\]\(([^)\s]+)\)")
 #: A path-like word: letters, digits, ``_ . - /``, not preceded by one of them (so the
@@ -87,7 +87,8 @@ def invocations(text: str, program: str = "placeit") -> list[list[str]]:
         for words in shell_lines(block):
             found += [words[i + 1 :] for i, w in enumerate(words) if w == program]
     prose = FENCE.sub("", text)
-    for span in INLINE_CODE.findall(prose):
+    for raw in INLINE_CODE.findall(prose):
+        span = " ".join(raw.split())
         if span.startswith(f"{program} "):
             found.append(shlex.split(span)[1:])
     if program != "placeit":
