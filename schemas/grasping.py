@@ -275,8 +275,9 @@ class HandSpec(_Frozen):
     )
     friction: Friction = Field(
         default=Friction(lateral=1.0, spinning=0.1, rolling=0.0),
-        description="Friction of the fingers and palm (panda.urdf finger contact: lateral "
-        "1.0, spinning 0.1). Bullet multiplies it with the object's.",
+        description="Friction of the fingers and palm, [lateral, spinning, rolling] or a "
+        "mapping (panda.urdf finger contact: lateral 1.0, spinning 0.1). Bullet multiplies "
+        "it with the object's.",
     )
     contact_stiffness: JsonFloat = Field(
         default=30_000.0,
