@@ -232,6 +232,8 @@ OTHER_VALUES = {
     # search-space options (read by the contact space, never by an optimiser)
     "contact_orientation": "cone",
     "contact_axis": (1.0, 0.0, 0.0),
+    "face_support": "any",
+    "pca_offset": "paper",
 }
 
 
