@@ -10,6 +10,7 @@ into (the API's ``JobCreate`` shares :class:`JobOptions` with it)::
     seed: 0
     dr: {trials: 10}             # optional; `dr: false` or `trials: 0` skips the DR filter
     qdgp: false                  # optional; true (defaults) or a QdgpOptions mapping
+    deploy: false                # optional (needs qdgp); true or a DeployOptions mapping
     search: {batch_size: 50}     # optional SearchParams overrides
     placements: elites           # optional: elites (one per archive cell) or successes
     crosscheck: true             # optional: every placement checked in MuJoCo too
@@ -47,6 +48,7 @@ from pydantic import (
     model_validator,
 )
 
+from placeit.schemas.deploy import DeployChoice
 from placeit.schemas.grasping import QdgpOptions, QdgpRequest
 from placeit.schemas.limits import MAX_ATTEMPTS, MAX_BUDGET, MAX_DR_TRIALS, MAX_SEED
 from placeit.schemas.numbers import JsonBool, JsonInt
@@ -153,6 +155,12 @@ class JobSettings(_Strict):
         default_factory=DROptions, description="DR filter: false, or {trials: M}."
     )
     qdgp: QdgpChoice = Field(default=None, description=_QDGP_DESCRIPTION)
+    deploy: DeployChoice = Field(
+        default=None,
+        description="Simulated pick-and-place of the QDGP pairs (needs qdgp): false "
+        "(default), true (all defaults) or a mapping {episodes, select, worlds, …} "
+        "(placeit.schemas.deploy.DeployOptions); deployments.parquet.",
+    )
     search: SearchParams = Field(
         default_factory=SearchParams,
         description="Optimiser hyper-parameters; give only the fields to override.",
@@ -178,6 +186,12 @@ class JobSettings(_Strict):
         le=MAX_ATTEMPTS,
         description="Claims the job gets (crashes, lost leases, errors) before it fails.",
     )
+
+    @model_validator(mode="after")
+    def _deploy_needs_qdgp(self) -> Self:
+        if self.deploy is not None and self.qdgp is None:
+            raise ValueError("deploy executes QDGP pairs: give qdgp too (qdgp: true)")
+        return self
 
 
 class JobOptions(JobSettings):

@@ -15,6 +15,9 @@ __all__ = [
     "LIMITS",
     "MAX_ATTEMPTS",
     "MAX_BUDGET",
+    "MAX_DEPLOY_EPISODES",
+    "MAX_DEPLOY_PICK_BUDGET",
+    "MAX_DEPLOY_PICK_PLACEMENTS",
     "MAX_DR_TRIALS",
     "MAX_GRASP_BUDGET",
     "MAX_PAIRS_PER_PLACEMENT",
@@ -44,6 +47,15 @@ MAX_PAIRS_PER_PLACEMENT = 10_000
 MAX_PAIR_PLACEMENTS = 10_000_000
 """The most placements one job pairs (QDGP ``max_placements``)."""
 
+MAX_DEPLOY_EPISODES = 10_000
+"""The most pick-and-place episodes per world of one job (``deploy.episodes``)."""
+
+MAX_DEPLOY_PICK_BUDGET = 1_000_000
+"""The most evaluations of a deployment's pick-side table-top search."""
+
+MAX_DEPLOY_PICK_PLACEMENTS = 10_000
+"""The most pick-side placements paired with the grasps."""
+
 LIMITS: Mapping[str, int] = MappingProxyType(
     {
         "budget": MAX_BUDGET,
@@ -53,6 +65,9 @@ LIMITS: Mapping[str, int] = MappingProxyType(
         "qdgp.grasp_budget": MAX_GRASP_BUDGET,
         "qdgp.pairs_per_placement": MAX_PAIRS_PER_PLACEMENT,
         "qdgp.max_placements": MAX_PAIR_PLACEMENTS,
+        "deploy.episodes": MAX_DEPLOY_EPISODES,
+        "deploy.pick_budget": MAX_DEPLOY_PICK_BUDGET,
+        "deploy.pick_placements": MAX_DEPLOY_PICK_PLACEMENTS,
     }
 )
 """Each limited job field (dotted path) → its largest value."""

@@ -20,4 +20,6 @@ def job_identity(spec: JobSpec) -> str:
     payload = spec.to_catalogue()
     for display_only in ("scenario_ref", "scenario_id", "max_attempts"):
         payload.pop(display_only, None)
+    if payload.get("deploy") is False:  # no deployment: the identity of a job before it
+        payload.pop("deploy")
     return canonical_sha256(payload)
