@@ -8,16 +8,18 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.2"
+SCHEMA_VERSION = "1.3"
 """1.1 (2026-12-16): placements gain dr_trials_run, dr_steps_run, mj_* and engines_agree
 (additive). 1.2 (2026-12-16): QDGP — grasps.parquet, grasp_place_pairs.parquet and
-placements' valid_grasps (additive)."""
+placements' valid_grasps (additive). 1.3 (2026-12-24): deployments.parquet, simulated
+pick-and-place episodes (additive)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
 EVALUATIONS_FILE = "evaluations.parquet"
 GRASP_PLACE_PAIRS_FILE = "grasp_place_pairs.parquet"
 GRASPS_FILE = "grasps.parquet"
+DEPLOYMENTS_FILE = "deployments.parquet"
 
 FRAMES_DOC = {
     "pose": "transform of the object mesh frame in the support mesh frame (both after scale)",
@@ -328,6 +330,100 @@ GRASP_PLACE_PAIRS_SCHEMA = pa.schema(
         _doc(
             pa.field("robust", pa.bool_()),
             "the placement's DR label (placements.parquet robust); null when DR did not run",
+        ),
+    ]
+)
+
+
+#: One row per simulated pick-and-place episode (the deploy stage, ``placeit deploy``).
+DEPLOYMENTS_SCHEMA = pa.schema(
+    [
+        _doc(
+            pa.field("world", pa.string(), nullable=False),
+            "the world that executed the episode: mujoco (MuJoCo, the same arm compiled "
+            "from the URDF) or bullet-dr (Bullet, randomised friction, mass, pick pose "
+            "and tracking error); report each world on its own",
+        ),
+        _doc(
+            pa.field("episode", pa.int64(), nullable=False),
+            "the episode's number within its world, from 0",
+        ),
+        _doc(
+            pa.field("select", pa.string(), nullable=False),
+            "how the target placements were chosen: robust, random or all",
+        ),
+        _doc(
+            pa.field("eval_index", pa.int64(), nullable=False),
+            "the target placement: eval_index of its row in placements.parquet",
+        ),
+        _doc(
+            pa.field("grasp_id", pa.int64(), nullable=False),
+            "the grasp: grasp_id of its row in grasps.parquet (valid at the target and at "
+            "the pick pose)",
+        ),
+        _doc(
+            pa.field("robust", pa.bool_()),
+            "the target placement's DR label (null when DR did not run)",
+        ),
+        _doc(
+            pa.field("pick_eval_index", pa.int64(), nullable=False),
+            "the pick pose: eval_index of the robust placement of the pick-side table-top "
+            "job it was drawn from (meta deploy.pick_job)",
+        ),
+        *_frame_fields(
+            "pick_pos", "the object mesh frame at the pick pose", "the pick table's frame"
+        ),
+        _doc(
+            pa.field("seed", pa.int64(), nullable=False),
+            "the episode's own seed (numpy default_rng(seed)): its world's draws; the same "
+            "seed gives the same episode",
+        ),
+        _doc(
+            pa.field("outcome", pa.string(), nullable=False),
+            "success, ik_failed, plan_failed, grasp_slipped, collision or placement_failed "
+            "(ik_failed and plan_failed are planning failures, never placement failures)",
+        ),
+        _doc(
+            pa.field("position_error", pa.float64()),
+            "distance of the object frame at rest from the target placement, in the "
+            "support frame, m (null when the episode was not executed)",
+        ),
+        _doc(
+            pa.field("rotation_error", pa.float64()),
+            "angle between the object's orientation at rest and the target's, rad (null "
+            "when the episode was not executed)",
+        ),
+        *[
+            _doc(
+                pa.field(f"final_{k}_{a}", pa.float64()),
+                f"{'position' if k == 'pos' else 'quaternion ' + _AXES[a] + ' of the orientation'}"
+                f"{' ' + a if k == 'pos' else ''} of the object mesh frame at rest after the "
+                "episode, in the support frame"
+                f"{', m' if k == 'pos' else ', order x, y, z, w, w >= 0'} (null when the "
+                "episode was not executed)",
+            )
+            for k, axes in (("pos", "xyz"), ("quat", "xyzw"))
+            for a in axes
+        ],
+        _doc(
+            pa.field("ik_seconds", pa.float64(), nullable=False),
+            "wall time of the episode's inverse kinematics, s",
+        ),
+        _doc(
+            pa.field("planning_seconds", pa.float64(), nullable=False),
+            "wall time of motion planning and time parameterisation, s",
+        ),
+        _doc(
+            pa.field("execution_seconds", pa.float64(), nullable=False),
+            "wall time of the world's execution, s (0 when not executed)",
+        ),
+        _doc(
+            pa.field("planned_length", pa.float64()),
+            "joint-space length of the planned trajectories, rad (null when planning failed)",
+        ),
+        _doc(
+            pa.field("trajectory_length", pa.float64()),
+            "joint-space length of the path the arm really followed, rad (null when not executed)",
         ),
     ]
 )

@@ -37,6 +37,8 @@ import yaml
 from placeit.datasets.files import read_metadata, sha256_file
 from placeit.engine.atomic_files import write_atomic
 from placeit.schemas.datasets import (
+    DEPLOYMENTS_FILE,
+    DEPLOYMENTS_SCHEMA,
     EVALUATIONS_FILE,
     EVALUATIONS_SCHEMA,
     FRAMES_DOC,
@@ -73,6 +75,7 @@ DATA_FILE_ORDER: tuple[str, ...] = (
     EVALUATIONS_FILE,
     GRASPS_FILE,
     GRASP_PLACE_PAIRS_FILE,
+    DEPLOYMENTS_FILE,
 )
 
 _FILE_ROLES = {
@@ -89,6 +92,12 @@ _FILE_ROLES = {
     "first: the hand and pre-place poses in the support frame, the geometric checks "
     "(`collision_free`, `approach_free`), the release simulation (`release_ok`, errors) and "
     "`valid`; join `eval_index` to placements and `grasp_id` to grasps",
+    DEPLOYMENTS_FILE: "simulated pick-and-place: one row per episode of a Franka Panda "
+    "picking the object from a pick table and placing it at a target placement with one of "
+    "its valid grasps, in a world that differs from the data's (`world`: mujoco or "
+    "bullet-dr); `outcome` (success, ik_failed, plan_failed, grasp_slipped, collision, "
+    "placement_failed), the final errors and the costs; join `eval_index` to placements "
+    "and `grasp_id` to grasps",
 }
 
 _KNOWN_SCHEMAS = {
@@ -96,6 +105,7 @@ _KNOWN_SCHEMAS = {
     EVALUATIONS_FILE: EVALUATIONS_SCHEMA,
     GRASPS_FILE: GRASPS_SCHEMA,
     GRASP_PLACE_PAIRS_FILE: GRASP_PLACE_PAIRS_SCHEMA,
+    DEPLOYMENTS_FILE: DEPLOYMENTS_SCHEMA,
 }
 
 YCB_ATTRIBUTION = (

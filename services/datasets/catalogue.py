@@ -39,6 +39,8 @@ import pyarrow.parquet as pq
 from placeit.catalog import Dataset, DatasetFileRecord, DatasetRecord, Job
 from placeit.datasets.files import WrittenFile, fsync_dir, read_metadata
 from placeit.schemas.datasets import (
+    DEPLOYMENTS_FILE,
+    DEPLOYMENTS_SCHEMA,
     EVALUATIONS_SCHEMA,
     FRAMES_DOC,
     GRASP_PLACE_PAIRS_SCHEMA,
@@ -435,6 +437,7 @@ def schema_description() -> dict[str, Any]:
         "evaluations.parquet": fields(EVALUATIONS_SCHEMA),
         "grasps.parquet": fields(GRASPS_SCHEMA),
         "grasp_place_pairs.parquet": fields(GRASP_PLACE_PAIRS_SCHEMA),
+        DEPLOYMENTS_FILE: fields(DEPLOYMENTS_SCHEMA),
     }
 
 

@@ -1,0 +1,184 @@
+"""``deployments.parquet``: one row per simulated pick-and-place episode.
+
+The deploy stage (and ``placeit deploy`` on a finished dataset) adds it (schema
+:data:`~placeit.schemas.datasets.DEPLOYMENTS_SCHEMA`): per episode, the world that
+executed it, the pair (``eval_index``, ``grasp_id``), the pick pose, the episode's seed,
+its outcome class, the object's final errors and pose, and what the episode cost.
+
+:func:`deployments_table` builds it from the engine's rows; :func:`outcome_rates`
+summarises it per world (the figures of Table I); :func:`write_deployments` adds it to
+an existing dataset folder atomically, with the dataset's metadata and a new card.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from placeit.datasets.card import INFO_FILE, write_card
+from placeit.datasets.files import WrittenFile, read_metadata, with_metadata, write_parquet_atomic
+from placeit.engine.deploy.contracts import OUTCOMES
+from placeit.engine.deploy.episode import EpisodeResults
+from placeit.schemas.datasets import DEPLOYMENTS_FILE, DEPLOYMENTS_SCHEMA, PLACEMENTS_FILE
+
+__all__ = [
+    "DeploymentRows",
+    "deployments_table",
+    "outcome_rates",
+    "read_deployments",
+    "write_deployments",
+]
+
+
+@dataclass(frozen=True)
+class DeploymentRows:
+    """What the rows of ``deployments.parquet`` are made of (n episodes).
+
+    Attributes:
+        world: (n,) str the world of each episode.
+        episode: (n,) int64 its number within its world.
+        select: how the targets were chosen (robust, random, all).
+        eval_index: (n,) int64 the target placements.
+        grasp_id: (n,) int64 the grasps.
+        robust: (n,) bool the targets' DR labels, or None (DR did not run).
+        pick_eval_index: (n,) int64 the pick-side placements.
+        pick_position: (n, 3) m, the pick poses in the pick table's frame.
+        pick_quat: (n, 4) xyzw.
+        seed: (n,) int64 the episodes' seeds.
+        results: the n episodes' outcomes and costs.
+    """
+
+    world: np.ndarray
+    episode: np.ndarray
+    select: str
+    eval_index: np.ndarray
+    grasp_id: np.ndarray
+    robust: np.ndarray | None
+    pick_eval_index: np.ndarray
+    pick_position: np.ndarray
+    pick_quat: np.ndarray
+    seed: np.ndarray
+    results: EpisodeResults
+
+
+def _maybe(values: np.ndarray) -> pa.Array:
+    """float64 with NaN stored as null."""
+    values = np.asarray(values, dtype=np.float64)
+    return pa.array(values, mask=np.isnan(values))
+
+
+def deployments_table(rows: DeploymentRows) -> pa.Table:
+    """The episodes as ``deployments.parquet`` (``DEPLOYMENTS_SCHEMA``).
+
+    Raises:
+        ValueError: the arrays do not have one row per episode.
+    """
+    res = rows.results
+    n = len(res)
+    lengths = {len(rows.world), len(rows.episode), len(rows.eval_index), len(rows.seed)}
+    if lengths != {n}:
+        raise ValueError(f"{n} episode results but rows of lengths {sorted(lengths)}")
+    cols: dict[str, pa.Array] = {
+        "world": pa.array([str(w) for w in rows.world], pa.string()),
+        "episode": pa.array(np.asarray(rows.episode, dtype=np.int64)),
+        "select": pa.array([rows.select] * n, pa.string()),
+        "eval_index": pa.array(np.asarray(rows.eval_index, dtype=np.int64)),
+        "grasp_id": pa.array(np.asarray(rows.grasp_id, dtype=np.int64)),
+        "robust": pa.nulls(n, pa.bool_())
+        if rows.robust is None
+        else pa.array(np.asarray(rows.robust, dtype=bool)),
+        "pick_eval_index": pa.array(np.asarray(rows.pick_eval_index, dtype=np.int64)),
+    }
+    for k, a in enumerate("xyz"):
+        cols[f"pick_pos_{a}"] = pa.array(np.asarray(rows.pick_position[:, k], dtype=np.float64))
+    for k, a in enumerate("xyzw"):
+        cols[f"pick_quat_{a}"] = pa.array(np.asarray(rows.pick_quat[:, k], dtype=np.float64))
+    cols["seed"] = pa.array(np.asarray(rows.seed, dtype=np.int64))
+    cols["outcome"] = pa.array([str(o) for o in res.outcome], pa.string())
+    cols["position_error"] = _maybe(res.position_error)
+    cols["rotation_error"] = _maybe(res.rotation_error)
+    for k, a in enumerate("xyz"):
+        cols[f"final_pos_{a}"] = _maybe(res.final_position[:, k])
+    for k, a in enumerate("xyzw"):
+        cols[f"final_quat_{a}"] = _maybe(res.final_quat[:, k])
+    cols["ik_seconds"] = pa.array(np.asarray(res.ik_seconds, dtype=np.float64))
+    cols["planning_seconds"] = pa.array(np.asarray(res.planning_seconds, dtype=np.float64))
+    cols["execution_seconds"] = pa.array(np.asarray(res.execution_seconds, dtype=np.float64))
+    cols["planned_length"] = _maybe(res.planned_length)
+    cols["trajectory_length"] = _maybe(res.trajectory_length)
+    return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
+
+
+def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
+    """Per world: episodes, the count and share of each outcome class, median costs.
+
+    Args:
+        table: a ``deployments.parquet`` table.
+
+    Returns:
+        ``{world: {"episodes": n, "success_rate": r, "outcomes": {class: count},
+        "median_seconds": {"ik": s, "planning": s, "execution": s}}}``, worlds in order
+        of appearance.
+    """
+    worlds = table["world"].to_pylist()
+    outcomes = np.asarray(table["outcome"].to_pylist(), dtype=object)
+    out: dict[str, dict[str, object]] = {}
+    for world in dict.fromkeys(worlds):
+        at = np.asarray([w == world for w in worlds], dtype=bool)
+        n = int(at.sum())
+        counts = {name: int(np.sum(outcomes[at] == name)) for name in OUTCOMES}
+
+        def median(column: str, at: np.ndarray = at) -> float:
+            return float(np.median(np.asarray(table[column].to_numpy(), dtype=np.float64)[at]))
+
+        out[str(world)] = {
+            "episodes": n,
+            "success_rate": counts["success"] / n if n else None,
+            "outcomes": counts,
+            "median_seconds": {
+                "ik": median("ik_seconds"),
+                "planning": median("planning_seconds"),
+                "execution": median("execution_seconds"),
+            },
+        }
+    return out
+
+
+def write_deployments(
+    folder: Path, table: pa.Table, deploy_metadata: Mapping[str, object]
+) -> WrittenFile:
+    """Add ``deployments.parquet`` to an existing dataset folder (atomically), new card.
+
+    The file carries the dataset's metadata (from ``placements.parquet``) with the key
+    ``deploy`` set to ``deploy_metadata``; the card is written again so that it lists
+    the file (keeping its catalogue id). Replaces an earlier ``deployments.parquet``.
+
+    Raises:
+        FileNotFoundError: the folder has no ``placements.parquet``.
+        OSError: the file could not be written (no partial file is visible).
+    """
+    folder = Path(folder)
+    placements = folder / PLACEMENTS_FILE
+    if not placements.is_file():
+        raise FileNotFoundError(f"{folder} is not a dataset folder (no {PLACEMENTS_FILE})")
+    meta = dict(read_metadata(placements))
+    meta["deploy"] = dict(deploy_metadata)
+    written = write_parquet_atomic(with_metadata(table, meta), folder / DEPLOYMENTS_FILE)
+    info = folder / INFO_FILE
+    dataset_id = None
+    if info.is_file():  # keep the card's catalogue id
+        dataset_id = (json.loads(info.read_text(encoding="utf-8")).get("dataset") or {}).get("id")
+    write_card(folder, dataset_id=dataset_id)
+    return written
+
+
+def read_deployments(folder: Path) -> pa.Table | None:
+    """``deployments.parquet`` of a dataset folder (None: it has none)."""
+    path = Path(folder) / DEPLOYMENTS_FILE
+    return pq.read_table(path) if path.is_file() else None

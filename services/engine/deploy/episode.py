@@ -1,0 +1,297 @@
+"""One pick-and-place episode: plan it, execute it in a world, classify its outcome.
+
+An episode (docs/design.md §10) is planned once against the Bullet model of the cell
+(:func:`placeit.engine.deploy.script.plan_episode`), then executed in one
+:class:`~placeit.engine.deploy.contracts.World`. Its outcome is exactly one of
+:data:`~placeit.engine.deploy.contracts.OUTCOMES`, decided in this order:
+
+1. ``ik_failed`` — a hand pose of the episode has no verified IK solution
+   (:class:`~placeit.engine.deploy.ik.IkFailed`);
+2. ``plan_failed`` — a segment has no collision-free joint path within the planning
+   timeout (:class:`~placeit.engine.deploy.planning.PlanFailed`). Both are planning
+   failures, never placement failures;
+3. ``grasp_slipped`` — the world reports the object not held at the end of a segment
+   the plan has it attached in;
+4. ``collision`` — the world reports an unexpected contact of the arm, the hand or
+   the held object with the support or a table;
+5. ``success`` — the object at rest within ``position_tolerance`` (1 cm) and
+   ``rotation_tolerance`` (10°) of the target placement, both in the support frame
+   (the same pose test for insertion and hanging);
+6. ``placement_failed`` — anything else.
+
+:class:`EpisodeResults` holds episodes as rows (one per episode), so the deploy stage
+chunks, checkpoints and joins them like every other engine result.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from placeit.engine.body import canonical_quat
+from placeit.engine.deploy.contracts import (
+    OUTCOMES,
+    EpisodeScript,
+    ExecutionTrace,
+    Outcome,
+    World,
+    WorldPhysics,
+)
+from placeit.engine.records import RowRecords
+
+__all__ = [
+    "EpisodeResults",
+    "EpisodeTolerances",
+    "PlannedEpisode",
+    "classify",
+    "pose_in_frame",
+    "run_episode",
+]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EpisodeTolerances:
+    """The success test of an episode (the issue's 1 cm / 10°).
+
+    Attributes:
+        position: m, largest distance of the object frame from the target's.
+        rotation: rad, largest angle between the two orientations.
+    """
+
+    position: float = 0.01
+    rotation: float = math.radians(10.0)
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    """A planner's answer: the script and what its parts cost.
+
+    Attributes:
+        script: the planned episode.
+        ik_seconds: s spent in inverse kinematics.
+        planning_seconds: s spent in motion planning and time parameterisation.
+    """
+
+    script: EpisodeScript
+    ik_seconds: float
+    planning_seconds: float
+
+
+@dataclass(frozen=True)
+class EpisodeResults(RowRecords):
+    """Episodes as rows (n of them).
+
+    Attributes:
+        outcome: (n,) str, one of :data:`OUTCOMES`.
+        position_error: (n,) m, the object at rest from the target (NaN: not executed).
+        rotation_error: (n,) rad (NaN: not executed).
+        final_position: (n, 3) m, the object mesh frame at rest in the support frame
+            (NaN: not executed).
+        final_quat: (n, 4) xyzw (NaN: not executed).
+        ik_seconds: (n,) s.
+        planning_seconds: (n,) s (IK excluded).
+        execution_seconds: (n,) s (0: not executed).
+        planned_length: (n,) rad, joint-space length of the plan (NaN: no plan).
+        trajectory_length: (n,) rad, of the path the arm followed (NaN: not executed).
+    """
+
+    outcome: np.ndarray
+    position_error: np.ndarray
+    rotation_error: np.ndarray
+    final_position: np.ndarray
+    final_quat: np.ndarray
+    ik_seconds: np.ndarray
+    planning_seconds: np.ndarray
+    execution_seconds: np.ndarray
+    planned_length: np.ndarray
+    trajectory_length: np.ndarray
+
+    @staticmethod
+    def empty() -> EpisodeResults:
+        """No episode."""
+        return EpisodeResults.one_of([])
+
+    @staticmethod
+    def one_of(rows: list[dict[str, object]]) -> EpisodeResults:
+        """Rows given as mappings of the field names (one per episode)."""
+
+        def col(name: str, width: int = 0) -> np.ndarray:
+            shape = (len(rows), width) if width else (len(rows),)
+            return np.asarray([r[name] for r in rows], dtype=np.float64).reshape(shape)
+
+        return EpisodeResults(
+            outcome=np.asarray([str(r["outcome"]) for r in rows], dtype="<U16"),
+            position_error=col("position_error"),
+            rotation_error=col("rotation_error"),
+            final_position=col("final_position", 3),
+            final_quat=col("final_quat", 4),
+            ik_seconds=col("ik_seconds"),
+            planning_seconds=col("planning_seconds"),
+            execution_seconds=col("execution_seconds"),
+            planned_length=col("planned_length"),
+            trajectory_length=col("trajectory_length"),
+        )
+
+    def counts(self) -> dict[str, int]:
+        """Episodes per outcome class, every class listed (in :data:`OUTCOMES` order)."""
+        return {name: int(np.sum(self.outcome == name)) for name in OUTCOMES}
+
+
+def pose_in_frame(
+    position: np.ndarray, quat: np.ndarray, frame_position: np.ndarray, frame_quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A world pose expressed in a frame given in the world.
+
+    Args:
+        position: (3,) m, the pose in the world.
+        quat: (4,) xyzw.
+        frame_position: (3,) m, the frame's origin in the world.
+        frame_quat: (4,) xyzw, its orientation.
+
+    Returns:
+        (3,) m and (4,) xyzw (w ≥ 0), the pose in the frame.
+    """
+    inv = Rotation.from_quat(frame_quat).inv()
+    pos = inv.apply(np.asarray(position, dtype=np.float64) - frame_position)
+    rot = inv * Rotation.from_quat(quat)
+    return pos, canonical_quat(rot.as_quat())
+
+
+def classify(
+    script: EpisodeScript,
+    trace: ExecutionTrace,
+    *,
+    support_position: np.ndarray,
+    support_quat: np.ndarray,
+    tolerances: EpisodeTolerances,
+) -> tuple[Outcome, float, float, np.ndarray, np.ndarray]:
+    """The outcome of an executed episode (steps 3–6 of the module docstring).
+
+    Args:
+        script: the executed plan (its target, its segments' ``attached`` flags).
+        trace: what the world reported.
+        support_position: (3,) m, the support frame in the world.
+        support_quat: (4,) xyzw.
+        tolerances: the success test.
+
+    Returns:
+        The outcome, the position error (m) and rotation error (rad) of the object at
+        rest from the target, and its (3,) position and (4,) xyzw orientation in the
+        support frame.
+
+    Raises:
+        ValueError: the trace does not report one ``held`` flag per segment.
+    """
+    if len(trace.held) != len(script.segments):
+        raise ValueError(f"{len(script.segments)} segments but {len(trace.held)} held flags")
+    final_pos, final_quat = pose_in_frame(
+        trace.object_position, trace.object_quat, support_position, support_quat
+    )
+    target_pos, target_quat = pose_in_frame(
+        script.target_position, script.target_quat, support_position, support_quat
+    )
+    pos_err = float(np.linalg.norm(final_pos - target_pos))
+    rot_err = float(
+        (Rotation.from_quat(final_quat).inv() * Rotation.from_quat(target_quat)).magnitude()
+    )
+    outcome: Outcome
+    segments = zip(script.segments, trace.held, strict=True)
+    if any(seg.attached and not held for seg, held in segments):
+        outcome = "grasp_slipped"
+    elif trace.collision:
+        outcome = "collision"
+    elif pos_err <= tolerances.position and rot_err <= tolerances.rotation:
+        outcome = "success"
+    else:
+        outcome = "placement_failed"
+    return outcome, pos_err, rot_err, final_pos, final_quat
+
+
+def _not_executed(outcome: Outcome, ik_s: float, plan_s: float) -> dict[str, object]:
+    nan3, nan4 = np.full(3, np.nan), np.full(4, np.nan)
+    return {
+        "outcome": outcome, "position_error": np.nan, "rotation_error": np.nan,
+        "final_position": nan3, "final_quat": nan4, "ik_seconds": ik_s,
+        "planning_seconds": plan_s, "execution_seconds": 0.0, "planned_length": np.nan,
+        "trajectory_length": np.nan,
+    }  # fmt: skip
+
+
+def run_episode(
+    plan: Callable[[], PlannedEpisode],
+    world: World,
+    physics: WorldPhysics,
+    rng: np.random.Generator,
+    *,
+    support_position: np.ndarray,
+    support_quat: np.ndarray,
+    tolerances: EpisodeTolerances,
+    planning_failures: tuple[type[Exception], type[Exception]],
+) -> EpisodeResults:
+    """Plan one episode, execute it in ``world``, classify it (one row).
+
+    Args:
+        plan: plans the episode (raises the IK or the planning failure).
+        world: where it is executed.
+        physics: how the world differs from the data's.
+        rng: the world's draws (the tracking error).
+        support_position: (3,) m, the support frame in the world.
+        support_quat: (4,) xyzw.
+        tolerances: the success test.
+        planning_failures: the IK failure and the planning failure exception classes
+            (``ik_failed``, ``plan_failed``), in that order.
+
+    Returns:
+        The episode, one row.
+    """
+    ik_failure, plan_failure = planning_failures
+    t0 = time.perf_counter()
+    try:
+        planned = plan()
+    except ik_failure as exc:
+        logger.info("episode: %s", exc, extra={"action": "deploy_ik_failed"})
+        return EpisodeResults.one_of([_not_executed("ik_failed", time.perf_counter() - t0, 0.0)])
+    except plan_failure as exc:
+        logger.info("episode: %s", exc, extra={"action": "deploy_plan_failed"})
+        return EpisodeResults.one_of([_not_executed("plan_failed", 0.0, time.perf_counter() - t0)])
+    t1 = time.perf_counter()
+    trace = world.execute(planned.script, physics, rng)
+    t2 = time.perf_counter()
+    outcome, pos_err, rot_err, final_pos, final_quat = classify(
+        planned.script,
+        trace,
+        support_position=support_position,
+        support_quat=support_quat,
+        tolerances=tolerances,
+    )
+    logger.debug(
+        "episode %s: %.4f m, %.2f deg",
+        outcome,
+        pos_err,
+        math.degrees(rot_err),
+        extra={"action": "deploy_episode", "outcome": outcome},
+    )
+    return EpisodeResults.one_of(
+        [
+            {
+                "outcome": outcome,
+                "position_error": pos_err,
+                "rotation_error": rot_err,
+                "final_position": final_pos,
+                "final_quat": final_quat,
+                "ik_seconds": planned.ik_seconds,
+                "planning_seconds": planned.planning_seconds,
+                "execution_seconds": t2 - t1,
+                "planned_length": planned.script.length,
+                "trajectory_length": trace.executed_length,
+            }
+        ]
+    )

@@ -1,0 +1,255 @@
+"""Which episodes a deployment runs: the target placements, their grasps, the pick poses.
+
+A deployment (docs/design.md §10) executes QDGP pairs with a Franka Panda: the object
+starts at rest on the pick table at one of its own robust table-top placements (the
+pick-side job, :mod:`placeit.workers.deploy`), is grasped with a grasp that is valid
+both there and at the target placement (a valid pair on each side, from the same grasp
+archive), and is put down at the target.
+
+* :class:`PairSource` — the placements and pairs of one dataset as plain arrays (from
+  the job's own results, or read back from a dataset folder);
+* :func:`select_episodes` — the episodes, every choice drawn from one seeded
+  Generator: the targets by ``select`` (robust | random | all), then per episode a
+  grasp usable on both sides, then a pick placement where that grasp is valid, then
+  the episode's own seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE, PLACEMENTS_FILE
+from placeit.schemas.deploy import DeploySelect
+from placeit.schemas.limits import MAX_SEED
+
+__all__ = ["EpisodePlan", "NoUsablePairsError", "PairSource", "select_episodes"]
+
+
+class NoUsablePairsError(ValueError):
+    """No target placement has a grasp that is also valid at a robust pick pose."""
+
+
+def _xyz(table: object, prefix: str, axes: str) -> np.ndarray:
+    cols = [np.asarray(table[f"{prefix}_{a}"].to_numpy(), dtype=np.float64) for a in axes]  # type: ignore[index]
+    return np.stack(cols, axis=1) if cols[0].size else np.zeros((0, len(axes)))
+
+
+@dataclass(frozen=True)
+class PairSource:
+    """The placements, grasps and pairs of one dataset, as arrays.
+
+    Attributes:
+        eval_index: (k,) int64 the placements' eval indices.
+        position: (k, 3) m, the placements (object mesh frame in the support frame).
+        quat: (k, 4) xyzw.
+        robust: (k,) bool, their DR labels (None: DR did not run).
+        pair_eval_index: (m,) int64 each pair's placement.
+        pair_grasp_id: (m,) int64 each pair's grasp.
+        pair_valid: (m,) bool whether the pair is valid.
+        grasp_id: (g,) int64 the grasps.
+        grasp_position: (g, 3) m, the hand frame in the object mesh frame.
+        grasp_quat: (g, 4) xyzw.
+        finger_width: (g,) m, the grasps' finger openings.
+    """
+
+    eval_index: np.ndarray
+    position: np.ndarray
+    quat: np.ndarray
+    robust: np.ndarray | None
+    pair_eval_index: np.ndarray
+    pair_grasp_id: np.ndarray
+    pair_valid: np.ndarray
+    grasp_id: np.ndarray
+    grasp_position: np.ndarray
+    grasp_quat: np.ndarray
+    finger_width: np.ndarray
+
+    @staticmethod
+    def from_folder(folder: Path) -> PairSource:
+        """The source of a dataset folder with QDGP files.
+
+        Raises:
+            FileNotFoundError: the folder lacks placements, grasps or pairs.
+        """
+        folder = Path(folder)
+        for name in (PLACEMENTS_FILE, GRASPS_FILE, GRASP_PLACE_PAIRS_FILE):
+            if not (folder / name).is_file():
+                raise FileNotFoundError(
+                    f"{folder} has no {name}: deployment needs a dataset made with QDGP (--qdgp)"
+                )
+        placements = pq.read_table(folder / PLACEMENTS_FILE)
+        grasps = pq.read_table(folder / GRASPS_FILE)
+        pairs = pq.read_table(folder / GRASP_PLACE_PAIRS_FILE)
+        robust_col = placements["robust"]
+        robust = None
+        if robust_col.null_count < len(robust_col) or len(robust_col) == 0:
+            robust = np.asarray(robust_col.fill_null(False).to_numpy(), dtype=bool)
+        return PairSource(
+            eval_index=np.asarray(placements["eval_index"].to_numpy(), dtype=np.int64),
+            position=_xyz(placements, "pos", "xyz"),
+            quat=_xyz(placements, "quat", "xyzw"),
+            robust=robust,
+            pair_eval_index=np.asarray(pairs["eval_index"].to_numpy(), dtype=np.int64),
+            pair_grasp_id=np.asarray(pairs["grasp_id"].to_numpy(), dtype=np.int64),
+            pair_valid=np.asarray(pairs["valid"].to_numpy(), dtype=bool),
+            grasp_id=np.asarray(grasps["grasp_id"].to_numpy(), dtype=np.int64),
+            grasp_position=_xyz(grasps, "hand_pos", "xyz"),
+            grasp_quat=_xyz(grasps, "hand_quat", "xyzw"),
+            finger_width=np.asarray(grasps["finger_width"].to_numpy(), dtype=np.float64),
+        )
+
+    def row_of(self, eval_index: int) -> int:
+        """The placement row of an eval index.
+
+        Raises:
+            KeyError: no placement has it.
+        """
+        rows = np.flatnonzero(self.eval_index == eval_index)
+        if len(rows) == 0:
+            raise KeyError(f"no placement with eval_index {eval_index}")
+        return int(rows[0])
+
+    def valid_grasps(self, eval_index: int) -> np.ndarray:
+        """(j,) int64 sorted ids of the grasps with a valid pair at placement ``eval_index``."""
+        at = (self.pair_eval_index == eval_index) & self.pair_valid
+        return np.unique(self.pair_grasp_id[at])
+
+    def is_robust(self, eval_index: int) -> bool | None:
+        """The placement's DR label (None: DR did not run)."""
+        return None if self.robust is None else bool(self.robust[self.row_of(eval_index)])
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """The episodes chosen, one row each (the same rows in every world).
+
+    Attributes:
+        eval_index: (n,) int64 target placements.
+        robust: (n,) bool their DR labels, or None when DR did not run.
+        target_position: (n, 3) m, the targets in the support frame.
+        target_quat: (n, 4) xyzw.
+        grasp_id: (n,) int64 the grasps.
+        grasp_position: (n, 3) m, hand frame in the object mesh frame.
+        grasp_quat: (n, 4) xyzw.
+        finger_width: (n,) m.
+        pick_eval_index: (n,) int64 the pick-side placements.
+        pick_position: (n, 3) m, the pick poses in the pick table's frame.
+        pick_quat: (n, 4) xyzw.
+        seed: (n,) int64 each episode's own seed.
+    """
+
+    eval_index: np.ndarray
+    robust: np.ndarray | None
+    target_position: np.ndarray
+    target_quat: np.ndarray
+    grasp_id: np.ndarray
+    grasp_position: np.ndarray
+    grasp_quat: np.ndarray
+    finger_width: np.ndarray
+    pick_eval_index: np.ndarray
+    pick_position: np.ndarray
+    pick_quat: np.ndarray
+    seed: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.eval_index)
+
+
+def _usable_pick_grasps(pick: PairSource) -> dict[int, np.ndarray]:
+    """Grasp id → (j,) sorted eval indices of the robust pick placements it is valid at."""
+    if pick.robust is None:
+        raise ValueError("the pick-side job has no DR labels: pick poses must be robust ones")
+    robust_ids = set(pick.eval_index[pick.robust].tolist())
+    out: dict[int, list[int]] = {}
+    for e, g, ok in zip(pick.pair_eval_index, pick.pair_grasp_id, pick.pair_valid, strict=True):
+        if ok and int(e) in robust_ids:
+            out.setdefault(int(g), []).append(int(e))
+    return {g: np.unique(np.asarray(v, dtype=np.int64)) for g, v in out.items()}
+
+
+def select_episodes(
+    target: PairSource,
+    pick: PairSource,
+    *,
+    select: DeploySelect,
+    episodes: int,
+    rng: np.random.Generator,
+) -> EpisodePlan:
+    """The episodes of a deployment (every draw from ``rng``, in a fixed order).
+
+    A target placement is *usable* when one of its valid pairs has a grasp that is also
+    valid at a robust pick placement. ``robust`` draws the targets among the usable
+    DR-robust placements, ``random`` among every usable placement whatever its label
+    (both: a random permutation, repeated when more episodes are asked than there are
+    targets), ``all`` takes every usable placement in eval_index order (at most
+    ``episodes``). Then, per episode: a grasp uniformly among the usable ones of the
+    target, a pick placement uniformly among the robust ones where that grasp is
+    valid, and the episode's seed.
+
+    Args:
+        target: the dataset's placements and pairs (the support side).
+        pick: the pick-side job's (the object on the pick table), same grasp archive.
+        select: robust, random or all.
+        episodes: episodes asked for (≥ 1).
+        rng: the draws.
+
+    Returns:
+        The episodes.
+
+    Raises:
+        ValueError: ``episodes`` < 1, or ``select: robust`` without DR labels.
+        NoUsablePairsError: no target placement is usable (or none is robust for ``robust``).
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    pick_grasps = _usable_pick_grasps(pick)
+    usable: list[int] = []
+    grasps_of: dict[int, np.ndarray] = {}
+    for e in target.eval_index.tolist():
+        both = np.asarray(
+            [g for g in target.valid_grasps(e).tolist() if g in pick_grasps], dtype=np.int64
+        )
+        if len(both):
+            usable.append(int(e))
+            grasps_of[int(e)] = both
+    if select == "robust":
+        if target.robust is None:
+            raise ValueError("select: robust needs the placements' DR labels (the job ran no DR)")
+        usable = [e for e in usable if target.is_robust(e)]
+    if not usable:
+        raise NoUsablePairsError(
+            f"no {'robust ' if select == 'robust' else ''}placement has a valid pair whose "
+            "grasp is also valid at a robust pick pose on the pick table"
+        )
+    pool = np.asarray(usable, dtype=np.int64)
+    chosen = pool[:episodes] if select == "all" else np.resize(rng.permutation(pool), episodes)
+    n = len(chosen)
+    rows = np.asarray([target.row_of(int(e)) for e in chosen], dtype=np.int64)
+    grasp_ids = np.zeros(n, dtype=np.int64)
+    picks = np.zeros(n, dtype=np.int64)
+    seeds = np.zeros(n, dtype=np.int64)
+    for i, e in enumerate(chosen.tolist()):
+        grasp_ids[i] = rng.choice(grasps_of[e])
+        picks[i] = rng.choice(pick_grasps[int(grasp_ids[i])])
+        seeds[i] = rng.integers(0, MAX_SEED, dtype=np.int64)
+    g_rows = np.asarray([int(np.flatnonzero(target.grasp_id == g)[0]) for g in grasp_ids])
+    p_rows = np.asarray([pick.row_of(int(p)) for p in picks], dtype=np.int64)
+    g_rows = g_rows.astype(np.int64).reshape(-1)
+    return EpisodePlan(
+        eval_index=chosen.astype(np.int64),
+        robust=None if target.robust is None else target.robust[rows].astype(bool),
+        target_position=target.position[rows].reshape(-1, 3),
+        target_quat=target.quat[rows].reshape(-1, 4),
+        grasp_id=grasp_ids,
+        grasp_position=target.grasp_position[g_rows].reshape(-1, 3),
+        grasp_quat=target.grasp_quat[g_rows].reshape(-1, 4),
+        finger_width=target.finger_width[g_rows],
+        pick_eval_index=picks,
+        pick_position=pick.position[p_rows].reshape(-1, 3),
+        pick_quat=pick.quat[p_rows].reshape(-1, 4),
+        seed=seeds,
+    )
