@@ -53,10 +53,12 @@ from placeit.engine.scene import ResolvedScenario
 from placeit.engine.search_spaces import SearchSpace, make_search_space, space_geometry
 from placeit.engine.stability import Perturbations, StabilityResults
 from placeit.schemas.search import SearchParams, SearchSpaceName
+from placeit.workers.deploy import DeployBench, DeployTask, EpisodeInputs
 from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs, QdgpBench
 from placeit.workers.signals import die_with_parent
 
 if TYPE_CHECKING:  # MuJoCo is imported only where a cross-check runs
+    from placeit.engine.deploy.episode import EpisodeResults
     from placeit.engine.mujoco_eval import CrossCheckResults, MujocoEvaluator
 
 __all__ = [
@@ -152,6 +154,7 @@ class InProcessBackend:
         self.space = _space(self.evaluator, SearchSpaceName(space), params)
         self._mujoco: MujocoEvaluator | None = None
         self._qdgp = QdgpBench(resolved)
+        self._deploy = DeployBench(resolved)
 
     def scene(self) -> SceneFacts:
         """Measure box and object COM."""
@@ -190,12 +193,17 @@ class InProcessBackend:
         """The grasp–place pairs of placements (k,) rows, (k, 3), (k, 4)."""
         return self._qdgp.validate_pairs(task, place_row, place_pos, place_quat)
 
+    def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
+        """Pick-and-place episodes (n rows), in this process."""
+        return self._deploy.deploy_episodes(task, episodes)
+
     def stats(self) -> dict[str, Any]:
         """Processes used."""
         return {"processes": 1}
 
     def close(self) -> None:
-        """Release the engine's scenes (the PyBullet clients)."""
+        """Release the engine's scenes (the PyBullet clients, the deployment's worlds)."""
+        self._deploy.close()
         self._qdgp.close()
         self.evaluator.close()
 
@@ -224,12 +232,13 @@ def split_rows(value: Any, rows: np.ndarray) -> Any:
     """The rows of a row-aligned argument: an array, or an engine value with ``rows()``.
 
     None (an argument a call may omit) stays None; a task shared by every row
-    (:class:`~placeit.workers.qdgp.GraspTask`, :class:`~placeit.workers.qdgp.PairTask`)
+    (:class:`~placeit.workers.qdgp.GraspTask`, :class:`~placeit.workers.qdgp.PairTask`,
+    :class:`~placeit.workers.deploy.DeployTask`)
     is passed whole to every chunk.
     """
     if value is None or isinstance(value, np.ndarray):
         return None if value is None else value[rows]
-    if isinstance(value, GraspTask | PairTask):
+    if isinstance(value, GraspTask | PairTask | DeployTask):
         return value
     return value.rows(rows)
 
@@ -355,6 +364,10 @@ class PoolBackend:
     ) -> PlacementPairs:
         """The grasp–place pairs of placements, split across the processes."""
         return self._map("validate_pairs", len(place_row), task, place_row, place_pos, place_quat)
+
+    def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
+        """Pick-and-place episodes, split across the processes."""
+        return self._map("deploy_episodes", len(episodes), task, episodes)
 
     def stats(self) -> dict[str, Any]:
         """Processes used."""

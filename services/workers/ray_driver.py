@@ -42,6 +42,7 @@ from placeit.engine.search import SearchOutcome, SearchProgress
 from placeit.engine.stability import Perturbations, StabilityResults
 from placeit.schemas.search import SearchParams, SearchSpaceName
 from placeit.workers.checkpoints import SearchSetup
+from placeit.workers.deploy import DeployTask, EpisodeInputs
 from placeit.workers.local import default_processes, split_rows
 from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs
 from placeit.workers.ray_actors import (
@@ -54,6 +55,7 @@ from placeit.workers.ray_actors import (
 from placeit.workers.signals import signal_handlers_kept
 
 if TYPE_CHECKING:
+    from placeit.engine.deploy.episode import EpisodeResults
     from placeit.engine.mujoco_eval import CrossCheckResults
 
 __all__ = [
@@ -516,6 +518,10 @@ class RayBackend:
         return self.pool.map(
             "validate_pairs", len(place_row), task, place_row, place_pos, place_quat, stage="pairs"
         )
+
+    def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
+        """Pick-and-place episodes on the actors (the task travels with each chunk)."""
+        return self.pool.map("deploy_episodes", len(episodes), task, episodes, stage="deploy")
 
     def stats(self) -> dict[str, Any]:
         """Evaluators, restarts, resubmissions, the scene object."""

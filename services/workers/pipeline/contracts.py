@@ -31,9 +31,11 @@ from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import SearchParams, SearchSpaceName
 
 if TYPE_CHECKING:
+    from placeit.engine.deploy.episode import EpisodeResults
     from placeit.engine.grasping import GraspResults
     from placeit.engine.mujoco_eval import CrossCheckResults
     from placeit.workers.checkpoints import SearchSetup
+    from placeit.workers.deploy import DeployTask, EpisodeInputs
     from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs
 
 ProgressFn = Callable[["JobProgress"], None]
@@ -258,6 +260,10 @@ class EvaluationBackend(Protocol):
         self, task: PairTask, place_row: np.ndarray, place_pos: np.ndarray, place_quat: np.ndarray
     ) -> PlacementPairs:
         """The grasp–place pairs of placements: rows (k,), poses (k, 3), (k, 4) (QDGP)."""
+        ...
+
+    def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
+        """Pick-and-place episodes (n rows): planned, executed in their worlds, classified."""
         ...
 
     def stats(self) -> dict[str, Any]:

@@ -1,0 +1,212 @@
+"""The deploy stage's plain data: what the backends are asked, and the engine side.
+
+Like the QDGP stages (:mod:`placeit.workers.qdgp`), the deploy stage sends its work to
+the job's evaluation backend — in this process, a process pool, or the Ray evaluator
+actors — as plain, picklable values:
+
+* :class:`DeployTask` — what every episode depends on besides its own row (the
+  deployment options), sent whole with every chunk;
+* :class:`EpisodeInputs` — the episodes' rows: world, target, grasp, pick pose, seed;
+* the answer is an :class:`~placeit.engine.deploy.episode.EpisodeResults`, one row per
+  episode.
+
+:class:`DeployBench` is the engine side every backend holds: the planning scene, the
+arm model and one world of each kind, built on first use and kept for the next chunk.
+An episode is a pure function of its row (its seed gives its world's draws and the
+planner's), so any split of the rows gives the same results.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from placeit.engine.body import canonical_quat
+from placeit.engine.deploy.contracts import World, WorldPhysics
+from placeit.engine.deploy.episode import EpisodeResults, EpisodeTolerances, run_episode
+from placeit.engine.records import RowRecords
+from placeit.engine.scene import ResolvedScenario
+from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions, DeployWorld
+
+__all__ = ["OPEN_MARGIN", "DeployBench", "DeployTask", "EpisodeInputs"]
+
+OPEN_MARGIN = 0.02
+"""m added to a grasp's finger width for the opening before grasping and at release
+(capped at the hand's 0.08 m)."""
+
+_MAX_OPENING = 0.08
+
+
+@dataclass(frozen=True)
+class DeployTask:
+    """What every episode depends on besides its row.
+
+    Attributes:
+        options: the deployment options (planning timeout, success tolerances).
+    """
+
+    options: DeployOptions
+
+    def tolerances(self) -> EpisodeTolerances:
+        """The success test."""
+        return EpisodeTolerances(
+            position=self.options.position_tolerance,
+            rotation=math.radians(self.options.rotation_tolerance_deg),
+        )
+
+
+@dataclass(frozen=True)
+class EpisodeInputs(RowRecords):
+    """Episodes to run, one row each (n of them).
+
+    Attributes:
+        world: (n,) int64 index of each episode's world in :data:`DEPLOY_WORLDS`.
+        target_position: (n, 3) m, the target placements in the support frame.
+        target_quat: (n, 4) xyzw.
+        grasp_position: (n, 3) m, the hand frame in the object mesh frame.
+        grasp_quat: (n, 4) xyzw.
+        finger_width: (n,) m, the grasps' openings.
+        pick_position: (n, 3) m, the pick poses in the pick table's frame.
+        pick_quat: (n, 4) xyzw.
+        seed: (n,) int64 the episodes' seeds.
+    """
+
+    world: np.ndarray
+    target_position: np.ndarray
+    target_quat: np.ndarray
+    grasp_position: np.ndarray
+    grasp_quat: np.ndarray
+    finger_width: np.ndarray
+    pick_position: np.ndarray
+    pick_quat: np.ndarray
+    seed: np.ndarray
+
+    @staticmethod
+    def world_index(name: DeployWorld) -> int:
+        """The index of a world's name in :data:`DEPLOY_WORLDS`."""
+        return DEPLOY_WORLDS.index(name)
+
+
+def _compose(
+    frame_position: np.ndarray, frame_quat: np.ndarray, position: np.ndarray, quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A pose given in a frame, expressed in the frame's parent: (3,) m, (4,) xyzw."""
+    rot = Rotation.from_quat(frame_quat)
+    pos = np.asarray(frame_position, dtype=np.float64) + rot.apply(position)
+    return pos, canonical_quat((rot * Rotation.from_quat(quat)).as_quat())
+
+
+def _writable(values: np.ndarray) -> np.ndarray:
+    """A float64 copy: arrays from Ray's object store are read-only."""
+    return np.array(values, dtype=np.float64, copy=True)
+
+
+class DeployBench:
+    """The deployment's engine objects of one backend (one per process or actor).
+
+    Args:
+        resolved: the job's scenario, meshes loaded.
+    """
+
+    def __init__(self, resolved: ResolvedScenario) -> None:
+        self.resolved = resolved
+        self._planner: Any = None
+        self._worlds: dict[str, World] = {}
+
+    def _planner_parts(self) -> Any:
+        if self._planner is None:
+            from placeit.engine.deploy.script import EpisodePlanner
+
+            self._planner = EpisodePlanner(self.resolved)
+        return self._planner
+
+    def _world(self, name: DeployWorld) -> World:
+        if name not in self._worlds:
+            if name == "mujoco":
+                from placeit.engine.deploy.mujoco_world import MujocoWorld
+
+                self._worlds[name] = MujocoWorld(self.resolved)
+            else:
+                from placeit.engine.deploy.bullet_world import BulletWorld
+
+                self._worlds[name] = BulletWorld(self.resolved)
+        return self._worlds[name]
+
+    def _physics(self, name: DeployWorld, rng: np.random.Generator) -> WorldPhysics:
+        if name == "bullet-dr":
+            from placeit.engine.deploy.bullet_world import draw_world_physics
+
+            return draw_world_physics(rng)
+        return WorldPhysics()
+
+    def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
+        """Run episodes (n rows): plan each, execute it in its world, classify it."""
+        planner = self._planner_parts()
+        layout = planner.layout
+        parts = []
+        for i in range(len(episodes)):
+            name = DEPLOY_WORLDS[int(episodes.world[i])]
+            rng = np.random.default_rng(int(episodes.seed[i]))
+            physics = self._physics(name, rng)
+            pick_pos, pick_quat = _compose(
+                layout.pick_table_position,
+                layout.pick_table_quat,
+                _writable(episodes.pick_position[i]),
+                _writable(episodes.pick_quat[i]),
+            )
+            target_pos, target_quat = _compose(
+                layout.support_position,
+                layout.support_quat,
+                _writable(episodes.target_position[i]),
+                _writable(episodes.target_quat[i]),
+            )
+            width = float(min(_MAX_OPENING, float(episodes.finger_width[i]) + OPEN_MARGIN))
+            seed = int(episodes.seed[i])
+
+            def plan(
+                pick_pos: np.ndarray = pick_pos,
+                pick_quat: np.ndarray = pick_quat,
+                target_pos: np.ndarray = target_pos,
+                target_quat: np.ndarray = target_quat,
+                i: int = i,
+                width: float = width,
+                seed: int = seed,
+            ) -> Any:
+                return planner.plan(
+                    pick_position=pick_pos,
+                    pick_quat=pick_quat,
+                    target_position=target_pos,
+                    target_quat=target_quat,
+                    grasp_position=_writable(episodes.grasp_position[i]),
+                    grasp_quat=_writable(episodes.grasp_quat[i]),
+                    open_width=width,
+                    seed=seed,
+                    timeout=task.options.planning_timeout,
+                )
+
+            parts.append(
+                run_episode(
+                    plan,
+                    self._world(name),
+                    physics,
+                    rng,
+                    support_position=layout.support_position,
+                    support_quat=layout.support_quat,
+                    tolerances=task.tolerances(),
+                    planning_failures=planner.failures,
+                )
+            )
+        return EpisodeResults.concatenate(parts) if parts else EpisodeResults.empty()
+
+    def close(self) -> None:
+        """Release the worlds and the planning scene (idempotent)."""
+        for world in self._worlds.values():
+            world.close()
+        self._worlds.clear()
+        if self._planner is not None:
+            self._planner.close()
+            self._planner = None
