@@ -8,8 +8,9 @@ a world pose, or attached to the hand at a fixed hand–object transform.
 :meth:`PlanningScene.is_valid` is the planner's state validity checker.
 
 :func:`plan_path` plans with OMPL's RRTConnect in joint space (the URDF's bounds),
-then simplifies the path with OMPL's ``PathSimplifier.simplifyMax`` (a fixed amount of
-work, so the result depends only on the seed); :func:`time_parameterize` times the
+then simplifies the path with OMPL's ``PathSimplifier`` (vertex reduction, rope
+shortcutting, vertex reduction: a bounded amount of work, so the result depends only
+on the seed); :func:`time_parameterize` times the
 piecewise-linear path with Ruckig (rest to rest on each straight piece, phase
 synchronised so the arm follows the checked straight line exactly) within the URDF's
 velocity limits and Franka's acceleration and jerk limits, sampled at 250 Hz.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import time
 from typing import Literal
 
 import numpy as np
@@ -28,7 +30,7 @@ from ompl import util as ou
 from ruckig import InputParameter, Result, Ruckig, Synchronization, Trajectory
 
 from placeit.engine.bullet import pybullet
-from placeit.engine.deploy.arm import HOME, JointLimits, PandaModel
+from placeit.engine.deploy.arm import JointLimits, PandaModel
 from placeit.engine.deploy.bullet_cell import add_cell_bodies, body_from_object
 from placeit.engine.deploy.contracts import CellLayout, JointTrajectory
 from placeit.engine.scene import ResolvedScenario
@@ -36,6 +38,7 @@ from placeit.engine.simulation import Simulation
 
 __all__ = [
     "JERK_LIMITS",
+    "SELF_COLLISION_PAIRS",
     "PlanFailed",
     "PlanningScene",
     "interpolate_path",
@@ -50,6 +53,19 @@ logger = logging.getLogger(__name__)
 JERK_LIMITS = np.array([7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0])
 #: Largest joint-space step between two checked states of an edge, rad (∞-norm).
 CHECK_STEP = 0.02
+#: The link pairs checked for self-collision. As MoveIt's setup assistant does, the
+#: pairs that can never touch are left out: of the non-adjacent pairs with collision
+#: shapes, not touching at home, these 22 are those found touching in 3000 uniform
+#: samples of the joint limits (seed 0), plus the hand and fingers against links 3 and 4
+#: (rare, but possible with the elbow folded).
+_ARM = ("panda_link0", "panda_link1", "panda_link2")
+_WRIST = ("panda_link5", "panda_link6", "panda_link7", "panda_hand")
+_HAND = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+SELF_COLLISION_PAIRS: tuple[tuple[str, str], ...] = (
+    *((a, b) for a in _ARM for b in (*_WRIST, "panda_leftfinger", "panda_rightfinger")),
+    *(("panda_link5", b) for b in ("panda_link7", *_HAND)),
+    *((a, b) for a in ("panda_link3", "panda_link4") for b in _HAND),
+)
 #: Where the object waits when the scene has none, m.
 _FAR_AWAY = (0.0, 0.0, 1.0e4)
 
@@ -191,23 +207,9 @@ class PlanningScene:
         self.close()
 
     def _collision_pairs(self) -> list[tuple[int, int]]:
-        """Link pairs checked for self-collision: not adjacent, not touching at home."""
-        c, arm = self.client, self.model.body
-        links = [i for i in range(-1, pybullet.getNumJoints(arm, physicsClientId=c))]
-        shaped = [i for i in links if pybullet.getCollisionShapeData(arm, i, physicsClientId=c)]
-        self.model.set_configuration(HOME, 0.04)
-        pairs = []
-        for i, a in enumerate(shaped):
-            for b in shaped[i + 1 :]:
-                if b - a <= 1 or {a, b} <= {
-                    self.model.hand_link,
-                    *self.model.finger_joints.tolist(),
-                }:
-                    continue
-                if pybullet.getClosestPoints(arm, arm, 0.005, a, b, physicsClientId=c):
-                    continue
-                pairs.append((a, b))
-        return pairs
+        """Link index pairs of :data:`SELF_COLLISION_PAIRS` (checked for self-collision)."""
+        index = {name: i for i, name in self.model.link_names.items()}
+        return [(index[a], index[b]) for a, b in SELF_COLLISION_PAIRS]
 
 
 def _compose(
@@ -264,8 +266,12 @@ def plan_path(
     straight = np.stack([q_from, q_to])
     if scene.path_is_valid(straight):
         return straight
-    ou.setLogLevel(ou.LOG_WARN)
+    # OMPL warns (as an error) that reseeding after the first draw is not deterministic;
+    # reseeding does restart its seed sequence (the tests check the same seed gives the
+    # same path in one process), so the message is silenced.
+    ou.setLogLevel(ou.LOG_NONE)
     ou.RNG.setSeed(int(rng_seed) % (2**31 - 1) + 1)
+    ou.setLogLevel(ou.LOG_WARN)
     space = ob.RealVectorStateSpace(7)
     bounds = ob.RealVectorBounds(7)
     limits = scene.model.limits.position
@@ -283,11 +289,17 @@ def plan_path(
     for j in range(7):
         start[j], goal[j] = float(q_from[j]), float(q_to[j])
     setup.setStartAndGoalStates(start, goal)
+    t0 = time.perf_counter()
     status = setup.solve(float(timeout))
+    t1 = time.perf_counter()
     if not setup.haveExactSolutionPath():
         raise PlanFailed(f"RRTConnect found no path in {timeout:.2f} s ({status})")
     path = setup.getSolutionPath()
-    og.PathSimplifier(si).simplifyMax(path)
+    simplifier = og.PathSimplifier(si)
+    simplifier.reduceVertices(path)
+    simplifier.ropeShortcutPath(path)
+    simplifier.reduceVertices(path)
+    logger.debug("RRTConnect: %.3f s, simplification %.3f s", t1 - t0, time.perf_counter() - t1)
     states = path.getStates()
     waypoints = np.array([[s[j] for j in range(7)] for s in states])
     waypoints[0], waypoints[-1] = q_from, q_to
