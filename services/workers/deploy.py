@@ -20,14 +20,19 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.contracts import World, WorldPhysics
-from placeit.engine.deploy.episode import EpisodeResults, EpisodeTolerances, run_episode
+from placeit.engine.deploy.episode import (
+    EpisodePlanner,
+    EpisodeResults,
+    EpisodeTolerances,
+    PlannedEpisode,
+    run_episode,
+)
 from placeit.engine.records import RowRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions, DeployWorld
@@ -114,13 +119,11 @@ class DeployBench:
 
     def __init__(self, resolved: ResolvedScenario) -> None:
         self.resolved = resolved
-        self._planner: Any = None
+        self._planner: EpisodePlanner | None = None
         self._worlds: dict[str, World] = {}
 
-    def _planner_parts(self) -> Any:
+    def _planner_parts(self) -> EpisodePlanner:
         if self._planner is None:
-            from placeit.engine.deploy.script import EpisodePlanner
-
             self._planner = EpisodePlanner(self.resolved)
         return self._planner
 
@@ -150,8 +153,9 @@ class DeployBench:
         parts = []
         for i in range(len(episodes)):
             name = DEPLOY_WORLDS[int(episodes.world[i])]
-            rng = np.random.default_rng(int(episodes.seed[i]))
-            physics = self._physics(name, rng)
+            seed = int(episodes.seed[i])
+            physics_seed, plan_seed, world_seed = np.random.SeedSequence(seed).spawn(3)
+            physics = self._physics(name, np.random.default_rng(physics_seed))
             pick_pos, pick_quat = _compose(
                 layout.pick_table_position,
                 layout.pick_table_quat,
@@ -165,7 +169,6 @@ class DeployBench:
                 _writable(episodes.target_quat[i]),
             )
             width = float(min(_MAX_OPENING, float(episodes.finger_width[i]) + OPEN_MARGIN))
-            seed = int(episodes.seed[i])
 
             def plan(
                 pick_pos: np.ndarray = pick_pos,
@@ -175,7 +178,8 @@ class DeployBench:
                 i: int = i,
                 width: float = width,
                 seed: int = seed,
-            ) -> Any:
+                plan_seed: np.random.SeedSequence = plan_seed,
+            ) -> PlannedEpisode:
                 return planner.plan(
                     pick_position=pick_pos,
                     pick_quat=pick_quat,
@@ -184,6 +188,7 @@ class DeployBench:
                     grasp_position=_writable(episodes.grasp_position[i]),
                     grasp_quat=_writable(episodes.grasp_quat[i]),
                     open_width=width,
+                    rng=np.random.default_rng(plan_seed),
                     seed=seed,
                     timeout=task.options.planning_timeout,
                 )
@@ -193,7 +198,7 @@ class DeployBench:
                     plan,
                     self._world(name),
                     physics,
-                    rng,
+                    np.random.default_rng(world_seed),
                     support_position=layout.support_position,
                     support_quat=layout.support_quat,
                     tolerances=task.tolerances(),

@@ -24,9 +24,18 @@ import pyarrow.parquet as pq
 
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE, PLACEMENTS_FILE
 from placeit.schemas.deploy import DeploySelect
-from placeit.schemas.limits import MAX_SEED
 
-__all__ = ["EpisodePlan", "NoUsablePairsError", "PairSource", "select_episodes"]
+__all__ = [
+    "EPISODE_SEED_LIMIT",
+    "EpisodePlan",
+    "NoUsablePairsError",
+    "PairSource",
+    "select_episodes",
+]
+
+EPISODE_SEED_LIMIT = 2**31 - 2
+"""Episode seeds are drawn in [0, this): the planner seeds OMPL (a 32-bit seed) with the
+episode's seed and the next integer."""
 
 
 class NoUsablePairsError(ValueError):
@@ -235,7 +244,7 @@ def select_episodes(
     for i, e in enumerate(chosen.tolist()):
         grasp_ids[i] = rng.choice(grasps_of[e])
         picks[i] = rng.choice(pick_grasps[int(grasp_ids[i])])
-        seeds[i] = rng.integers(0, MAX_SEED, dtype=np.int64)
+        seeds[i] = rng.integers(0, EPISODE_SEED_LIMIT, dtype=np.int64)
     g_rows = np.asarray([int(np.flatnonzero(target.grasp_id == g)[0]) for g in grasp_ids])
     p_rows = np.asarray([pick.row_of(int(p)) for p in picks], dtype=np.int64)
     g_rows = g_rows.astype(np.int64).reshape(-1)

@@ -37,6 +37,7 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.contracts import (
     OUTCOMES,
+    CellLayout,
     EpisodeScript,
     ExecutionTrace,
     Outcome,
@@ -44,8 +45,10 @@ from placeit.engine.deploy.contracts import (
     WorldPhysics,
 )
 from placeit.engine.records import RowRecords
+from placeit.engine.scene import ResolvedScenario
 
 __all__ = [
+    "EpisodePlanner",
     "EpisodeResults",
     "EpisodeTolerances",
     "PlannedEpisode",
@@ -295,3 +298,87 @@ def run_episode(
             }
         ]
     )
+
+
+class EpisodePlanner:
+    """The planning side of a backend's episodes: the Bullet model of the cell, kept.
+
+    The arm starts every episode at :data:`~placeit.engine.deploy.arm.HOME`. Before
+    the plan, the IK of the two hand poses that decide reachability (the grasp at the
+    pick pose, the hand at the target placement) is solved on its own and timed: that
+    is an episode's ``ik_seconds`` (an unreachable pose fails there, cheaply); the
+    plan itself (:func:`~placeit.engine.deploy.script.plan_episode`: every IK, the
+    free moves, the straight moves, the timing) is ``planning_seconds``.
+
+    Args:
+        scenario: the job's scenario.
+        layout: the cell (default: :func:`~placeit.engine.deploy.cell.cell_layout`).
+
+    Attributes:
+        layout: the cell.
+        failures: the IK and the planning failure classes (``ik_failed``,
+            ``plan_failed``).
+    """
+
+    def __init__(self, scenario: ResolvedScenario, layout: CellLayout | None = None) -> None:
+        from placeit.engine.deploy.cell import cell_layout
+        from placeit.engine.deploy.ik import IkFailed
+        from placeit.engine.deploy.planning import PlanFailed, PlanningScene
+
+        self.layout = layout if layout is not None else cell_layout(scenario)
+        self.scene = PlanningScene(scenario, self.layout)
+        self.failures: tuple[type[Exception], type[Exception]] = (IkFailed, PlanFailed)
+
+    def plan(
+        self,
+        *,
+        pick_position: np.ndarray,
+        pick_quat: np.ndarray,
+        target_position: np.ndarray,
+        target_quat: np.ndarray,
+        grasp_position: np.ndarray,
+        grasp_quat: np.ndarray,
+        open_width: float,
+        rng: np.random.Generator,
+        seed: int,
+        timeout: float,
+    ) -> PlannedEpisode:
+        """Plan one episode (object poses in the world; grasp in the object frame).
+
+        Args:
+            pick_position: (3,) m, the object mesh frame at the pick pose, world.
+            pick_quat: (4,) xyzw.
+            target_position: (3,) m, the target placement in the world.
+            target_quat: (4,) xyzw.
+            grasp_position: (3,) m, the hand frame in the object mesh frame.
+            grasp_quat: (4,) xyzw.
+            open_width: m, the opening before grasping.
+            rng: the IK seeds' draws.
+            seed: the planner's seed.
+            timeout: s per free move.
+
+        Raises:
+            IkFailed: a hand pose has no verified IK solution.
+            PlanFailed: a free move has no path.
+        """
+        from placeit.engine.deploy.arm import HOME
+        from placeit.engine.deploy.ik import solve_ik
+        from placeit.engine.deploy.script import hand_in_world, plan_episode
+
+        model = self.scene.model
+        t0 = time.perf_counter()
+        for obj_p, obj_q in ((pick_position, pick_quat), (target_position, target_quat)):
+            hand_p, hand_q = hand_in_world(obj_p, obj_q, grasp_position, grasp_quat)
+            solve_ik(model, hand_p, hand_q, HOME, rng)
+        t1 = time.perf_counter()
+        script = plan_episode(
+            self.scene, model, pick_position=pick_position, pick_quat=pick_quat,
+            target_position=target_position, target_quat=target_quat,
+            grasp_position=grasp_position, grasp_quat=grasp_quat, open_width=open_width,
+            q_start=HOME, rng=rng, seed=seed, timeout=timeout,
+        )  # fmt: skip
+        return PlannedEpisode(script, t1 - t0, time.perf_counter() - t1)
+
+    def close(self) -> None:
+        """Release the planning scene's Bullet client."""
+        self.scene.close()
