@@ -129,14 +129,15 @@ class DeployBench:
 
     def _world(self, name: DeployWorld) -> World:
         if name not in self._worlds:
+            layout = self._planner_parts().layout
             if name == "mujoco":
                 from placeit.engine.deploy.mujoco_world import MujocoWorld
 
-                self._worlds[name] = MujocoWorld(self.resolved)
+                self._worlds[name] = MujocoWorld(self.resolved, layout)
             else:
                 from placeit.engine.deploy.bullet_world import BulletWorld
 
-                self._worlds[name] = BulletWorld(self.resolved)
+                self._worlds[name] = BulletWorld(self.resolved, layout)
         return self._worlds[name]
 
     def _physics(self, name: DeployWorld, rng: np.random.Generator) -> WorldPhysics:
