@@ -7,6 +7,7 @@
   catalogue, as several commands share them;
 * the commands: :mod:`~placeit.cli.scenarios` (``scenarios list|show``),
   :mod:`~placeit.cli.run` (``run``, ``sample``, ``render``, ``report``),
+  :mod:`~placeit.cli.deploy` (``deploy``),
   :mod:`~placeit.cli.jobs` (``submit``, ``jobs``, ``status``, ``cancel``, ``worker``,
   ``batch``), :mod:`~placeit.cli.datasets` (``datasets``, ``verify``, ``export``) and
   :mod:`~placeit.cli.service` (``serve``, ``keys create|list|revoke``).
@@ -20,7 +21,7 @@ from placeit.cli.app import app
 
 # isort: off
 # The command groups register on `app` in this order: the order of `placeit --help`.
-from placeit.cli import run, jobs, datasets, service, scenarios
+from placeit.cli import run, deploy, jobs, datasets, service, scenarios
 
 # isort: on
 from placeit.cli.output import StageBars, print_mesh_event
@@ -34,6 +35,7 @@ __all__ = [
     "_print_mesh_event",
     "app",
     "datasets",
+    "deploy",
     "jobs",
     "main",
     "print_mesh_event",

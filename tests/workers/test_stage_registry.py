@@ -113,9 +113,12 @@ def ray_session() -> Iterator[None]:
 def test_the_built_in_registry_derives_keys_labels_and_order() -> None:
     registry = discover()
     assert registry.names() == (
-        "prepare", "search", "dr", "grasps", "pairs", "crosscheck", "dataset", "report",
+        "prepare", "search", "dr", "grasps", "pairs", "crosscheck", "deploy", "dataset",
+        "report",
     )  # fmt: skip
-    assert registry.seed_keys() == {"search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4}
+    assert registry.seed_keys() == {
+        "search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4, "deploy": 6,
+    }  # fmt: skip
     labels = registry.labels()
     assert set(labels) == set(registry.names()) and all(labels.values())
     assert "crosscheck" in registry.counted()  # it had drifted out of the CLI's list

@@ -208,7 +208,7 @@ def _report(dataset_dir: Path) -> list[ReportSection]:
 
 
 STAGE = Stage(
-    name="deploy", label="pick-and-place episodes", run=_run, order=6, seed_key=6,
+    name="deploy", label="pick-and-place episodes", run=_run, order=4.5, seed_key=6,
     options=lambda spec: spec.deploy, reads=("deploy",),
     enabled=lambda spec: spec.deploy is not None and spec.qdgp is not None,
     checkpoint="deploy", dataset=_dataset, summary=_summary, report=_report,
