@@ -66,7 +66,9 @@ def test_a_deploying_job_writes_one_row_per_episode(job: dict[str, Any]) -> None
     pairs = pq.read_table(job["out"] / "grasp_place_pairs.parquet")
     valid = {
         (e, g)
-        for e, g, v in zip(*(pairs[c].to_pylist() for c in ("eval_index", "grasp_id", "valid")))
+        for e, g, v in zip(
+            *(pairs[c].to_pylist() for c in ("eval_index", "grasp_id", "valid")), strict=True
+        )
         if v
     }
     for e, g in zip(table["eval_index"].to_pylist(), table["grasp_id"].to_pylist(), strict=True):
@@ -91,7 +93,8 @@ def test_the_pick_side_is_cached_with_the_same_grasp_archive(job: dict[str, Any]
     target, side = PairSource.from_folder(job["out"]), PairSource.from_folder(pick)
     assert side.robust is not None and side.robust.any()
     table = pq.read_table(job["out"] / DEPLOYMENTS_FILE)
-    for g, p in zip(table["grasp_id"].to_pylist(), table["pick_eval_index"].to_pylist()):
+    picks = table["pick_eval_index"].to_pylist()
+    for g, p in zip(table["grasp_id"].to_pylist(), picks, strict=True):
         assert g in side.valid_grasps(p) and side.is_robust(p)  # valid at a robust pick pose
     # the same grasps on both sides: ids and poses agree
     common = np.intersect1d(target.grasp_id, side.grasp_id)
