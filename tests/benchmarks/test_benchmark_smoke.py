@@ -275,6 +275,27 @@ def test_pairing_replays_a_qdgp_dataset(tmp_path: Path) -> None:
     assert row["agreement_with_stored"] == 1.0
 
 
+@pytest.mark.slow
+@smoke("deploy.py")
+def test_deploy(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "deploy.py",
+        *("--scenarios", "mug-on-table", "--worlds", "bullet-dr", "--episodes", "1"),
+        *("--budget", "300", "--dr-trials", "3", "--grasp-budget", "400"),
+        *("--pairs-per-placement", "3", "--pair-placements", "10", "--pick-budget", "300"),
+        cwd=tmp_path,
+    )
+    assert out["benchmark"] == "deploy"
+    mug = out["scenarios"]["mug-on-table"]
+    for select in ("random", "robust"):
+        world = mug[select]["worlds"]["bullet-dr"]
+        assert world["episodes"] == 1 and sum(world["outcomes"].values()) == 1
+    assert set(out["pooled"]) == {"random", "robust"}
+    assert (
+        tmp_path / "deploy-bench" / "datasets" / "mug-on-table" / "deployments.parquet"
+    ).is_file()
+
+
 # -- services and Ray --------------------------------------------------------------------
 
 

@@ -1,0 +1,151 @@
+"""Deployment benchmark: Table I in simulation — pick-and-place of random vs robust placements.
+
+Usage:
+    nice -n 10 python benchmarks/deploy.py --episodes 20
+
+The paper executed 120 placements on a real Franka Panda: success 0.62 for random
+placements, 0.90 for DR-robust ones. Here, per scenario (``--scenarios``, default the
+seven below), one QDGP job (``--method``, ``--budget`` placement evaluations, DR,
+``--grasp-budget`` grasp evaluations, ``--pair-placements`` placements paired; the
+pipeline itself, in this process), then for each of ``random`` (any placement with a
+usable pair, whatever its DR label) and ``robust`` (DR-robust ones) ``--episodes``
+episodes in each world of ``--worlds`` (``placeit deploy``'s code: the pick side from
+the grasp cache, the episodes from the deploy stage's seed). Each (scenario, select,
+world) cell is reported on its own: episodes, success rate, every outcome class,
+median IK / planning / execution seconds; then the pooled success rate per (select,
+world). Caches and datasets go to ``--work`` (default ``./deploy-bench``). The last
+line is JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+from placeit.engine.deploy.contracts import OUTCOMES
+from placeit.engine.scenarios import builtin_scenario
+from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions
+from placeit.schemas.jobs import JobSpec
+from placeit.workers.deploy_folder import deploy_folder
+from placeit.workers.deploy_selection import NoUsablePairsError
+from placeit.workers.executors import LocalExecutor
+from placeit.workers.pipeline import JobContext
+
+SCENARIOS = (
+    "mug-on-table",
+    "banana-on-table",
+    "power-drill-on-table",
+    "peg-in-hole",
+    "spoon-in-mug",
+    "screwdriver-on-support",
+    "hanging-mug",
+)
+"""Table I's scenarios (our choice of seven of the built-ins; ``--scenarios`` to change)."""
+
+SELECTS = ("random", "robust")
+
+
+def _job(scenario: str, args: argparse.Namespace, work: Path) -> tuple[Path, float]:
+    """The scenario's QDGP dataset (made unless already there) and the seconds it took."""
+    out = work / "datasets" / scenario
+    if (out / "grasp_place_pairs.parquet").is_file():
+        return out, 0.0
+    spec = JobSpec(
+        scenario=builtin_scenario(scenario),
+        method=args.method,
+        budget=args.budget,
+        seed=args.seed,
+        dr={"trials": args.dr_trials},
+        qdgp={
+            "grasp_budget": args.grasp_budget,
+            "pairs_per_placement": args.pairs_per_placement,
+            "max_placements": args.pair_placements,
+        },
+        crosscheck=False,
+        report=False,
+    )
+    t0 = time.perf_counter()
+    LocalExecutor().run(
+        JobContext(spec, out, work_dir=work / "jobs" / scenario, grasp_dir=work / "grasps")
+    )
+    return out, time.perf_counter() - t0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
+    parser.add_argument("--worlds", nargs="*", default=list(DEPLOY_WORLDS), choices=DEPLOY_WORLDS)
+    parser.add_argument("--episodes", type=int, default=20, help="per (scenario, select, world)")
+    parser.add_argument("--method", default="cma_mae")
+    parser.add_argument("--budget", type=int, default=2000)
+    parser.add_argument("--dr-trials", type=int, default=5)
+    parser.add_argument("--grasp-budget", type=int, default=1000)
+    parser.add_argument("--pairs-per-placement", type=int, default=5)
+    parser.add_argument("--pair-placements", type=int, default=100)
+    parser.add_argument("--pick-budget", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--work", type=Path, default=Path("deploy-bench"))
+    args = parser.parse_args()
+    work = args.work.resolve()
+    cells: dict[str, Any] = {}
+    pooled: dict[str, dict[str, dict[str, int]]] = {}
+    t_start = time.perf_counter()
+    for scenario in args.scenarios:
+        folder, job_s = _job(scenario, args, work)
+        row: dict[str, Any] = {"job_seconds": job_s}
+        for select in SELECTS:
+            options = DeployOptions(
+                episodes=args.episodes, select=select, worlds=tuple(args.worlds),
+                pick_budget=args.pick_budget,
+            )  # fmt: skip
+            t0 = time.perf_counter()
+            try:
+                done = deploy_folder(folder, options, grasp_dir=work / "grasps")
+            except NoUsablePairsError as exc:
+                row[select] = {"error": str(exc)}
+                continue
+            row[select] = {"seconds": time.perf_counter() - t0, "worlds": done.rates}
+            for world, rates in done.rates.items():
+                acc = pooled.setdefault(select, {}).setdefault(
+                    world, {"episodes": 0, **dict.fromkeys(OUTCOMES, 0)}
+                )
+                acc["episodes"] += int(rates["episodes"])  # type: ignore[call-overload]
+                for name, count in rates["outcomes"].items():  # type: ignore[attr-defined]
+                    acc[name] += int(count)
+        cells[scenario] = row
+        print(json.dumps({"scenario": scenario, **row}, default=float), flush=True)
+    summary = {
+        select: {
+            world: {
+                **acc,
+                "success_rate": acc["success"] / acc["episodes"] if acc["episodes"] else None,
+            }
+            for world, acc in worlds.items()
+        }
+        for select, worlds in pooled.items()
+    }
+    print(
+        json.dumps(
+            {
+                "benchmark": "deploy",
+                "paper_table_i": {"random": 0.62, "robust": 0.90},
+                "settings": {
+                    k: str(v) if isinstance(v, Path) else v for k, v in vars(args).items()
+                },
+                "scenarios": cells,
+                "pooled": summary,
+                "seconds": time.perf_counter() - t_start,
+                "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
+            },
+            default=float,
+        )
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""One pick-and-place episode: planned, executed in each world, classified.
+
+The known-good pair is an analytic one: a rim grasp of the YCB mug (the hand pointing
+down, the fingers closing across the wall opposite the handle, the grasp centre 1.2 cm
+below the 8.1 cm rim), picked upright from the pick table and put on the table turned
+by 30°. The same pair with its target 1.5 m beyond the table is out of reach.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from placeit.engine.deploy.contracts import ExecutionTrace, World, WorldPhysics
+from placeit.engine.deploy.episode import (
+    EpisodePlanner,
+    EpisodeResults,
+    EpisodeTolerances,
+    classify,
+    run_episode,
+)
+from placeit.engine.scenarios import builtin_scenario
+from placeit.engine.scene import ResolvedScenario, resolve_scenario
+
+_TCP = np.array([0.0, 0.0, 0.105])
+_HAND = Rotation.from_matrix(np.column_stack([[0, 1, 0], [1, 0, 0], [0, 0, -1]]))
+GRASP_POSITION = np.array([-0.046, 0.0, 0.081 - 0.012]) - _HAND.apply(_TCP)
+GRASP_QUAT = _HAND.as_quat()
+TARGET = np.array([-0.05, 0.1, 0.0])
+TARGET_QUAT = Rotation.from_euler("z", 30.0, degrees=True).as_quat()
+
+
+@pytest.fixture(scope="module")
+def mug() -> ResolvedScenario:
+    return resolve_scenario(builtin_scenario("mug-on-table"))
+
+
+@pytest.fixture(scope="module")
+def planner(mug: ResolvedScenario) -> Iterator[EpisodePlanner]:
+    planner = EpisodePlanner(mug)
+    yield planner
+    planner.close()
+
+
+def _world(name: str, mug: ResolvedScenario, planner: EpisodePlanner) -> World:
+    if name == "mujoco":
+        from placeit.engine.deploy.mujoco_world import MujocoWorld
+
+        return MujocoWorld(mug, planner.layout)
+    from placeit.engine.deploy.bullet_world import BulletWorld
+
+    return BulletWorld(mug, planner.layout)
+
+
+def _episode(
+    planner: EpisodePlanner,
+    world: World,
+    physics: WorldPhysics,
+    seed: int,
+    target: np.ndarray = TARGET,
+) -> EpisodeResults:
+    layout = planner.layout
+    pick = layout.pick_table_position + np.array([0.0, 0.12, 0.0])  # upright, at rest
+
+    def plan() -> object:
+        return planner.plan(
+            pick_position=pick, pick_quat=np.array([0.0, 0.0, 0.0, 1.0]),
+            target_position=layout.support_position + target, target_quat=TARGET_QUAT,
+            grasp_position=GRASP_POSITION, grasp_quat=GRASP_QUAT, open_width=0.04,
+            rng=np.random.default_rng(seed), seed=seed, timeout=1.5,
+        )  # fmt: skip
+
+    return run_episode(
+        plan,  # type: ignore[arg-type]
+        world,
+        physics,
+        np.random.default_rng(seed),
+        support_position=layout.support_position,
+        support_quat=layout.support_quat,
+        tolerances=EpisodeTolerances(),
+        planning_failures=planner.failures,
+    )
+
+
+@pytest.mark.parametrize("world_name", ["bullet-dr", "mujoco"])
+def test_a_known_good_mug_pair_succeeds(
+    world_name: str, mug: ResolvedScenario, planner: EpisodePlanner
+) -> None:
+    world = _world(world_name, mug, planner)
+    try:
+        physics = WorldPhysics()
+        if world_name == "bullet-dr":  # a mild draw of the randomised world
+            physics = WorldPhysics(friction_scale=0.85, mass_scale=1.15, tracking_noise=0.002)
+        result = _episode(planner, world, physics, seed=3)
+    finally:
+        world.close()
+    assert result.outcome.tolist() == ["success"], result.counts()
+    assert result.position_error[0] < 0.01
+    assert result.rotation_error[0] < math.radians(10.0)
+    assert result.ik_seconds[0] > 0 and result.planning_seconds[0] > 0
+    assert result.execution_seconds[0] > 0 and result.trajectory_length[0] > 0
+
+
+def test_the_same_seed_gives_the_same_episode(
+    mug: ResolvedScenario, planner: EpisodePlanner
+) -> None:
+    world = _world("bullet-dr", mug, planner)
+    try:
+        physics = WorldPhysics(tracking_noise=0.003)
+        a, b = (_episode(planner, world, physics, seed=5) for _ in range(2))
+    finally:
+        world.close()
+    assert a.outcome.tolist() == b.outcome.tolist()
+    for name in ("position_error", "rotation_error", "planned_length", "trajectory_length"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    np.testing.assert_array_equal(a.final_position, b.final_position)
+
+
+def test_a_place_pose_out_of_reach_is_ik_failed(
+    mug: ResolvedScenario, planner: EpisodePlanner
+) -> None:
+    world = _world("bullet-dr", mug, planner)
+    try:  # 1.5 m beyond the table: the Panda reaches 0.855 m
+        result = _episode(planner, world, WorldPhysics(), 0, target=np.array([1.5, 0.0, 0.0]))
+    finally:
+        world.close()
+    assert result.outcome.tolist() == ["ik_failed"]
+    assert np.isnan(result.position_error[0]) and result.execution_seconds[0] == 0.0
+    assert result.ik_seconds[0] > 0.0
+
+
+def _trace(position: np.ndarray, held: tuple[bool, ...], collision: bool) -> ExecutionTrace:
+    return ExecutionTrace(
+        object_position=position, object_quat=np.array([0.0, 0.0, 0.0, 1.0]), held=held,
+        collision=collision, executed_length=1.0, frames=np.zeros((0, 7)),
+        frame_objects=np.zeros((0, 7)),
+    )  # fmt: skip
+
+
+def test_classification_order_slip_then_collision_then_the_pose() -> None:
+    from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, Segment
+
+    still = JointTrajectory(np.zeros(1), np.zeros((1, 7)), np.zeros((1, 7)), np.zeros((1, 7)))
+    script = EpisodeScript(
+        q_start=np.zeros(7),
+        segments=(
+            Segment("grasp", still, "close", 0.1, True),
+            Segment("release", still, "open", 0.1, False),
+        ),
+        open_width=0.04, object_position=np.zeros(3), object_quat=np.array([0, 0, 0, 1.0]),
+        target_position=np.array([0.1, 0.0, 0.0]), target_quat=np.array([0, 0, 0, 1.0]),
+    )  # fmt: skip
+    frame = {"support_position": np.zeros(3), "support_quat": np.array([0, 0, 0, 1.0])}
+    tol = EpisodeTolerances()
+    at, off = np.array([0.105, 0.0, 0.0]), np.array([0.2, 0.0, 0.0])
+    assert classify(script, _trace(at, (True, False), False), **frame, tolerances=tol)[0] == (
+        "success"
+    )
+    assert classify(script, _trace(at, (False, False), True), **frame, tolerances=tol)[0] == (
+        "grasp_slipped"
+    )
+    assert classify(script, _trace(at, (True, True), True), **frame, tolerances=tol)[0] == (
+        "collision"
+    )
+    outcome, err, *_ = classify(script, _trace(off, (True, False), False), **frame, tolerances=tol)
+    assert outcome == "placement_failed" and err == pytest.approx(0.1)
