@@ -27,7 +27,7 @@ from placeit.workers.executors import LocalExecutor, RayExecutor
 from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress
 from tests.workers.jobs_testing import TINY_SEARCH
 
-DEPLOY = {"episodes": 2, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
+DEPLOY = {"episodes": 3, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
           "pick_dr_trials": 3, "pick_placements": 10}  # fmt: skip
 #: What differs between two runs of the same episodes: wall times.
 TIMES = ("ik_seconds", "planning_seconds", "execution_seconds")
@@ -138,7 +138,7 @@ def test_the_deploy_stage_resumes_from_its_checkpoint(job: dict[str, Any], tmp_p
         last = seen[-1] if seen else None
         return last is not None and last.stage == "deploy" and last.stage_done > 0
 
-    spec = deploy_spec(deploy={**DEPLOY, "episodes": 3})
+    spec = job["spec"]
     with pytest.raises(JobCancelled):
         LocalExecutor(dr_chunk=1).run(
             JobContext(
@@ -148,7 +148,7 @@ def test_the_deploy_stage_resumes_from_its_checkpoint(job: dict[str, Any], tmp_p
         )  # fmt: skip
     assert (work / "deploy.ckpt").is_file()
     done = max(p.stage_done for p in seen if p.stage == "deploy")
-    assert 0 < done < 3
+    assert 0 < done < DEPLOY["episodes"]
     resumed: list[JobProgress] = []
     LocalExecutor().run(
         JobContext(
