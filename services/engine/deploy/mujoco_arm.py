@@ -1,0 +1,213 @@
+"""The Franka Panda of ``pybullet_data/franka_panda/panda.urdf`` compiled by MuJoCo.
+
+MuJoCo reads the very URDF the Bullet side loads (docs/design.md §10): its mesh paths
+(``package://meshes/...``) are rewritten to absolute paths, the visual meshes are
+dropped, and the collision meshes are simulated as their convex hulls (MuJoCo
+collides every mesh as its hull; the Panda's collision meshes are convex already).
+Static links are *not* fused (``fusestatic="false"``), so ``panda_hand`` stays a body
+of its own whose frame is the URDF link frame — the QDGP hand frame (docs/design.md
+§4: +z approach, fingers closing along y, TCP at z = 0.105 m).
+
+What this module adds to the URDF, all of it named here:
+
+- seven ``motor`` actuators (``arm_joint1`` … ``arm_joint7``), gear 1, control range
+  the URDF's effort limits (87 N·m for joints 1–4, 12 N·m for 5–7): the world computes
+  the torques (:mod:`placeit.engine.deploy.mujoco_world`);
+- two ``velocity`` actuators, one per finger (``finger_left``, ``finger_right``): a
+  speed-limited, force-limited drive like the Bullet motor of the QDGP hand — the
+  control is the finger's speed (at most ``HandSpec.finger_speed``), the force at most
+  ``HandSpec.finger_force`` (N), and the gain :data:`FINGER_KV` is high enough that a
+  blocked finger pushes with the full force. MuJoCo integrates the gain implicitly
+  (``implicitfast``), so it stays stable at the scene's time step. The world turns a
+  position goal into the speed (:data:`FINGER_POSITION_GAIN`);
+- contact filtering (``contype`` / ``conaffinity`` bits, :data:`ARM_BITS`,
+  :data:`FINGER_BITS`): the arm's links collide with the object and the static
+  geoms but not with each other; the fingers collide with the static geoms only — the
+  world adds explicit finger × object contact pairs with Bullet's combined friction;
+- the fingers' friction (``HandSpec.friction``).
+"""
+
+from __future__ import annotations
+
+import logging
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from placeit.schemas.grasping import HandSpec
+
+__all__ = [
+    "ARM_BITS",
+    "ARM_JOINTS",
+    "FINGER_ACTUATORS",
+    "FINGER_BITS",
+    "FINGER_CLOSED_TARGET",
+    "FINGER_JOINTS",
+    "FINGER_KV",
+    "FINGER_LINKS",
+    "FINGER_POSITION_GAIN",
+    "HAND_BODY",
+    "PANDA_LINKS",
+    "UrdfJointLimits",
+    "panda_spec",
+    "panda_urdf_path",
+    "urdf_joint_limits",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The arm's revolute joints, base to flange (the URDF's names).
+ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+#: The finger joints (left opens along the hand's +y, right along −y).
+FINGER_JOINTS: tuple[str, str] = ("panda_finger_joint1", "panda_finger_joint2")
+#: The finger links (bodies), left then right.
+FINGER_LINKS: tuple[str, str] = ("panda_leftfinger", "panda_rightfinger")
+#: The QDGP hand frame's body.
+HAND_BODY = "panda_hand"
+#: Every link with collision geometry, base to fingers.
+PANDA_LINKS: tuple[str, ...] = (
+    *(f"panda_link{i}" for i in range(8)),
+    HAND_BODY,
+    *FINGER_LINKS,
+)
+#: The finger actuators' names, left then right.
+FINGER_ACTUATORS: tuple[str, str] = ("finger_left", "finger_right")
+#: A closing finger's position goal, m: below the closed limit (0), so the drive
+#: pushes on an object at full speed command, hence with its full force.
+FINGER_CLOSED_TARGET = -0.05
+#: Speed per metre of position error of a finger's goal, 1/s (the speed is clipped to
+#: the finger speed).
+FINGER_POSITION_GAIN = 20.0
+#: Velocity gain of a finger drive, N·s/m, per N of finger force: twice the gain at
+#: which a finger blocked at full speed command pushes with the full force.
+FINGER_KV = 2.0
+#: (contype, conaffinity) of the arm's link geoms: they touch the object and the
+#: static geoms (``conaffinity`` 1 / 5 of the scene) but not each other.
+ARM_BITS = (2, 1)
+#: (contype, conaffinity) of the finger geoms: they touch the static geoms (whose
+#: ``conaffinity`` has bit 4) and nothing else dynamically.
+FINGER_BITS = (4, 0)
+
+
+@dataclass(frozen=True)
+class UrdfJointLimits:
+    """The limits the URDF gives the arm's seven joints.
+
+    Attributes:
+        lower: (7,) rad.
+        upper: (7,) rad.
+        velocity: (7,) rad/s.
+        effort: (7,) N·m.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+
+
+def panda_urdf_path() -> Path:
+    """``pybullet_data/franka_panda/panda.urdf``.
+
+    Raises:
+        FileNotFoundError: pybullet_data has no Panda.
+    """
+    import pybullet_data  # data only: the package holds files, no PyBullet code runs
+
+    path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
+    if not path.is_file():
+        raise FileNotFoundError(f"the Panda's URDF is missing: {path}")
+    return path
+
+
+def urdf_joint_limits(urdf: Path | None = None) -> UrdfJointLimits:
+    """The arm joints' position, velocity and effort limits, read from the URDF.
+
+    Args:
+        urdf: the URDF (default :func:`panda_urdf_path`).
+
+    Raises:
+        ValueError: an arm joint or its ``<limit>`` is missing.
+    """
+    root = ET.parse(urdf or panda_urdf_path()).getroot()
+    joints = {j.get("name"): j for j in root.iter("joint")}
+    rows = []
+    for name in ARM_JOINTS:
+        limit = joints[name].find("limit") if name in joints else None
+        if limit is None:
+            raise ValueError(f"the URDF has no <limit> for joint {name!r}")
+        rows.append([float(limit.get(k, "nan")) for k in ("lower", "upper", "velocity", "effort")])
+    table = np.array(rows)
+    if not np.all(np.isfinite(table)):
+        raise ValueError("the URDF's arm joint limits are incomplete")
+    return UrdfJointLimits(table[:, 0], table[:, 1], table[:, 2], table[:, 3])
+
+
+def _urdf_text(urdf: Path) -> str:
+    """The URDF with absolute mesh paths and MuJoCo's compiler options inserted."""
+    text = urdf.read_text()
+    text = text.replace("package://", f"{urdf.parent}/")
+    options = (
+        '<mujoco><compiler fusestatic="false" discardvisual="true" strippath="false" '
+        'balanceinertia="false"/></mujoco>'
+    )
+    start = text.index("<robot")
+    end = text.index(">", start) + 1
+    return text[:end] + options + text[end:]
+
+
+def panda_spec(hand: HandSpec, urdf: Path | None = None) -> mujoco.MjSpec:
+    """The Panda as an ``MjSpec``, ready to attach to a scene.
+
+    Args:
+        hand: the hand's description (finger force and friction; the geometry is the
+            URDF's, which is QDGP's Panda hand).
+        urdf: the URDF (default :func:`panda_urdf_path`).
+
+    Returns:
+        The spec: ``panda_link0`` at the spec's world origin, the actuators of the
+        module docstring, every collision geom named ``<link>_collision``.
+
+    Raises:
+        ValueError: MuJoCo could not read the URDF.
+    """
+    path = urdf or panda_urdf_path()
+    try:
+        spec = mujoco.MjSpec.from_string(_urdf_text(path))
+    except ValueError as exc:
+        raise ValueError(f"MuJoCo could not read {path}: {exc}") from exc
+    friction = [hand.friction.lateral, hand.friction.spinning, hand.friction.rolling]
+    for link in PANDA_LINKS:
+        body = spec.body(link)
+        for i, geom in enumerate(body.geoms):
+            geom.name = f"{link}_collision" if i == 0 else f"{link}_collision_{i}"
+            geom.contype, geom.conaffinity = FINGER_BITS if link in FINGER_LINKS else ARM_BITS
+            if link in FINGER_LINKS:
+                geom.friction = friction
+                geom.condim = 6
+    limits = urdf_joint_limits(path)
+    for i, name in enumerate(ARM_JOINTS):
+        spec.add_actuator(
+            name=f"arm_joint{i + 1}",
+            target=name,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            gear=[1.0, 0, 0, 0, 0, 0],
+            ctrllimited=True,
+            ctrlrange=[-limits.effort[i], limits.effort[i]],
+        )
+    kv = FINGER_KV * hand.finger_force / hand.finger_speed
+    for name, joint in zip(FINGER_ACTUATORS, FINGER_JOINTS, strict=True):
+        actuator = spec.add_actuator(
+            name=name,
+            target=joint,
+            trntype=mujoco.mjtTrn.mjTRN_JOINT,
+            ctrllimited=True,
+            ctrlrange=[-hand.finger_speed, hand.finger_speed],
+            forcelimited=True,
+            forcerange=[-hand.finger_force, hand.finger_force],
+        )
+        actuator.set_to_velocity(kv=float(kv))
+    return spec
