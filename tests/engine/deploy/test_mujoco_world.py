@@ -191,7 +191,8 @@ def test_panda_hand_pose_equals_bullets_forward_kinematics() -> None:
 
 def test_arm_holds_a_configuration_under_gravity(world: MujocoWorld) -> None:
     q = np.array([0.3, 0.4, -0.2, -1.6, 0.1, 2.0, 0.6])  # outstretched: a large gravity load
-    script = _script(q, (Segment("approach", _still(q), "open", 1.5, attached=False),))
+    # It starts 0.05 rad away on every joint: the step must settle on q.
+    script = _script(q - 0.05, (Segment("approach", _still(q), "open", 1.5, attached=False),))
     trace = world.execute(script, WorldPhysics(), np.random.default_rng(0))
     assert np.abs(trace.frames[-1] - q).max() < 1e-3
     assert not trace.collision
