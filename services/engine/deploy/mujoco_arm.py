@@ -15,11 +15,16 @@ What this module adds to the URDF, all of it named here:
   the torques (:mod:`placeit.engine.deploy.mujoco_world`);
 - two ``velocity`` actuators, one per finger (``finger_left``, ``finger_right``): a
   speed-limited, force-limited drive like the Bullet motor of the QDGP hand — the
-  control is the finger's speed (at most ``HandSpec.finger_speed``), the force at most
-  ``HandSpec.finger_force`` (N), and the gain :data:`FINGER_KV` is high enough that a
-  blocked finger pushes with the full force. MuJoCo integrates the gain implicitly
-  (``implicitfast``), so it stays stable at the scene's time step. The world turns a
-  position goal into the speed (:data:`FINGER_POSITION_GAIN`);
+  control is the finger's speed (at most ``HandSpec.finger_speed``) and the gain is
+  ``finger_force / finger_speed``: a finger blocked at full speed command pushes with
+  exactly ``HandSpec.finger_force`` (N), and a free one moves at the commanded speed.
+  MuJoCo integrates the gain implicitly (``implicitfast``), so the stiff drive is
+  stable at the scene's time step — which it is only while its force is not clipped
+  (a clipped force has no velocity derivative): the actuator has no force limit, and
+  the joint's (the URDF's 20 N effort, replaced) is a safety bound of twice the finger
+  force, reached only by a finger pushed open faster than the finger speed. The world
+  turns a position goal into the speed (:data:`FINGER_POSITION_GAIN`). The URDF's
+  ``<mimic>`` of the right finger becomes MuJoCo's joint equality (the hand's rack);
 - contact filtering (``contype`` / ``conaffinity`` bits, :data:`ARM_BITS`,
   :data:`FINGER_BITS`): the arm's links collide with the object and the static
   geoms but not with each other; the fingers collide with the static geoms only — the
@@ -46,7 +51,6 @@ __all__ = [
     "FINGER_BITS",
     "FINGER_CLOSED_TARGET",
     "FINGER_JOINTS",
-    "FINGER_KV",
     "FINGER_LINKS",
     "FINGER_POSITION_GAIN",
     "HAND_BODY",
@@ -81,15 +85,15 @@ FINGER_CLOSED_TARGET = -0.05
 #: Speed per metre of position error of a finger's goal, 1/s (the speed is clipped to
 #: the finger speed).
 FINGER_POSITION_GAIN = 20.0
-#: Velocity gain of a finger drive, N·s/m, per N of finger force: twice the gain at
-#: which a finger blocked at full speed command pushes with the full force.
-FINGER_KV = 2.0
 #: (contype, conaffinity) of the arm's link geoms: they touch the object and the
 #: static geoms (``conaffinity`` 1 / 5 of the scene) but not each other.
 ARM_BITS = (2, 1)
 #: (contype, conaffinity) of the finger geoms: they touch the static geoms (whose
 #: ``conaffinity`` has bit 4) and nothing else dynamically.
 FINGER_BITS = (4, 0)
+#: A finger joint's force bound, in finger forces (a safety bound, never reached by a
+#: finger moving slower than the finger speed).
+_FORCE_BOUND = 2.0
 
 
 @dataclass(frozen=True)
@@ -198,16 +202,18 @@ def panda_spec(hand: HandSpec, urdf: Path | None = None) -> mujoco.MjSpec:
             ctrllimited=True,
             ctrlrange=[-limits.effort[i], limits.effort[i]],
         )
-    kv = FINGER_KV * hand.finger_force / hand.finger_speed
+    kv = hand.finger_force / hand.finger_speed
     for name, joint in zip(FINGER_ACTUATORS, FINGER_JOINTS, strict=True):
+        spec.joint(joint).actfrcrange = [
+            -_FORCE_BOUND * hand.finger_force,
+            _FORCE_BOUND * hand.finger_force,
+        ]
         actuator = spec.add_actuator(
             name=name,
             target=joint,
             trntype=mujoco.mjtTrn.mjTRN_JOINT,
             ctrllimited=True,
             ctrlrange=[-hand.finger_speed, hand.finger_speed],
-            forcelimited=True,
-            forcerange=[-hand.finger_force, hand.finger_force],
         )
         actuator.set_to_velocity(kv=float(kv))
     return spec

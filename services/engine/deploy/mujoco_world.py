@@ -8,9 +8,10 @@ a copy of its ``MjSpec``:
 - the Panda of :mod:`placeit.engine.deploy.mujoco_arm` (the URDF the Bullet side
   loads, compiled by MuJoCo), its ``panda_link0`` at the cell's base pose
   (:class:`~placeit.engine.deploy.contracts.CellLayout`), names prefixed ``arm/``;
-- the pick table: a static box (:class:`PickTable`, the cell's
-  0.6 × 0.6 × 0.04 m table, top at z = 0 of the pick-table frame);
-- a floor plane at the tables' underside (``floor_offset`` below the support frame);
+- the pick table: a static box (:func:`~placeit.engine.deploy.cell.pick_table_spec`,
+  the cell's 0.6 × 0.6 × 0.04 m table, top at z = 0 of the pick-table frame);
+- the cell's floor plane at the tables' underside
+  (:func:`~placeit.engine.deploy.cell.floor_height_world`);
 - explicit contact pairs finger × object and object × pick table, with the pair's
   friction combined by Bullet's rule (:func:`~placeit.engine.mujoco_scene.combined_friction`).
 
@@ -66,6 +67,7 @@ This module does not import PyBullet, directly or through another module.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -74,6 +76,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat, rotate
+from placeit.engine.deploy.cell import PickTableSpec, floor_height_world, pick_table_spec
 from placeit.engine.deploy.contracts import (
     CellLayout,
     EpisodeScript,
@@ -102,11 +105,11 @@ from placeit.engine.mujoco_scene import (
 )
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import HandSpec
-from placeit.schemas.scenario import Friction
 
 __all__ = [
     "ARM_PREFIX",
     "COLLISION_FORCE",
+    "CONTACT_CHECK_EVERY",
     "CONTACT_SEGMENTS",
     "HELD_DRIFT",
     "REST_ANGULAR_SPEED",
@@ -116,7 +119,6 @@ __all__ = [
     "START_SETTLE",
     "ArmGains",
     "MujocoWorld",
-    "PickTable",
 ]
 
 logger = logging.getLogger(__name__)
@@ -125,6 +127,8 @@ logger = logging.getLogger(__name__)
 ARM_PREFIX = "arm/"
 #: Normal force above which an unexpected contact is a collision, N.
 COLLISION_FORCE = 10.0
+#: Contacts are checked for collisions every this many time steps (~8 ms).
+CONTACT_CHECK_EVERY = 4
 #: Segments during which the attached object may touch the tables or the support.
 CONTACT_SEGMENTS: frozenset[str] = frozenset({"grasp", "lift", "place", "release"})
 #: Largest drift of the object in the hand frame over a segment for it to be held, m.
@@ -139,8 +143,6 @@ REST_ANGULAR_SPEED = 0.05
 REST_WINDOW = 0.1
 #: Longest simulation after the last segment, s.
 REST_LIMIT = 3.0
-#: The floor plane's height below the support frame's origin, m (the tables' underside).
-FLOOR_OFFSET = 0.04
 
 # Contact classes of the model's geoms.
 _OTHER, _OBJECT, _STATIC, _ARM, _FINGER_L, _FINGER_R = range(6)
@@ -169,22 +171,6 @@ class ArmGains:
             raise ValueError("ArmGains needs (7,) positive kp and (7,) non-negative kd")
 
 
-@dataclass(frozen=True)
-class PickTable:
-    """The pick table's box (the cell's: services/engine/deploy/cell.py).
-
-    Attributes:
-        half_extents: (3,) m, half sizes of the box.
-        box_center: (3,) m, the box's centre in the pick-table frame (whose z = 0 is the
-            top surface).
-        friction: its friction.
-    """
-
-    half_extents: np.ndarray = field(default_factory=lambda: np.array([0.3, 0.3, 0.02]))
-    box_center: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, -0.02]))
-    friction: Friction = field(default_factory=Friction)
-
-
 class MujocoWorld:
     """The ``mujoco`` world (contracts.World): MuJoCo executes an episode's plan.
 
@@ -195,7 +181,7 @@ class MujocoWorld:
         settings: MuJoCo's solver and contact settings (default: the scene's, with 2
             substeps: a 1/480 s time step for the arm's control).
         gains: the arm controller's gains.
-        pick_table: the pick table's box.
+        pick_table: the pick table's box (default: the cell's).
 
     Raises:
         ValueError: MuJoCo rejected the model.
@@ -211,12 +197,12 @@ class MujocoWorld:
         hand: HandSpec | None = None,
         settings: MujocoSettings | None = None,
         gains: ArmGains | None = None,
-        pick_table: PickTable | None = None,
+        pick_table: PickTableSpec | None = None,
     ) -> None:
         self.hand = hand or HandSpec()
         self.layout = layout
         self.gains = gains or ArmGains()
-        self.pick_table = pick_table or PickTable()
+        self.pick_table = pick_table or pick_table_spec()
         self.scene = MujocoScene(scenario, settings or MujocoSettings(substeps=2))
         self.spec = self._build_spec(scenario)
         try:
@@ -225,13 +211,11 @@ class MujocoWorld:
             raise ValueError(f"MuJoCo rejected the deployment cell: {exc}") from exc
         m = self.model
         self.timestep = float(m.opt.timestep)
-        self._arm_q = np.array([m.jnt_qposadr[m.joint(ARM_PREFIX + j).id] for j in ARM_JOINTS])
-        self._arm_v = np.array([m.jnt_dofadr[m.joint(ARM_PREFIX + j).id] for j in ARM_JOINTS])
-        self._finger_q = np.array(
-            [m.jnt_qposadr[m.joint(ARM_PREFIX + j).id] for j in FINGER_JOINTS]
-        )
-        self._arm_u = np.array([m.actuator(f"{ARM_PREFIX}arm_joint{i}").id for i in range(1, 8)])
-        self._finger_u = np.array([m.actuator(ARM_PREFIX + a).id for a in FINGER_ACTUATORS])
+        self._arm_q = _block([m.jnt_qposadr[m.joint(ARM_PREFIX + j).id] for j in ARM_JOINTS])
+        self._arm_v = _block([m.jnt_dofadr[m.joint(ARM_PREFIX + j).id] for j in ARM_JOINTS])
+        self._finger_q = _block([m.jnt_qposadr[m.joint(ARM_PREFIX + j).id] for j in FINGER_JOINTS])
+        self._arm_u = _block([m.actuator(f"{ARM_PREFIX}arm_joint{i}").id for i in range(1, 8)])
+        self._finger_u = _block([m.actuator(ARM_PREFIX + a).id for a in FINGER_ACTUATORS])
         self._effort = m.actuator_ctrlrange[self._arm_u, 1].copy()
         self._object_body = m.body(OBJECT_BODY).id
         self._object_q = int(m.jnt_qposadr[m.body_jntadr[self._object_body]])
@@ -280,7 +264,7 @@ class MujocoWorld:
             conaffinity=_PICK_TABLE_BITS[1],
             condim=st.condim,
         )
-        floor_z = float(layout.support_position[2]) - FLOOR_OFFSET
+        floor_z = floor_height_world(layout)
         spec.worldbody.add_geom(
             name="floor",
             type=mujoco.mjtGeom.mjGEOM_PLANE,
@@ -462,6 +446,18 @@ class MujocoWorld:
         """Nothing to free: MuJoCo's model and data are freed with this object."""
 
 
+def _block(indices: list[int]) -> slice:
+    """The consecutive indices as a slice (the arm's joints and actuators are in order).
+
+    Raises:
+        ValueError: they are not consecutive (the model is not the one this module builds).
+    """
+    first = int(indices[0])
+    if [int(i) for i in indices] != list(range(first, first + len(indices))):
+        raise ValueError(f"expected consecutive model indices, got {indices}")
+    return slice(first, first + len(indices))
+
+
 def _constant_trajectory(q: np.ndarray) -> JointTrajectory:
     """A one-sample trajectory holding ``q`` (7,) rad."""
     zero = np.zeros((1, 7))
@@ -498,7 +494,9 @@ class _Run:
         q_d = q_d + offset
         for k in range(n):
             self.step(q_d[k], qd_d[k], qdd_d[k])
-            self._check_contacts(check_object)
+            if k % CONTACT_CHECK_EVERY == 0:
+                self._check_contacts(check_object)
+        self.check_finite()
 
     def settle_object(self, hold: JointTrajectory) -> None:
         """Hold ``hold`` until the object is at rest (module docstring) or the limit passes."""
@@ -516,27 +514,36 @@ class _Run:
             )
             still = still + 1 if resting else 0
             if still >= window:
+                self.check_finite()
                 return
+        self.check_finite()
         logger.debug("object not at rest after the limit", extra={"action": "mujoco_rest"})
 
     def step(self, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray) -> None:
         """One time step: the arm's computed torque and the fingers' drive."""
         w, m, data = self.world, self.world.model, self.data
+        arm_q, arm_v = w._arm_q, w._arm_v
         mujoco.mj_step1(m, data)
-        q = data.qpos[w._arm_q]
-        qd = data.qvel[w._arm_v]
-        self._acc[:] = 0.0
-        self._acc[w._arm_v] = qdd_d + w.gains.kp * (q_d - q) + w.gains.kd * (qd_d - qd)
+        q = data.qpos[arm_q].copy()
+        self._acc[arm_v] = qdd_d + w.gains.kp * (q_d - q) + w.gains.kd * (qd_d - data.qvel[arm_v])
         mujoco.mj_mulM(m, data, self._res, self._acc)
-        tau = self._res[w._arm_v] + data.qfrc_bias[w._arm_v]
-        data.ctrl[w._arm_u] = np.clip(tau, -w._effort, w._effort)
-        error = self.finger_goal - data.qpos[w._finger_q]
-        data.ctrl[w._finger_u] = FINGER_POSITION_GAIN * error  # clipped to the finger speed
+        tau = self._res[arm_v] + data.qfrc_bias[arm_v]
+        data.ctrl[w._arm_u] = np.minimum(np.maximum(tau, -w._effort), w._effort)
+        speed = w.hand.finger_speed
+        command = FINGER_POSITION_GAIN * (self.finger_goal - data.qpos[w._finger_q])
+        data.ctrl[w._finger_u] = np.minimum(np.maximum(command, -speed), speed)
         mujoco.mj_step2(m, data)
-        q_new = data.qpos[w._arm_q]
-        if not np.all(np.isfinite(data.qpos)):
+        step = data.qpos[arm_q] - q
+        self.length += math.sqrt(float(step @ step))
+
+    def check_finite(self) -> None:
+        """Raise if the simulation diverged.
+
+        Raises:
+            ValueError: a non-finite state.
+        """
+        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
             raise ValueError("the MuJoCo simulation diverged (non-finite state)")
-        self.length += float(np.linalg.norm(q_new - q))
 
     def _check_contacts(self, check_object: bool) -> None:
         """Record a collision: an unexpected contact above the force threshold."""
