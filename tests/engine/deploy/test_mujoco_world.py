@@ -2,7 +2,9 @@
 
 Analytic scenes: a 4 × 4 × 5 cm box on the built-in table in front of the arm, the
 hand pointing down; the hand poses come from a damped least-squares IK on MuJoCo's
-own Jacobian (this module's helper), so the tests need nothing but the world.
+own Jacobian (this module's helper), so these tests need nothing but the world. The
+last test plans a whole mug-on-table episode with the deployment's planner
+(:func:`~placeit.engine.deploy.script.plan_episode`) and executes it.
 """
 
 from __future__ import annotations
@@ -14,8 +16,9 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.bullet import connect_direct, pybullet
+from placeit.engine.deploy.arm import HOME
+from placeit.engine.deploy.cell import cell_layout
 from placeit.engine.deploy.contracts import (
-    CellLayout,
     EpisodeScript,
     ExecutionTrace,
     JointTrajectory,
@@ -30,20 +33,13 @@ from placeit.engine.deploy.mujoco_arm import (
     urdf_joint_limits,
 )
 from placeit.engine.deploy.mujoco_world import ARM_PREFIX, MujocoWorld
+from placeit.engine.deploy.planning import PlanningScene
+from placeit.engine.deploy.script import plan_episode
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.schemas.grasping import HandSpec
 from placeit.schemas.scenario import ScenarioSpec
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
-#: The cell of services/engine/deploy/cell.py around a support at the world origin.
-_LAYOUT = CellLayout(
-    base_position=np.array([-0.45, 0.0, 0.0]),
-    base_quat=_IDENTITY,
-    pick_table_position=np.array([-0.45, -0.62, 0.0]),
-    pick_table_quat=_IDENTITY,
-    support_position=np.zeros(3),
-    support_quat=_IDENTITY,
-)
 _BOX = (0.04, 0.04, 0.05)  # m; the fingers close along the world y
 #: The box's centre (its mesh frame) on the built-in table, whose top is at z = 0.
 _BOX_AT = np.array([-0.1, 0.0, 0.5 * _BOX[2]])
@@ -52,7 +48,7 @@ _BOX_AT = np.array([-0.1, 0.0, 0.5 * _BOX[2]])
 _LIFT = np.array([0.0, 0.0, 0.1])
 _DOWN = Rotation.from_euler("x", np.pi)
 _TCP = np.array([0.0, 0.0, 0.105])
-_READY = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+_READY = HOME
 
 
 @pytest.fixture(scope="module")
@@ -71,7 +67,7 @@ def box_scenario(tmp_path_factory: pytest.TempPathFactory) -> ResolvedScenario:
 
 @pytest.fixture(scope="module")
 def world(box_scenario: ResolvedScenario) -> MujocoWorld:
-    return MujocoWorld(box_scenario, _LAYOUT)
+    return MujocoWorld(box_scenario, cell_layout(box_scenario))
 
 
 def _ik(world: MujocoWorld, tcp: np.ndarray, rotation: Rotation, seed: np.ndarray) -> np.ndarray:
@@ -285,3 +281,49 @@ def test_the_same_seed_gives_the_same_trace(
     np.testing.assert_array_equal(a.object_position, b.object_position)
     assert a.held == b.held
     assert np.abs(a.frames - c.frames).max() > 1e-3  # the seed draws the tracking error
+
+
+def test_a_mug_pick_and_place_episode_succeeds() -> None:
+    """A rim grasp of the YCB mug, from the pick table to the table, turned by 30°."""
+    spec = ScenarioSpec.model_validate(
+        {"name": "mug-on-table", "object": {"builtin": "mug"}, "support": {"builtin": "table"}}
+    )
+    scenario = resolve_scenario(spec)
+    layout = cell_layout(scenario)
+    # The hand points down, its fingers closing along the mug's x across the wall at
+    # x = −4.6 cm (opposite the handle), the TCP 1.2 cm below the 8.1 cm rim.
+    hand = Rotation.from_matrix(np.column_stack([[0, 1, 0], [1, 0, 0], [0, 0, -1]]))
+    grasp_position = np.array([-0.046, 0.0, 0.081 - 0.012]) - hand.apply(_TCP)
+    pick = layout.pick_table_position + np.array([0.0, 0.12, 0.0])  # upright, at rest
+    target = np.array([-0.05, 0.1, 0.0])
+    target_quat = Rotation.from_euler("z", 30.0, degrees=True).as_quat()
+    planning = PlanningScene(scenario, layout)
+    try:
+        script = plan_episode(
+            planning,
+            planning.model,
+            pick_position=pick,
+            pick_quat=_IDENTITY,
+            target_position=target,
+            target_quat=target_quat,
+            grasp_position=grasp_position,
+            grasp_quat=hand.as_quat(),
+            open_width=0.04,
+            q_start=HOME,
+            rng=np.random.default_rng(0),
+            seed=0,
+        )
+    finally:
+        planning.close()
+    world = MujocoWorld(scenario, layout)
+    trace = world.execute(script, WorldPhysics(), np.random.default_rng(0))
+    world.close()
+    names = [segment.name for segment in script.segments]
+    held = dict(zip(names, trace.held, strict=True))
+    assert [held[n] for n in ("grasp", "lift", "move", "place")] == [True] * 4
+    assert not held["approach"] and not held["retreat"]
+    assert not trace.collision
+    assert np.linalg.norm(trace.object_position - target) < 0.01
+    turn = Rotation.from_quat(trace.object_quat) * Rotation.from_quat(target_quat).inv()
+    assert np.degrees(turn.magnitude()) < 10.0
+    assert trace.executed_length == pytest.approx(script.length, rel=0.05)
