@@ -9,6 +9,9 @@ last test plans a whole mug-on-table episode with the deployment's planner
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import mujoco
 import numpy as np
 import pytest
@@ -183,6 +186,17 @@ def test_panda_hand_pose_equals_bullets_forward_kinematics() -> None:
             assert (r_mj * Rotation.from_quat(state[5]).inv()).magnitude() < 1e-6
     finally:
         pybullet.disconnect(physicsClientId=client)
+
+
+def test_the_mujoco_world_does_not_import_pybullet() -> None:
+    code = (
+        "import sys, placeit.engine.deploy.mujoco_world; "
+        "print('pybullet' in sys.modules or 'placeit.engine.simulation' in sys.modules)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120
+    )
+    assert out.stdout.strip() == "False"
 
 
 def test_arm_holds_a_configuration_under_gravity(world: MujocoWorld) -> None:
