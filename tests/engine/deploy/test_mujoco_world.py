@@ -341,3 +341,18 @@ def test_a_mug_pick_and_place_episode_succeeds() -> None:
     turn = Rotation.from_quat(trace.object_quat) * Rotation.from_quat(target_quat).inv()
     assert np.degrees(turn.magnitude()) < 10.0
     assert trace.executed_length == pytest.approx(script.length, rel=0.05)
+
+
+def test_a_box_heavier_than_the_grip_slips(
+    world: MujocoWorld, grasp_configurations: tuple[np.ndarray, np.ndarray]
+) -> None:
+    # 80 × 0.2 kg weighs 157 N, more than the 2 × 70 N × μ 1.0 the fingers hold.
+    trace = world.execute(
+        _lift_script(*grasp_configurations), WorldPhysics(mass_scale=80.0), np.random.default_rng(0)
+    )
+    assert trace.held[-1] is False
+    assert trace.object_position[2] < _BOX_AT[2] + 0.05
+    light = world.execute(
+        _lift_script(*grasp_configurations), WorldPhysics(mass_scale=5.0), np.random.default_rng(0)
+    )
+    assert light.held[-1] is True  # 1 kg: held
