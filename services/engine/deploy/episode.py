@@ -353,7 +353,7 @@ class EpisodePlanner:
             grasp_position: (3,) m, the hand frame in the object mesh frame.
             grasp_quat: (4,) xyzw.
             open_width: m, the opening before grasping.
-            rng: the IK seeds' draws.
+            rng: the plan's IK seeds' draws.
             seed: the planner's seed.
             timeout: s per free move.
 
@@ -367,9 +367,10 @@ class EpisodePlanner:
 
         model = self.scene.model
         t0 = time.perf_counter()
+        check = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(1,)))
         for obj_p, obj_q in ((pick_position, pick_quat), (target_position, target_quat)):
             hand_p, hand_q = hand_in_world(obj_p, obj_q, grasp_position, grasp_quat)
-            solve_ik(model, hand_p, hand_q, HOME, rng)
+            solve_ik(model, hand_p, hand_q, HOME, check)
         t1 = time.perf_counter()
         script = plan_episode(
             self.scene, model, pick_position=pick_position, pick_quat=pick_quat,

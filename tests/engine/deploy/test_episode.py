@@ -1,9 +1,9 @@
 """One pick-and-place episode: planned, executed in each world, classified.
 
-The known-good pair is an analytic one: a rim grasp of the YCB mug (the hand pointing
-down, the fingers closing across the wall opposite the handle, the grasp centre 1.2 cm
-below the 8.1 cm rim), picked upright from the pick table and put on the table turned
-by 30°. The same pair with its target 1.5 m beyond the table is out of reach.
+The known-good pair is an analytic one: a rim grasp of the YCB mug from above (the
+hand pointing down, the grasp centre on the wall at y = −4.3 cm, 7 cm up from the
+mug's base, the fingers closing across the wall), picked upright from the pick table
+and put upright on the table. The same pair with its target 1.5 m beyond the table is out of reach.
 """
 
 from __future__ import annotations
@@ -26,12 +26,12 @@ from placeit.engine.deploy.episode import (
 from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 
-_TCP = np.array([0.0, 0.0, 0.105])
-_HAND = Rotation.from_matrix(np.column_stack([[0, 1, 0], [1, 0, 0], [0, 0, -1]]))
-GRASP_POSITION = np.array([-0.046, 0.0, 0.081 - 0.012]) - _HAND.apply(_TCP)
-GRASP_QUAT = _HAND.as_quat()
-TARGET = np.array([-0.05, 0.1, 0.0])
-TARGET_QUAT = Rotation.from_euler("z", 30.0, degrees=True).as_quat()
+_DOWN = Rotation.from_euler("x", 180.0, degrees=True)
+GRASP_POSITION = np.array([0.0, -0.043, 0.07]) - 0.105 * _DOWN.apply([0.0, 0.0, 1.0])
+GRASP_QUAT = _DOWN.as_quat()
+PICK = np.array([0.05, 0.05, 0.0])  # in the pick table's frame, upright
+TARGET = np.array([0.05, 0.0, 0.0])  # in the support frame, upright
+TARGET_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
 @pytest.fixture(scope="module")
@@ -62,15 +62,16 @@ def _episode(
     physics: WorldPhysics,
     seed: int,
     target: np.ndarray = TARGET,
+    world_seed: int = 0,
 ) -> EpisodeResults:
     layout = planner.layout
-    pick = layout.pick_table_position + np.array([0.0, 0.12, 0.0])  # upright, at rest
+    pick = layout.pick_table_position + PICK
 
     def plan() -> object:
         return planner.plan(
             pick_position=pick, pick_quat=np.array([0.0, 0.0, 0.0, 1.0]),
             target_position=layout.support_position + target, target_quat=TARGET_QUAT,
-            grasp_position=GRASP_POSITION, grasp_quat=GRASP_QUAT, open_width=0.04,
+            grasp_position=GRASP_POSITION, grasp_quat=GRASP_QUAT, open_width=0.03,
             rng=np.random.default_rng(seed), seed=seed, timeout=1.5,
         )  # fmt: skip
 
@@ -78,7 +79,7 @@ def _episode(
         plan,  # type: ignore[arg-type]
         world,
         physics,
-        np.random.default_rng(seed),
+        np.random.default_rng(world_seed),
         support_position=layout.support_position,
         support_quat=layout.support_quat,
         tolerances=EpisodeTolerances(),
@@ -93,9 +94,12 @@ def test_a_known_good_mug_pair_succeeds(
     world = _world(world_name, mug, planner)
     try:
         physics = WorldPhysics()
-        if world_name == "bullet-dr":  # a mild draw of the randomised world
-            physics = WorldPhysics(friction_scale=0.85, mass_scale=1.15, tracking_noise=0.002)
-        result = _episode(planner, world, physics, seed=3)
+        if world_name == "bullet-dr":  # a draw of the randomised world (friction, mass, …)
+            from placeit.engine.deploy.bullet_world import draw_world_physics
+
+            physics = draw_world_physics(np.random.default_rng(11))
+            assert physics.friction_scale != 1.0 and physics.mass_scale != 1.0
+        result = _episode(planner, world, physics, seed=0, world_seed=5)
     finally:
         world.close()
     assert result.outcome.tolist() == ["success"], result.counts()
