@@ -33,6 +33,12 @@ def deploy(
     pick_budget: Annotated[
         int, typer.Option(help="Evaluations of the pick-side table-top search (cached).")
     ] = 1000,
+    pick_dr_trials: Annotated[
+        int, typer.Option(help="DR trials of the pick-side placements (pick poses are robust).")
+    ] = 5,
+    pick_placements: Annotated[
+        int, typer.Option(help="Pick-side placements paired with the grasps, robust first.")
+    ] = 20,
     grasp_cache: Annotated[
         Path | None,
         typer.Option(

@@ -171,6 +171,51 @@ def test_the_deploy_stage_resumes_from_its_checkpoint(job: dict[str, Any], tmp_p
     )
 
 
+def test_the_report_section_has_the_rates_and_a_strip_per_outcome(job: dict[str, Any]) -> None:
+    from placeit.datasets.deployment_report import STRIP_TILE, deployment_sections
+
+    (section,) = deployment_sections(job["out"])
+    table = pq.read_table(job["out"] / DEPLOYMENTS_FILE)
+    classes = set(table["outcome"].to_pylist())
+    png = section.figures["deployment_outcomes"]
+    import io
+
+    from PIL import Image
+
+    image = Image.open(io.BytesIO(png))
+    assert image.size == (STRIP_TILE * len(classes), STRIP_TILE)  # one tile per class
+    rates = section.numbers["worlds"]["bullet-dr"]  # type: ignore[index]
+    assert sum(rates["outcomes"].values()) == len(table)
+    assert deployment_sections(job["out"] / "nothing-here") == []
+
+
+def test_placeit_deploy_of_the_folder_runs_the_stage_s_episodes(
+    job: dict[str, Any], tmp_path: Path
+) -> None:
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from placeit.cli import app
+
+    folder = tmp_path / "mug"
+    shutil.copytree(job["out"], folder)
+    (folder / DEPLOYMENTS_FILE).unlink()
+    args = [
+        "deploy", str(folder), "--n", str(DEPLOY["episodes"]), "--select", DEPLOY["select"],
+        "--world", "bullet-dr", "--pick-budget", str(DEPLOY["pick_budget"]),
+        "--pick-dr-trials", str(DEPLOY["pick_dr_trials"]),
+        "--pick-placements", str(DEPLOY["pick_placements"]),
+        "--grasp-cache", str(job["grasps"]), "--json",
+    ]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert _episodes(folder).equals(_episodes(job["out"]))  # the same episodes, same outcomes
+    assert DEPLOYMENTS_FILE in (folder / "README.md").read_text(encoding="utf-8")
+    bad = CliRunner().invoke(app, ["deploy", str(folder), "--select", "best"])
+    assert bad.exit_code == 2
+
+
 @pytest.fixture(scope="module")
 def ray_session() -> Iterator[None]:
     ray = pytest.importorskip("ray")
