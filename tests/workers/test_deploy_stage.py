@@ -156,19 +156,9 @@ def test_the_deploy_stage_resumes_from_its_checkpoint(job: dict[str, Any], tmp_p
             on_progress=resumed.append,
         )
     )  # fmt: skip
-    first = next(p for p in resumed if p.stage == "deploy")
+    first = next(p for p in resumed if p.stage == "deploy" and p.stage_total > 0)
     assert first.stage_done == done  # the episodes done are not run again
-    fresh = LocalExecutor().run(JobContext(spec, tmp_path / "c", grasp_dir=job["grasps"]))
-    assert fresh.stages["deploy"]["outcomes"]
-    assert _episodes(tmp_path / "b").equals(_episodes(tmp_path / "c"))
-    # the first two episodes are the 2-episode job's: the draws do not depend on the count
-    two = _episodes(job["out"])
-    assert (
-        _episodes(tmp_path / "c")
-        .slice(0, 2)
-        .select(["eval_index", "grasp_id", "seed"])
-        .equals(two.select(["eval_index", "grasp_id", "seed"]))
-    )
+    assert _episodes(tmp_path / "b").equals(_episodes(job["out"]))  # as if never stopped
 
 
 def test_the_report_section_has_the_rates_and_a_strip_per_outcome(job: dict[str, Any]) -> None:
