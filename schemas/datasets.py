@@ -335,6 +335,23 @@ GRASP_PLACE_PAIRS_SCHEMA = pa.schema(
 )
 
 
+def _final_pose_fields() -> list[pa.Field]:
+    """The object at rest after an episode, in the support frame (null: not executed)."""
+    what = "of the object mesh frame at rest after the episode, in the support frame"
+    none = "(null when the episode was not executed)"
+    fields = [
+        _doc(pa.field(f"final_pos_{a}", pa.float64()), f"{a} {what}, m {none}") for a in "xyz"
+    ]
+    fields += [
+        _doc(
+            pa.field(f"final_quat_{a}", pa.float64()),
+            f"quaternion {_AXES[a]} of the orientation {what}, order x, y, z, w, w >= 0 {none}",
+        )
+        for a in "xyzw"
+    ]
+    return fields
+
+
 #: One row per simulated pick-and-place episode (the deploy stage, ``placeit deploy``).
 DEPLOYMENTS_SCHEMA = pa.schema(
     [
@@ -393,18 +410,7 @@ DEPLOYMENTS_SCHEMA = pa.schema(
             "angle between the object's orientation at rest and the target's, rad (null "
             "when the episode was not executed)",
         ),
-        *[
-            _doc(
-                pa.field(f"final_{k}_{a}", pa.float64()),
-                f"{'position' if k == 'pos' else 'quaternion ' + _AXES[a] + ' of the orientation'}"
-                f"{' ' + a if k == 'pos' else ''} of the object mesh frame at rest after the "
-                "episode, in the support frame"
-                f"{', m' if k == 'pos' else ', order x, y, z, w, w >= 0'} (null when the "
-                "episode was not executed)",
-            )
-            for k, axes in (("pos", "xyz"), ("quat", "xyzw"))
-            for a in axes
-        ],
+        *_final_pose_fields(),
         _doc(
             pa.field("ik_seconds", pa.float64(), nullable=False),
             "wall time of the episode's inverse kinematics, s",
