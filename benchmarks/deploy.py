@@ -114,8 +114,8 @@ def main() -> None:
                 acc = pooled.setdefault(select, {}).setdefault(
                     world, {"episodes": 0, **dict.fromkeys(OUTCOMES, 0)}
                 )
-                acc["episodes"] += int(rates["episodes"])  # type: ignore[call-overload]
-                for name, count in rates["outcomes"].items():  # type: ignore[attr-defined]
+                acc["episodes"] += int(rates["episodes"])
+                for name, count in rates["outcomes"].items():
                     acc[name] += int(count)
         cells[scenario] = row
         print(json.dumps({"scenario": scenario, **row}, default=float), flush=True)

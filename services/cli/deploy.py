@@ -68,13 +68,13 @@ def deploy(
     from placeit.workers.deploy_pick import PickSideMismatchError
     from placeit.workers.deploy_selection import NoUsablePairsError
 
-    worlds: tuple[DeployWorld, ...] = tuple(world or DEPLOY_WORLDS)  # type: ignore[arg-type]
+    worlds: tuple[DeployWorld, ...] = tuple(world or DEPLOY_WORLDS)
     try:
         options = DeployOptions(
             episodes=n,
             select=select,
             worlds=worlds,
-            pick_budget=pick_budget,  # type: ignore[arg-type]
+            pick_budget=pick_budget,
         )
     except ValidationError as exc:
         raise fail(f"bad deployment options: {exc.errors()[0]['msg']}") from exc

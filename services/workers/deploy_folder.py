@@ -70,8 +70,8 @@ def spec_of_dataset(folder: Path, options: DeployOptions, mesh_dir: Path | None)
     return JobSpec(
         scenario=scenario_of(folder, mesh_dir),
         method=str(meta["method"]),
-        budget=int(meta["budget"]),  # type: ignore[arg-type]
-        seed=int(meta["seed"]),  # type: ignore[arg-type]
+        budget=int(meta["budget"]),
+        seed=int(meta["seed"]),
         qdgp=QdgpOptions.model_validate(qdgp["options"]),
         deploy=options,
     )
@@ -103,7 +103,7 @@ def deploy_folder(
     folder = Path(folder)
     spec = spec_of_dataset(folder, options, mesh_dir)
     meta = read_metadata(folder / PLACEMENTS_FILE)
-    grasp_key = str((meta.get("qdgp") or {}).get("grasp_cache_key", ""))  # type: ignore[union-attr]
+    grasp_key = str((meta.get("qdgp") or {}).get("grasp_cache_key", ""))
     target = PairSource.from_folder(folder)
     with pick_side_dataset(
         spec, options, grasp_key=grasp_key, grasp_dir=grasp_dir, work_dir=None, mesh_dir=mesh_dir

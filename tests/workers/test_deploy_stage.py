@@ -27,7 +27,7 @@ from placeit.workers.executors import LocalExecutor, RayExecutor
 from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress
 from tests.workers.jobs_testing import TINY_SEARCH
 
-DEPLOY = {"episodes": 3, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
+DEPLOY: dict[str, Any] = {"episodes": 3, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
           "pick_dr_trials": 3, "pick_placements": 10}  # fmt: skip
 #: What differs between two runs of the same episodes: wall times.
 TIMES = ("ik_seconds", "planning_seconds", "execution_seconds")
@@ -114,7 +114,7 @@ def test_selection_is_seeded_and_follows_select(job: dict[str, Any]) -> None:
             side,
             select=select,
             episodes=n,
-            rng=np.random.default_rng(seed),  # type: ignore[arg-type]
+            rng=np.random.default_rng(seed),
         )
 
     a, b = draw("random", 1), draw("random", 1)
@@ -174,7 +174,7 @@ def test_the_report_section_has_the_rates_and_a_strip_per_outcome(job: dict[str,
 
     image = Image.open(io.BytesIO(png))
     assert image.size == (STRIP_TILE * len(classes), STRIP_TILE)  # one tile per class
-    rates = section.numbers["worlds"]["bullet-dr"]  # type: ignore[index]
+    rates = section.numbers["worlds"]["bullet-dr"]
     assert sum(rates["outcomes"].values()) == len(table)
     assert deployment_sections(job["out"] / "nothing-here") == []
 

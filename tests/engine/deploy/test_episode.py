@@ -76,7 +76,7 @@ def _episode(
         )  # fmt: skip
 
     return run_episode(
-        plan,  # type: ignore[arg-type]
+        plan,
         world,
         physics,
         np.random.default_rng(world_seed),

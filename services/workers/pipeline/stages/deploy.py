@@ -111,7 +111,7 @@ def episode_inputs(plan: EpisodePlan, worlds: tuple[str, ...]) -> EpisodeInputs:
     return EpisodeInputs(
         world=np.repeat(
             np.asarray([EpisodeInputs.world_index(x) for x in worlds], dtype=np.int64),
-            n,  # type: ignore[arg-type]
+            n,
         ),
         target_position=tile(plan.target_position),
         target_quat=tile(plan.target_quat),
@@ -190,14 +190,14 @@ def _run(ctx: StageContext, options: DeployOptions) -> DeployStageResult:
 
 
 def _dataset(result: DeployStageResult, ctx: StageContext) -> DatasetPart:
-    options: DeployOptions = ctx.spec.deploy  # type: ignore[assignment]
+    options: DeployOptions = ctx.spec.deploy
     table = deployments_table(result.rows(options.select))
     meta = {**result.metadata, "outcomes": outcome_rates(table)}
     return DatasetPart(tables={DEPLOYMENTS_FILE: table}, metadata={"deploy": meta})
 
 
 def _summary(result: DeployStageResult, ctx: StageContext) -> dict[str, Any]:
-    options: DeployOptions = ctx.spec.deploy  # type: ignore[assignment]
+    options: DeployOptions = ctx.spec.deploy
     return {"outcomes": outcome_rates(deployments_table(result.rows(options.select)))}
 
 
