@@ -27,8 +27,10 @@ from placeit.workers.executors import LocalExecutor, RayExecutor
 from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress
 from tests.workers.jobs_testing import TINY_SEARCH
 
-DEPLOY: dict[str, Any] = {"episodes": 3, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
-          "pick_dr_trials": 3, "pick_placements": 10}  # fmt: skip
+DEPLOY: dict[str, Any] = {
+    "episodes": 3, "worlds": ["bullet-dr"], "select": "all", "pick_budget": 300,
+    "pick_dr_trials": 3, "pick_placements": 10,
+}  # fmt: skip
 #: What differs between two runs of the same episodes: wall times.
 TIMES = ("ik_seconds", "planning_seconds", "execution_seconds")
 
