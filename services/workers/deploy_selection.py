@@ -21,12 +21,15 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
+from scipy.spatial.transform import Rotation
 
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE, PLACEMENTS_FILE
 from placeit.schemas.deploy import DeploySelect
 
 __all__ = [
+    "DOWNWARD_SLACK",
     "EPISODE_SEED_LIMIT",
+    "PICK_XY",
     "EpisodePlan",
     "NoUsablePairsError",
     "PairSource",
@@ -36,6 +39,19 @@ __all__ = [
 EPISODE_SEED_LIMIT = 2**31 - 2
 """Episode seeds are drawn in [0, this): the planner seeds OMPL (a 32-bit seed) with the
 episode's seed and the next integer."""
+
+
+PICK_XY = np.zeros(2)
+"""m, where a pick pose is put on the pick table (its frame; the centre, 0.62 m from the
+arm's base). A table-top placement's stability and its pairs' checks do not depend on
+where on the flat table it stands, but the arm reaches only part of the table: the
+pick-side search spreads its placements over all of it."""
+
+
+DOWNWARD_SLACK = 0.2
+"""A target's grasp is drawn among its usable grasps whose approach points down (−z of
+the support) within this of the most downward one: an arm reaches a placement from
+above far more often than from the side or below (QDGP ranks its pairs the same way)."""
 
 
 class NoUsablePairsError(ValueError):
@@ -180,6 +196,19 @@ def _usable_pick_grasps(pick: PairSource) -> dict[int, np.ndarray]:
     return {g: np.unique(np.asarray(v, dtype=np.int64)) for g, v in out.items()}
 
 
+def _downward(source: PairSource, eval_index: int, grasp_ids: np.ndarray) -> np.ndarray:
+    """(j,) how much each grasp's approach points down at a placement (−z of the support).
+
+    The hand's +z (its approach axis) in the support frame, placement pose × grasp pose;
+    returns its −z component (1: straight down, −1: straight up).
+    """
+    row = source.row_of(eval_index)
+    rows = np.asarray([int(np.flatnonzero(source.grasp_id == g)[0]) for g in grasp_ids])
+    place = Rotation.from_quat(source.quat[row])
+    approach = (place * Rotation.from_quat(source.grasp_quat[rows])).apply([0.0, 0.0, 1.0])
+    return -np.asarray(approach, dtype=np.float64).reshape(-1, 3)[:, 2]
+
+
 def select_episodes(
     target: PairSource,
     pick: PairSource,
@@ -187,6 +216,7 @@ def select_episodes(
     select: DeploySelect,
     episodes: int,
     rng: np.random.Generator,
+    pick_xy: np.ndarray | None = PICK_XY,
 ) -> EpisodePlan:
     """The episodes of a deployment (every draw from ``rng``, in a fixed order).
 
@@ -196,7 +226,8 @@ def select_episodes(
     (both: a random permutation, repeated when more episodes are asked than there are
     targets), ``all`` takes every usable placement in eval_index order (at most
     ``episodes``). Then, per episode: a grasp uniformly among the usable ones of the
-    target, a pick placement uniformly among the robust ones where that grasp is
+    target that approach it from above about as well as the best one
+    (:data:`DOWNWARD_SLACK`), a pick placement uniformly among the robust ones where that grasp is
     valid, and the episode's seed.
 
     Args:
@@ -205,6 +236,9 @@ def select_episodes(
         select: robust, random or all.
         episodes: episodes asked for (≥ 1).
         rng: the draws.
+        pick_xy: (2,) m, where on the pick table a pick pose is put: its drawn
+            placement's orientation and height, its mesh frame's x, y moved here (None:
+            where the pick-side search found it).
 
     Returns:
         The episodes.
@@ -242,12 +276,18 @@ def select_episodes(
     picks = np.zeros(n, dtype=np.int64)
     seeds = np.zeros(n, dtype=np.int64)
     for i, e in enumerate(chosen.tolist()):
-        grasp_ids[i] = rng.choice(grasps_of[e])
+        candidates = grasps_of[e]
+        down = _downward(target, e, candidates)
+        top = candidates[down >= down.max() - DOWNWARD_SLACK]
+        grasp_ids[i] = rng.choice(top)
         picks[i] = rng.choice(pick_grasps[int(grasp_ids[i])])
         seeds[i] = rng.integers(0, EPISODE_SEED_LIMIT, dtype=np.int64)
     g_rows = np.asarray([int(np.flatnonzero(target.grasp_id == g)[0]) for g in grasp_ids])
     p_rows = np.asarray([pick.row_of(int(p)) for p in picks], dtype=np.int64)
     g_rows = g_rows.astype(np.int64).reshape(-1)
+    pick_position = pick.position[p_rows].reshape(-1, 3).copy()
+    if pick_xy is not None:
+        pick_position[:, :2] = np.asarray(pick_xy, dtype=np.float64).reshape(2)
     return EpisodePlan(
         eval_index=chosen.astype(np.int64),
         robust=None if target.robust is None else target.robust[rows].astype(bool),
@@ -258,7 +298,7 @@ def select_episodes(
         grasp_quat=target.grasp_quat[g_rows].reshape(-1, 4),
         finger_width=target.finger_width[g_rows],
         pick_eval_index=picks,
-        pick_position=pick.position[p_rows].reshape(-1, 3),
+        pick_position=pick_position,
         pick_quat=pick.quat[p_rows].reshape(-1, 4),
         seed=seeds,
     )
