@@ -75,6 +75,8 @@ def deploy(
             select=select,
             worlds=worlds,
             pick_budget=pick_budget,
+            pick_dr_trials=pick_dr_trials,
+            pick_placements=pick_placements,
         )
     except ValidationError as exc:
         raise fail(f"bad deployment options: {exc.errors()[0]['msg']}") from exc
