@@ -14,9 +14,11 @@ Control, at the scenario's time step (1/240 s by default):
   in the model, the feedback takes its weight), ``Kp`` = 900 s⁻², ``Kd`` = 60 s⁻¹ (a
   critically damped 30 rad/s joint loop, stable at 240 Hz whatever the link inertia),
   clipped to the URDF's effort limits.
-- The fingers: position motors limited to the Panda hand's finger force (70 N,
-  :class:`~placeit.schemas.grasping.HandSpec`) and speed (0.05 m/s); ``open`` drives
-  each to half the script's opening, ``close`` to 0 (they stop on the object).
+- The fingers: the left finger's position motor is limited to the Panda hand's finger
+  force (70 N, :class:`~placeit.schemas.grasping.HandSpec`) and speed (0.05 m/s); the
+  right finger follows it as a rack (:data:`COUPLING_FORCE`), as the QDGP hand's
+  fingers do, so they close symmetrically; ``open`` drives each to half the script's
+  opening, ``close`` to 0 (they stop on the object).
 
 Randomised physics (:func:`draw_world_physics`, ``bullet-dr``): every friction
 coefficient ×U(0.7, 1.3), the object's mass and inertia ×U(0.8, 1.2), the pick pose
@@ -57,12 +59,15 @@ from placeit.engine.simulation import Simulation
 from placeit.schemas.grasping import HandSpec
 from placeit.schemas.scenario import Friction
 
-__all__ = ["COLLISION_FORCE", "BulletWorld", "draw_world_physics"]
+__all__ = ["COLLISION_FORCE", "COUPLING_FORCE", "BulletWorld", "draw_world_physics"]
 
 logger = logging.getLogger(__name__)
 
 #: N, a contact force above which an unexpected contact is a collision.
 COLLISION_FORCE = 20.0
+#: N, the force of the rack that keeps the right finger at the left one's coordinate
+#: (the QDGP hand's coupling, :meth:`placeit.engine.grasping.hand.Hand.step`).
+COUPLING_FORCE = 2000.0
 #: s⁻², s⁻¹: the computed-torque loop's gains (30 rad/s, critically damped).
 KP, KD = 900.0, 60.0
 #: m: the held object may drift this far in the hand and still count as held.
@@ -287,16 +292,26 @@ class BulletWorld:
             forces=torque.tolist(),
             physicsClientId=c,
         )
-        for j in self.model.finger_joints.tolist():
-            pybullet.setJointMotorControl2(
-                arm,
-                j,
-                pybullet.POSITION_CONTROL,
-                targetPosition=finger,
-                force=self.hand.finger_force,
-                maxVelocity=self.hand.finger_speed,
-                physicsClientId=c,
-            )
+        left, right = self.model.finger_joints.tolist()
+        pybullet.setJointMotorControl2(
+            arm,
+            left,
+            pybullet.POSITION_CONTROL,
+            targetPosition=finger,
+            force=self.hand.finger_force,
+            maxVelocity=self.hand.finger_speed,
+            physicsClientId=c,
+        )
+        # the rack: the right finger follows the left one (as the QDGP hand, Hand.step)
+        pybullet.setJointMotorControl2(
+            arm,
+            right,
+            pybullet.POSITION_CONTROL,
+            targetPosition=float(q[7]),
+            force=COUPLING_FORCE,
+            positionGain=1.0,
+            physicsClientId=c,
+        )
         pybullet.stepSimulation(physicsClientId=c)
         q_now = self.model.configuration()
         if self._state.last_q is not None:

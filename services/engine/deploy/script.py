@@ -24,8 +24,11 @@ retreat    place → retreat (straight)                                  open   
 
 Straight moves are Cartesian: IK every 2 cm along the hand's straight line, each
 solution seeded from the previous one, checked with contact allowed
-(:meth:`PlanningScene.is_valid` ``contact=True``). They run at a fifth of the arm's
-velocity and acceleration limits, the free moves at half.
+(:meth:`PlanningScene.is_valid` ``contact=True``). When the joint line between the
+first and the last solution keeps the hand within 5 mm and 1° of the Cartesian line
+(the usual case over 10 cm), the move is that one joint line, timed in one piece.
+Straight moves run at a fifth of the arm's velocity and acceleration limits, the free
+moves at half.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.arm import PandaModel
 from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, Segment
-from placeit.engine.deploy.ik import IkFailed, solve_ik
+from placeit.engine.deploy.ik import IkFailed, pose_error, solve_ik
 from placeit.engine.deploy.planning import PlanFailed, PlanningScene, plan_path, time_parameterize
 
 __all__ = ["APPROACH_DISTANCE", "LIFT_HEIGHT", "hand_in_world", "plan_episode"]
@@ -51,6 +54,8 @@ APPROACH_DISTANCE = 0.10
 LIFT_HEIGHT = 0.10
 #: m, the Cartesian step of a straight move.
 _STRAIGHT_STEP = 0.02
+#: m, how far the hand may leave the straight line when a straight move is one joint line.
+_LINE_TOLERANCE = 0.005
 #: rad, the largest joint jump allowed between two Cartesian steps (∞-norm).
 _MAX_JUMP = 0.35
 #: s, how long the gripper closes / opens, and how long the retreat lets things settle.
@@ -209,9 +214,36 @@ def _straight(
             )
         path.append(q)
     result = np.array(path)
+    line = result[[0, -1]]
+    if _follows_line(model, line, p_from, p_to, quat) and scene.path_is_valid(line, contact=True):
+        return line  # one straight joint piece: timed in one go, no stop every 2 cm
     if not scene.path_is_valid(result, contact=True):
         raise PlanFailed("a straight hand move is in collision between its IK steps")
     return result
+
+
+def _follows_line(
+    model: PandaModel,
+    line: np.ndarray,
+    p_from: np.ndarray,
+    p_to: np.ndarray,
+    quat: np.ndarray,
+) -> bool:
+    """Whether the joint line ``line`` (2, 7) keeps the hand on the Cartesian line.
+
+    True when, at 11 points along the joint line, the hand stays within
+    :data:`_LINE_TOLERANCE` m of the segment ``p_from``–``p_to`` and within 1° of ``quat``.
+    """
+    axis = p_to - p_from
+    length2 = float(axis @ axis)
+    for t in np.linspace(0.0, 1.0, 11):
+        p, q = model.hand_pose(line[0] + t * (line[1] - line[0]))
+        s = float(np.clip((p - p_from) @ axis / length2, 0.0, 1.0)) if length2 > 0 else 0.0
+        if np.linalg.norm(p - (p_from + s * axis)) > _LINE_TOLERANCE:
+            return False
+        if pose_error(p, q, p, quat)[1] > np.deg2rad(1.0):
+            return False
+    return True
 
 
 def _still(q: np.ndarray) -> JointTrajectory:
