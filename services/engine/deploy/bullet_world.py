@@ -325,6 +325,8 @@ class BulletWorld:
         hand_links = {self.model.hand_link, *self.model.finger_joints.tolist()}
         for env in self.environment:
             for p in pybullet.getContactPoints(arm, env, physicsClientId=c):
+                if p[3] == -1:  # the fixed base may stand on the environment
+                    continue
                 if p[9] > COLLISION_FORCE and (p[3] not in hand_links or carrying):
                     return True
             if carrying:

@@ -149,8 +149,8 @@ class PlanningScene:
     def is_valid(self, q: np.ndarray, *, contact: bool = False) -> bool:
         """Whether (7,) ``q`` rad is free of collision.
 
-        Checks the arm's non-adjacent link pairs (those not touching at home), the arm
-        against the environment, the object against the arm (and, attached, against
+        Checks the arm's link pairs of :data:`SELF_COLLISION_PAIRS`, the arm's moving
+        links against the environment, the object against the arm (and, attached, against
         the environment). With ``contact`` (grasping or placing), the hand, the
         fingers and the object may touch (≤ 1 mm penetration) the environment and each
         other; without it, the arm and the held object keep ``margin`` from the
@@ -174,7 +174,8 @@ class PlanningScene:
         reach = max(limit, 0.0)
         for env in self.environment:
             points = pybullet.getClosestPoints(arm, env, reach, physicsClientId=c)
-            if any(p[8] < limit for p in points):
+            # the fixed base (link −1) cannot move: it may stand on the environment
+            if any(p[8] < limit and p[3] != -1 for p in points):
                 return False
         if self._mode != "none":
             obj = self.object_id
