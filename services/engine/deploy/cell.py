@@ -15,9 +15,13 @@ and carried into the world by the scenario's ``support.pose``:
 - A floor (a static plane) at z = ``FLOOR_HEIGHT`` = −0.04 m of the support frame, the
   tables' underside: the arm never goes below the tables' level.
 
-With these, the targets of the seven Table I scenarios (within ~0.3 m of the support
-origin, at heights 0–0.3 m) and the pick table's centre area are within the Panda's
-0.855 m reach with the hand pointing down.
+With these, the targets of the seven Table I scenarios and the pick table's centre
+area (:data:`PICK_AREA_HALF_SIDE`) are within the Panda's 0.855 m reach with the hand
+pointing down. Measured with top-down hand poses (yaw 0 and 90°), the TCP 3–20 cm above
+the support's top: every point over the small supports (hole block, mug, plate,
+screwdriver rack, mug tree) is reachable; over the whole 0.6 m table 80–92 % are (its
+far corners, 0.8 m away, are not). Horizontal approaches from the base's side reach
+less at height (4–100 % by support and height).
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ from placeit.schemas.scenario import Friction, Pose
 __all__ = [
     "BASE_IN_SUPPORT",
     "FLOOR_HEIGHT",
+    "PICK_AREA_HALF_SIDE",
     "PICK_TABLE_IN_SUPPORT",
     "PickTableSpec",
     "cell_layout",
@@ -51,6 +56,11 @@ BASE_IN_SUPPORT = np.array([-0.45, 0.0, 0.0])
 PICK_TABLE_IN_SUPPORT = np.array([-0.45, -0.62, 0.0])
 #: The floor plane's height in the support frame, m (the tables' underside).
 FLOOR_HEIGHT = -0.04
+#: m, half side of the pick area: the square of the pick table's top, centred on it,
+#: where an episode's pick pose should lie. Top-down hand poses (any yaw) with the TCP
+#: 2–10 cm above every point of it are reachable (checked at 75 points, 3 yaws); the
+#: table's corners, 0.85 m from the base, are not all.
+PICK_AREA_HALF_SIDE = 0.15
 
 
 @dataclass(frozen=True)
