@@ -29,7 +29,10 @@ POSITION_TOLERANCE = 1.0e-3
 #: A solution's largest hand orientation error, rad (1°).
 ROTATION_TOLERANCE = np.deg2rad(1.0)
 #: Refinement rounds per seed (each a full ``calculateInverseKinematics`` call).
-_ROUNDS = 12
+_ROUNDS = 16
+#: After this many rounds, a seed still farther than ``_HOPELESS`` m is abandoned.
+_PATIENCE = 3
+_HOPELESS = 0.02
 #: Stop refining once the error is this far below the tolerances.
 _REFINED = 0.05
 
@@ -148,7 +151,7 @@ def _refine(
             model.hand_link,
             target_p.tolist(),
             target_q.tolist(),
-            maxNumIterations=100,
+            maxNumIterations=30,
             residualThreshold=1e-6,
             physicsClientId=model.client,
             **kwargs,
@@ -160,4 +163,6 @@ def _refine(
         err = pose_error(p, r, target_p, target_q)
         if err[0] < _REFINED * POSITION_TOLERANCE and err[1] < _REFINED * ROTATION_TOLERANCE:
             break
+        if round_ >= _PATIENCE and err[0] > _HOPELESS:
+            break  # this seed is not converging (an unreachable pose, or a bad branch)
     return q, err
