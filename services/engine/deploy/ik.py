@@ -2,7 +2,8 @@
 
 :func:`solve_ik` runs PyBullet's damped-least-squares IK
 (``calculateInverseKinematics``) from several seeds — the current configuration,
-the home configuration and random configurations drawn from the caller's generator —
+the home configuration turned about joint 1 towards the target, the home
+configuration, and random configurations drawn from the caller's generator —
 refines each solution iteratively, verifies the reached ``panda_hand`` pose by forward
 kinematics (≤ 1 mm, ≤ 1°) and the joint limits (and, optionally, a validity checker),
 and keeps the valid solution closest to the current configuration.
@@ -81,7 +82,8 @@ def solve_ik(
         q_current: (7,) rad, the current configuration (the first seed, and what the
             solution should be close to).
         rng: draws the random seeds (uniform within the joint limits).
-        seeds: how many seeds in all (the current configuration, home, then random).
+        seeds: how many seeds in all (the current configuration, home turned towards
+            the target, home, then random).
         is_valid: optional checker of a configuration (e.g. collision-free).
 
     Returns:
@@ -97,8 +99,12 @@ def solve_ik(
     target_q = canonical_quat(np.asarray(quat, dtype=np.float64).reshape(4))
     q_current = np.asarray(q_current, dtype=np.float64).reshape(7)
     limits = model.limits.position
-    starts = [q_current, HOME]
-    starts += [rng.uniform(limits[:, 0], limits[:, 1]) for _ in range(max(0, seeds - 2))]
+    # the home posture turned towards the target about joint 1: a natural elbow-up seed
+    local = Rotation.from_quat(model.base_quat).inv().apply(target_p - model.base_position)
+    heading = HOME.copy()
+    heading[0] = np.clip(np.arctan2(local[1], local[0]), limits[0, 0], limits[0, 1])
+    starts = [q_current, heading, HOME]
+    starts += [rng.uniform(limits[:, 0], limits[:, 1]) for _ in range(max(0, seeds - 3))]
     starts = starts[:seeds]
     solutions: list[np.ndarray] = []
     best = (np.inf, np.inf)

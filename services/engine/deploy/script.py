@@ -205,9 +205,13 @@ def _straight(
         return scene.is_valid(q, contact=True)
 
     for t in np.linspace(0.0, 1.0, n + 1)[1:]:
-        q = solve_ik(
-            model, p_from + t * (p_to - p_from), quat, path[-1], rng, seeds=3, is_valid=valid
-        )
+        p = p_from + t * (p_to - p_from)
+        try:  # the previous solution is almost always the right seed
+            q = solve_ik(model, p, quat, path[-1], rng, seeds=1, is_valid=valid)
+        except IkFailed:
+            q = path[-1] + np.inf
+        if np.max(np.abs(q - path[-1])) > _MAX_JUMP:
+            q = solve_ik(model, p, quat, path[-1], rng, seeds=4, is_valid=valid)
         if np.max(np.abs(q - path[-1])) > _MAX_JUMP:
             raise IkFailed(
                 "a straight hand move needs a joint jump (the IK changed branch)", 0.0, 0.0
