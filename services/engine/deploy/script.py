@@ -148,18 +148,16 @@ def plan_episode(
     # -- pick side: the object is an obstacle on the pick table -------------------------
     scene.set_fingers(open_width)
     scene.place_object(pick_p, pick_q)
-    q_pre = solve_ik(model, pregrasp_p, hand_q_pick, q_start, rng, is_valid=scene.is_valid)
+    descend = _descent(scene, model, q_start, pregrasp_p, hand_pick_p, hand_q_pick, rng)
+    q_pre, q_grasp = descend[0], descend[-1]
     to_pre = plan_path(scene, q_start, q_pre, seed, timeout=timeout)
-    descend = _straight(scene, model, q_pre, pregrasp_p, hand_pick_p, hand_q_pick, rng)
-    q_grasp = descend[-1]
     # -- carrying: the object attached to the hand ---------------------------------------
     scene.attach_object(*obj_in_hand)
     lift = _straight(scene, model, q_grasp, hand_pick_p, lift_p, hand_q_pick, rng)
     q_lift = lift[-1]
-    q_preplace = solve_ik(model, preplace_p, hand_q_place, q_lift, rng, is_valid=scene.is_valid)
+    place = _descent(scene, model, q_lift, preplace_p, hand_place_p, hand_q_place, rng)
+    q_preplace, q_place = place[0], place[-1]
     move = plan_path(scene, q_lift, q_preplace, seed + 1, timeout=timeout)
-    place = _straight(scene, model, q_preplace, preplace_p, hand_place_p, hand_q_place, rng)
-    q_place = place[-1]
     # -- after release: the object is an obstacle at its target --------------------------
     scene.place_object(tgt_p, tgt_q)
     retreat = _straight(scene, model, q_place, hand_place_p, preplace_p, hand_q_place, rng)
@@ -186,6 +184,40 @@ def plan_episode(
         target_position=tgt_p,
         target_quat=tgt_q,
     )
+
+
+def _descent(
+    scene: PlanningScene,
+    model: PandaModel,
+    q_ref: np.ndarray,
+    p_far: np.ndarray,
+    p_near: np.ndarray,
+    quat: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """(k, 7) rad: a straight move from the pre-pose ``p_far`` down to ``p_near``.
+
+    The pre-pose's IK (closest to ``q_ref``, collision-free) starts a straight move down;
+    when that move breaks (a joint limit or a branch change on the way), the near pose's
+    IK starts one up instead, reversed.
+
+    Raises:
+        IkFailed: neither way works.
+    """
+    try:
+        q_far = solve_ik(model, p_far, quat, q_ref, rng, is_valid=scene.is_valid)
+        return _straight(scene, model, q_far, p_far, p_near, quat, rng)
+    except IkFailed as forward:
+        logger.debug("straight move down failed (%s); trying it upwards", forward)
+
+        def valid(q: np.ndarray) -> bool:
+            return scene.is_valid(q, contact=True)
+
+        q_near = solve_ik(model, p_near, quat, q_ref, rng, is_valid=valid)
+        up = _straight(scene, model, q_near, p_near, p_far, quat, rng)[::-1].copy()
+        if not scene.is_valid(up[0]):
+            raise IkFailed("the pre-pose reached upwards is in collision", 0.0, 0.0) from None
+        return up
 
 
 def _straight(
