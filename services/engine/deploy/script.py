@@ -24,8 +24,11 @@ retreat    place → retreat (straight)                                  open   
 
 Straight moves are Cartesian: IK every 2 cm along the hand's straight line, each
 solution seeded from the previous one, checked with contact allowed
-(:meth:`PlanningScene.is_valid` ``contact=True``). They run at a fifth of the arm's
-velocity and acceleration limits, the free moves at half.
+(:meth:`PlanningScene.is_valid` ``contact=True``). When the joint line between the
+first and the last solution keeps the hand within 5 mm and 1° of the Cartesian line
+(the usual case over 10 cm), the move is that one joint line, timed in one piece.
+Straight moves run at a fifth of the arm's velocity and acceleration limits, the free
+moves at half.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.arm import PandaModel
 from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, Segment
-from placeit.engine.deploy.ik import IkFailed, solve_ik
+from placeit.engine.deploy.ik import IkFailed, pose_error, solve_ik
 from placeit.engine.deploy.planning import PlanFailed, PlanningScene, plan_path, time_parameterize
 
 __all__ = ["APPROACH_DISTANCE", "LIFT_HEIGHT", "hand_in_world", "plan_episode"]
@@ -51,6 +54,8 @@ APPROACH_DISTANCE = 0.10
 LIFT_HEIGHT = 0.10
 #: m, the Cartesian step of a straight move.
 _STRAIGHT_STEP = 0.02
+#: m, how far the hand may leave the straight line when a straight move is one joint line.
+_LINE_TOLERANCE = 0.005
 #: rad, the largest joint jump allowed between two Cartesian steps (∞-norm).
 _MAX_JUMP = 0.35
 #: s, how long the gripper closes / opens, and how long the retreat lets things settle.
@@ -143,18 +148,16 @@ def plan_episode(
     # -- pick side: the object is an obstacle on the pick table -------------------------
     scene.set_fingers(open_width)
     scene.place_object(pick_p, pick_q)
-    q_pre = solve_ik(model, pregrasp_p, hand_q_pick, q_start, rng, is_valid=scene.is_valid)
+    descend = _descent(scene, model, q_start, pregrasp_p, hand_pick_p, hand_q_pick, rng)
+    q_pre, q_grasp = descend[0], descend[-1]
     to_pre = plan_path(scene, q_start, q_pre, seed, timeout=timeout)
-    descend = _straight(scene, model, q_pre, pregrasp_p, hand_pick_p, hand_q_pick, rng)
-    q_grasp = descend[-1]
     # -- carrying: the object attached to the hand ---------------------------------------
     scene.attach_object(*obj_in_hand)
     lift = _straight(scene, model, q_grasp, hand_pick_p, lift_p, hand_q_pick, rng)
     q_lift = lift[-1]
-    q_preplace = solve_ik(model, preplace_p, hand_q_place, q_lift, rng, is_valid=scene.is_valid)
+    place = _descent(scene, model, q_lift, preplace_p, hand_place_p, hand_q_place, rng)
+    q_preplace, q_place = place[0], place[-1]
     move = plan_path(scene, q_lift, q_preplace, seed + 1, timeout=timeout)
-    place = _straight(scene, model, q_preplace, preplace_p, hand_place_p, hand_q_place, rng)
-    q_place = place[-1]
     # -- after release: the object is an obstacle at its target --------------------------
     scene.place_object(tgt_p, tgt_q)
     retreat = _straight(scene, model, q_place, hand_place_p, preplace_p, hand_q_place, rng)
@@ -183,6 +186,40 @@ def plan_episode(
     )
 
 
+def _descent(
+    scene: PlanningScene,
+    model: PandaModel,
+    q_ref: np.ndarray,
+    p_far: np.ndarray,
+    p_near: np.ndarray,
+    quat: np.ndarray,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """(k, 7) rad: a straight move from the pre-pose ``p_far`` down to ``p_near``.
+
+    The pre-pose's IK (closest to ``q_ref``, collision-free) starts a straight move down;
+    when that move breaks (a joint limit or a branch change on the way), the near pose's
+    IK starts one up instead, reversed.
+
+    Raises:
+        IkFailed: neither way works.
+    """
+    try:
+        q_far = solve_ik(model, p_far, quat, q_ref, rng, is_valid=scene.is_valid)
+        return _straight(scene, model, q_far, p_far, p_near, quat, rng)
+    except IkFailed as forward:
+        logger.debug("straight move down failed (%s); trying it upwards", forward)
+
+        def valid(q: np.ndarray) -> bool:
+            return scene.is_valid(q, contact=True)
+
+        q_near = solve_ik(model, p_near, quat, q_ref, rng, is_valid=valid)
+        up = _straight(scene, model, q_near, p_near, p_far, quat, rng)[::-1].copy()
+        if not scene.is_valid(up[0]):
+            raise IkFailed("the pre-pose reached upwards is in collision", 0.0, 0.0) from None
+        return up
+
+
 def _straight(
     scene: PlanningScene,
     model: PandaModel,
@@ -200,18 +237,49 @@ def _straight(
         return scene.is_valid(q, contact=True)
 
     for t in np.linspace(0.0, 1.0, n + 1)[1:]:
-        q = solve_ik(
-            model, p_from + t * (p_to - p_from), quat, path[-1], rng, seeds=3, is_valid=valid
-        )
+        p = p_from + t * (p_to - p_from)
+        try:  # the previous solution is almost always the right seed
+            q = solve_ik(model, p, quat, path[-1], rng, seeds=1, is_valid=valid)
+        except IkFailed:
+            q = path[-1] + np.inf
+        if np.max(np.abs(q - path[-1])) > _MAX_JUMP:
+            q = solve_ik(model, p, quat, path[-1], rng, seeds=4, is_valid=valid)
         if np.max(np.abs(q - path[-1])) > _MAX_JUMP:
             raise IkFailed(
                 "a straight hand move needs a joint jump (the IK changed branch)", 0.0, 0.0
             )
         path.append(q)
     result = np.array(path)
+    line = result[[0, -1]]
+    if _follows_line(model, line, p_from, p_to, quat) and scene.path_is_valid(line, contact=True):
+        return line  # one straight joint piece: timed in one go, no stop every 2 cm
     if not scene.path_is_valid(result, contact=True):
         raise PlanFailed("a straight hand move is in collision between its IK steps")
     return result
+
+
+def _follows_line(
+    model: PandaModel,
+    line: np.ndarray,
+    p_from: np.ndarray,
+    p_to: np.ndarray,
+    quat: np.ndarray,
+) -> bool:
+    """Whether the joint line ``line`` (2, 7) keeps the hand on the Cartesian line.
+
+    True when, at 11 points along the joint line, the hand stays within
+    :data:`_LINE_TOLERANCE` m of the segment ``p_from``–``p_to`` and within 1° of ``quat``.
+    """
+    axis = p_to - p_from
+    length2 = float(axis @ axis)
+    for t in np.linspace(0.0, 1.0, 11):
+        p, q = model.hand_pose(line[0] + t * (line[1] - line[0]))
+        s = float(np.clip((p - p_from) @ axis / length2, 0.0, 1.0)) if length2 > 0 else 0.0
+        if np.linalg.norm(p - (p_from + s * axis)) > _LINE_TOLERANCE:
+            return False
+        if pose_error(p, q, p, quat)[1] > np.deg2rad(1.0):
+            return False
+    return True
 
 
 def _still(q: np.ndarray) -> JointTrajectory:
