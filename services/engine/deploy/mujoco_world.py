@@ -15,7 +15,9 @@ a copy of its ``MjSpec``:
 - explicit contact pairs finger × object and object × pick table, with the pair's
   friction combined by Bullet's rule (:func:`~placeit.engine.mujoco_scene.combined_friction`).
 
-Control, each time step (``MujocoSettings.substeps`` MuJoCo steps per ``sim.dt``):
+Control, each time step: ``sim.dt / MujocoSettings.substeps``, 1/480 s by default (2
+substeps of the scenario's 1/240 s; at 1/240 s the fingers' stiff drive loses the mug
+of the tests' episode):
 
 - the arm: computed torque — τ = M(q) (q̈_d + k_p (q_d − q) + k_d (q̇_d − q̇)) + b(q, q̇),
   with ``b = qfrc_bias`` (gravity, Coriolis and centrifugal terms of the arm and its
@@ -25,7 +27,8 @@ Control, each time step (``MujocoSettings.substeps`` MuJoCo steps per ``sim.dt``
   :class:`ArmGains` (a 40 rad/s, critically damped error dynamics by default). The
   held object's weight is *not* compensated: the feedback carries it, as a real
   impedance controller would.
-- the fingers: a speed- and force-limited drive (``HandSpec.finger_speed``,
+- the fingers: the speed-commanded drive of :mod:`~placeit.engine.deploy.mujoco_arm`
+  (at most ``HandSpec.finger_speed``; a blocked finger pushes with
   ``HandSpec.finger_force``); ``open`` drives each finger to half the script's
   ``open_width``, ``close`` closes them until the object stops them, pushing with the
   finger force; ``hold`` keeps the previous command.
@@ -54,12 +57,14 @@ What the trace reports:
   an arm link or finger and a static geom (support, pick table, floor) in any
   segment, or between the object and a static geom in a segment where the object is
   attached and is not expected to touch anything (every attached segment but
-  :data:`CONTACT_SEGMENTS`: grasping, lifting off, placing);
+  :data:`CONTACT_SEGMENTS`: grasping, lifting off, placing, releasing); contacts are
+  checked every :data:`CONTACT_CHECK_EVERY` time steps;
 - the final object pose: the object mesh frame in the world (converted from MuJoCo's
   body frame at this boundary by the scene's shared frame functions), ``x, y, z, w``;
 - ``executed_length``: the sum of the arm's joint-space steps over every time step;
-- ``frames`` / ``frame_objects``: the arm's configuration and the object's pose at the
-  start and at each segment's end.
+- ``frames`` / ``frame_objects``: the arm's configuration and the object's pose
+  (``x, y, z`` m and ``x, y, z, w``, world) at the start (after :data:`START_SETTLE`)
+  and at each segment's end: ``len(segments) + 1`` rows.
 
 This module does not import PyBullet, directly or through another module.
 """
@@ -169,6 +174,8 @@ class ArmGains:
         kp, kd = np.asarray(self.kp, dtype=np.float64), np.asarray(self.kd, dtype=np.float64)
         if kp.shape != (7,) or kd.shape != (7,) or np.any(kp <= 0.0) or np.any(kd < 0.0):
             raise ValueError("ArmGains needs (7,) positive kp and (7,) non-negative kd")
+        object.__setattr__(self, "kp", kp)
+        object.__setattr__(self, "kd", kd)
 
 
 class MujocoWorld:
