@@ -81,7 +81,12 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat, rotate
-from placeit.engine.deploy.cell import PickTableSpec, floor_height_world, pick_table_spec
+from placeit.engine.deploy.cell import (
+    PickTableSpec,
+    cell_layout,
+    floor_height_world,
+    pick_table_spec,
+)
 from placeit.engine.deploy.contracts import (
     CellLayout,
     EpisodeScript,
@@ -183,7 +188,8 @@ class MujocoWorld:
 
     Args:
         scenario: the resolved scenario (object and support, as the data's).
-        layout: where the arm base and the pick table stand.
+        layout: where the arm base and the pick table stand (default: the cell of
+            :func:`~placeit.engine.deploy.cell.cell_layout`).
         hand: the hand (default: the Panda hand, QDGP's).
         settings: MuJoCo's solver and contact settings (default: the scene's, with 2
             substeps: a 1/480 s time step for the arm's control).
@@ -199,7 +205,7 @@ class MujocoWorld:
     def __init__(
         self,
         scenario: ResolvedScenario,
-        layout: CellLayout,
+        layout: CellLayout | None = None,
         *,
         hand: HandSpec | None = None,
         settings: MujocoSettings | None = None,
@@ -207,7 +213,7 @@ class MujocoWorld:
         pick_table: PickTableSpec | None = None,
     ) -> None:
         self.hand = hand or HandSpec()
-        self.layout = layout
+        self.layout = layout if layout is not None else cell_layout(scenario)
         self.gains = gains or ArmGains()
         self.pick_table = pick_table or pick_table_spec()
         self.scene = MujocoScene(scenario, settings or MujocoSettings(substeps=2))
