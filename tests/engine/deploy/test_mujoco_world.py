@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -38,6 +39,7 @@ from placeit.engine.deploy.mujoco_arm import (
 from placeit.engine.deploy.mujoco_world import ARM_PREFIX, MujocoWorld
 from placeit.engine.deploy.planning import PlanningScene
 from placeit.engine.deploy.script import plan_episode
+from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.schemas.grasping import HandSpec
 from placeit.schemas.scenario import ScenarioSpec
@@ -297,45 +299,62 @@ def test_the_same_seed_gives_the_same_trace(
     assert np.abs(a.frames - c.frames).max() > 1e-3  # the seed draws the tracking error
 
 
-def test_a_mug_pick_and_place_episode_succeeds() -> None:
-    """A rim grasp of the YCB mug, from the pick table to the table, turned by 30°."""
-    spec = ScenarioSpec.model_validate(
-        {"name": "mug-on-table", "object": {"builtin": "mug"}, "support": {"builtin": "table"}}
-    )
-    scenario = resolve_scenario(spec)
+#: Two known-good mug pairs: (TCP in the mug frame, hand orientation, pick offset on
+#: the pick table, target position, target yaw in degrees, opening). The first is the
+#: Bullet world's test pair (tests/engine/deploy/test_bullet_world.py): fingers across
+#: the wall at y = −4.3 cm, placed upright; the second grasps the wall at x = −4.6 cm,
+#: opposite the handle, and turns the mug by 30° on the way.
+_MUG_PAIRS = {
+    "bullet-pair": (np.array([0.0, -0.043, 0.07]), _DOWN, (0.05, 0.05), (0.05, 0.0), 0.0, 0.03),
+    "turned": (
+        np.array([-0.046, 0.0, 0.069]),
+        Rotation.from_matrix(np.column_stack([[0, 1, 0], [1, 0, 0], [0, 0, -1]])),
+        (0.0, 0.12),
+        (-0.05, 0.1),
+        30.0,
+        0.04,
+    ),
+}
+
+
+@pytest.fixture(scope="module")
+def mug() -> Iterator[tuple[PlanningScene, MujocoWorld]]:
+    scenario = resolve_scenario(builtin_scenario("mug-on-table"))
     layout = cell_layout(scenario)
-    # The hand points down, its fingers closing along the mug's x across the wall at
-    # x = −4.6 cm (opposite the handle), the TCP 1.2 cm below the 8.1 cm rim.
-    hand = Rotation.from_matrix(np.column_stack([[0, 1, 0], [1, 0, 0], [0, 0, -1]]))
-    grasp_position = np.array([-0.046, 0.0, 0.081 - 0.012]) - hand.apply(_TCP)
-    pick = layout.pick_table_position + np.array([0.0, 0.12, 0.0])  # upright, at rest
-    target = np.array([-0.05, 0.1, 0.0])
-    target_quat = Rotation.from_euler("z", 30.0, degrees=True).as_quat()
-    planning = PlanningScene(scenario, layout)
-    try:
-        script = plan_episode(
-            planning,
-            planning.model,
-            pick_position=pick,
-            pick_quat=_IDENTITY,
-            target_position=target,
-            target_quat=target_quat,
-            grasp_position=grasp_position,
-            grasp_quat=hand.as_quat(),
-            open_width=0.04,
-            q_start=HOME,
-            rng=np.random.default_rng(0),
-            seed=0,
-        )
-    finally:
-        planning.close()
     world = MujocoWorld(scenario, layout)
-    trace = world.execute(script, WorldPhysics(), np.random.default_rng(0))
+    with PlanningScene(scenario, layout) as planning:
+        yield planning, world
     world.close()
+
+
+@pytest.mark.parametrize("pair", sorted(_MUG_PAIRS))
+def test_a_mug_pick_and_place_episode_succeeds(
+    mug: tuple[PlanningScene, MujocoWorld], pair: str
+) -> None:
+    planning, world = mug
+    tcp, hand, pick_offset, target_xy, yaw, opening = _MUG_PAIRS[pair]
+    target = np.array([*target_xy, 0.0])
+    target_quat = Rotation.from_euler("z", yaw, degrees=True).as_quat()
+    script = plan_episode(
+        planning,
+        planning.model,
+        pick_position=planning.layout.pick_table_position + np.array([*pick_offset, 0.0]),
+        pick_quat=_IDENTITY,  # upright, at rest
+        target_position=target,
+        target_quat=target_quat,
+        grasp_position=tcp - hand.apply(_TCP),
+        grasp_quat=hand.as_quat(),
+        open_width=opening,
+        q_start=HOME,
+        rng=np.random.default_rng(0),
+        seed=0,
+    )
+    trace = world.execute(script, WorldPhysics(), np.random.default_rng(0))
     names = [segment.name for segment in script.segments]
     held = dict(zip(names, trace.held, strict=True))
     assert [held[n] for n in ("grasp", "lift", "move", "place")] == [True] * 4
     assert not held["approach"] and not held["retreat"]
+    assert trace.frame_objects[names.index("lift") + 1, 2] - script.object_position[2] > 0.08
     assert not trace.collision
     assert np.linalg.norm(trace.object_position - target) < 0.01
     turn = Rotation.from_quat(trace.object_quat) * Rotation.from_quat(target_quat).inv()
