@@ -35,12 +35,9 @@ What this module adds to the URDF, all of it named here:
 from __future__ import annotations
 
 import logging
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from placeit.schemas.grasping import HandSpec
 
@@ -55,10 +52,8 @@ __all__ = [
     "FINGER_POSITION_GAIN",
     "HAND_BODY",
     "PANDA_LINKS",
-    "UrdfJointLimits",
     "panda_spec",
     "panda_urdf_path",
-    "urdf_joint_limits",
 ]
 
 logger = logging.getLogger(__name__)
@@ -96,23 +91,6 @@ FINGER_BITS = (4, 0)
 _FORCE_BOUND = 2.0
 
 
-@dataclass(frozen=True)
-class UrdfJointLimits:
-    """The limits the URDF gives the arm's seven joints.
-
-    Attributes:
-        lower: (7,) rad.
-        upper: (7,) rad.
-        velocity: (7,) rad/s.
-        effort: (7,) N·m.
-    """
-
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
 def panda_urdf_path() -> Path:
     """``pybullet_data/franka_panda/panda.urdf``.
 
@@ -125,29 +103,6 @@ def panda_urdf_path() -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"the Panda's URDF is missing: {path}")
     return path
-
-
-def urdf_joint_limits(urdf: Path | None = None) -> UrdfJointLimits:
-    """The arm joints' position, velocity and effort limits, read from the URDF.
-
-    Args:
-        urdf: the URDF (default :func:`panda_urdf_path`).
-
-    Raises:
-        ValueError: an arm joint or its ``<limit>`` is missing.
-    """
-    root = ET.parse(urdf or panda_urdf_path()).getroot()
-    joints = {j.get("name"): j for j in root.iter("joint")}
-    rows = []
-    for name in ARM_JOINTS:
-        limit = joints[name].find("limit") if name in joints else None
-        if limit is None:
-            raise ValueError(f"the URDF has no <limit> for joint {name!r}")
-        rows.append([float(limit.get(k, "nan")) for k in ("lower", "upper", "velocity", "effort")])
-    table = np.array(rows)
-    if not np.all(np.isfinite(table)):
-        raise ValueError("the URDF's arm joint limits are incomplete")
-    return UrdfJointLimits(table[:, 0], table[:, 1], table[:, 2], table[:, 3])
 
 
 def _urdf_text(urdf: Path) -> str:
@@ -192,15 +147,15 @@ def panda_spec(hand: HandSpec, urdf: Path | None = None) -> mujoco.MjSpec:
             if link in FINGER_LINKS:
                 geom.friction = friction
                 geom.condim = 6
-    limits = urdf_joint_limits(path)
     for i, name in enumerate(ARM_JOINTS):
+        effort = float(spec.joint(name).actfrcrange[1])  # MuJoCo reads the URDF's effort
         spec.add_actuator(
             name=f"arm_joint{i + 1}",
             target=name,
             trntype=mujoco.mjtTrn.mjTRN_JOINT,
             gear=[1.0, 0, 0, 0, 0, 0],
             ctrllimited=True,
-            ctrlrange=[-limits.effort[i], limits.effort[i]],
+            ctrlrange=[-effort, effort],
         )
     kv = hand.finger_force / hand.finger_speed
     for name, joint in zip(FINGER_ACTUATORS, FINGER_JOINTS, strict=True):

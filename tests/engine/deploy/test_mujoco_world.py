@@ -20,7 +20,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.bullet import connect_direct, pybullet
-from placeit.engine.deploy.arm import HOME
+from placeit.engine.deploy.arm import HOME, panda_limits
 from placeit.engine.deploy.cell import cell_layout
 from placeit.engine.deploy.contracts import (
     EpisodeScript,
@@ -34,7 +34,6 @@ from placeit.engine.deploy.mujoco_arm import (
     HAND_BODY,
     panda_spec,
     panda_urdf_path,
-    urdf_joint_limits,
 )
 from placeit.engine.deploy.mujoco_world import ARM_PREFIX, MujocoWorld
 from placeit.engine.deploy.planning import PlanningScene
@@ -172,10 +171,14 @@ def test_panda_hand_pose_equals_bullets_forward_kinematics() -> None:
         ]
         joint_index = {info[1].decode(): info[0] for info in infos}
         hand_link = next(info[0] for info in infos if info[12].decode() == HAND_BODY)
-        limits = urdf_joint_limits()
+        # MuJoCo read the URDF's limits as the Bullet side did (arm.panda_limits).
+        limits = panda_limits()
+        joints = [model.joint("arm/" + j).id for j in ARM_JOINTS]
+        np.testing.assert_array_equal(model.jnt_range[joints], limits.position)
+        np.testing.assert_array_equal(model.jnt_actfrcrange[joints, 1], limits.effort)
         rng = np.random.default_rng(7)
         for _ in range(25):
-            q = rng.uniform(limits.lower, limits.upper)
+            q = rng.uniform(limits.position[:, 0], limits.position[:, 1])
             for name, value in zip(ARM_JOINTS, q, strict=True):
                 pybullet.resetJointState(robot, joint_index[name], value, physicsClientId=client)
             state = pybullet.getLinkState(
