@@ -3,7 +3,7 @@
 MuJoCo reads the very URDF the Bullet side loads (docs/design.md §10): its mesh paths
 (``package://meshes/...``) are rewritten to absolute paths, the visual meshes are
 dropped, and the collision meshes are simulated as their convex hulls (MuJoCo
-collides every mesh as its hull; the Panda's collision meshes are convex already).
+collides every mesh as its hull).
 Static links are *not* fused (``fusestatic="false"``), so ``panda_hand`` stays a body
 of its own whose frame is the URDF link frame — the QDGP hand frame (docs/design.md
 §4: +z approach, fingers closing along y, TCP at z = 0.105 m).
@@ -14,17 +14,18 @@ What this module adds to the URDF, all of it named here:
   the URDF's effort limits (87 N·m for joints 1–4, 12 N·m for 5–7): the world computes
   the torques (:mod:`placeit.engine.deploy.mujoco_world`);
 - two ``velocity`` actuators, one per finger (``finger_left``, ``finger_right``): a
-  speed-limited, force-limited drive like the Bullet motor of the QDGP hand — the
-  control is the finger's speed (at most ``HandSpec.finger_speed``) and the gain is
-  ``finger_force / finger_speed``: a finger blocked at full speed command pushes with
-  exactly ``HandSpec.finger_force`` (N), and a free one moves at the commanded speed.
-  MuJoCo integrates the gain implicitly (``implicitfast``), so the stiff drive is
-  stable at the scene's time step — which it is only while its force is not clipped
-  (a clipped force has no velocity derivative): the actuator has no force limit, and
-  the joint's (the URDF's 20 N effort, replaced) is a safety bound of twice the finger
-  force, reached only by a finger pushed open faster than the finger speed. The world
-  turns a position goal into the speed (:data:`FINGER_POSITION_GAIN`). The URDF's
-  ``<mimic>`` of the right finger becomes MuJoCo's joint equality (the hand's rack);
+  speed-commanded drive whose blocked force is the finger force, like the Bullet motor
+  of the QDGP hand. The control is the finger's speed (at most
+  ``HandSpec.finger_speed``) and the gain is ``finger_force / finger_speed``: a finger
+  blocked at full speed command pushes with exactly ``HandSpec.finger_force`` (N), a
+  free one moves at the commanded speed. MuJoCo integrates the gain implicitly
+  (``implicitfast``), so the stiff drive is stable at the world's time step — but only
+  while its force is not clipped (a clipped force has no velocity derivative): the
+  actuator has no force limit, and the joint's (the URDF's 20 N effort, replaced) is a
+  safety bound of twice the finger force, reached only by a finger pushed open faster
+  than the finger speed. The world turns a position goal into the speed
+  (:data:`FINGER_POSITION_GAIN`). The URDF's ``<mimic>`` of the right finger becomes
+  MuJoCo's joint equality (the hand's rack);
 - contact filtering (``contype`` / ``conaffinity`` bits, :data:`ARM_BITS`,
   :data:`FINGER_BITS`): the arm's links collide with the object and the static
   geoms but not with each other; the fingers collide with the static geoms only — the
@@ -34,7 +35,6 @@ What this module adds to the URDF, all of it named here:
 
 from __future__ import annotations
 
-import logging
 from pathlib import Path
 
 import mujoco
@@ -55,8 +55,6 @@ __all__ = [
     "panda_spec",
     "panda_urdf_path",
 ]
-
-logger = logging.getLogger(__name__)
 
 #: The arm's revolute joints, base to flange (the URDF's names).
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
