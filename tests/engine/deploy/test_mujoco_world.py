@@ -378,3 +378,31 @@ def test_a_box_heavier_than_the_grip_slips(
         _lift_script(*grasp_configurations), WorldPhysics(mass_scale=5.0), np.random.default_rng(0)
     )
     assert light.held[-1] is True  # 1 kg: held
+
+
+def test_the_physics_of_one_episode_does_not_leak_into_the_next(
+    world: MujocoWorld, grasp_configurations: tuple[np.ndarray, np.ndarray]
+) -> None:
+    script = _lift_script(*grasp_configurations)
+    slipped = world.execute(script, WorldPhysics(friction_scale=1e-3), np.random.default_rng(0))
+    nominal = world.execute(script, WorldPhysics(), np.random.default_rng(0))
+    assert slipped.held[-1] is False and nominal.held[-1] is True
+
+
+def test_the_carried_object_pushed_into_the_table_is_a_collision(
+    world: MujocoWorld, grasp_configurations: tuple[np.ndarray, np.ndarray]
+) -> None:
+    q_grasp, q_lift = grasp_configurations
+    q_down = _ik(world, _BOX_AT + np.array([0.08, 0.0, -0.015]), _DOWN, q_grasp)  # 1.5 cm in
+    segments = (
+        Segment("grasp", _still(q_grasp), "close", 1.0, attached=True),
+        Segment("lift", _quintic(q_grasp, q_lift, 1.0), "hold", 0.2, attached=True),
+        Segment("move", _quintic(q_lift, q_down, 1.5), "hold", 0.2, attached=True),
+    )
+    trace = world.execute(_script(q_grasp, segments), WorldPhysics(), np.random.default_rng(0))
+    assert trace.held[1] is True
+    assert trace.collision
+    # The same descent as a "place" (contact expected) is no collision.
+    placing = (*segments[:2], Segment("place", segments[2].trajectory, "hold", 0.2, True))
+    trace = world.execute(_script(q_grasp, placing), WorldPhysics(), np.random.default_rng(0))
+    assert not trace.collision
