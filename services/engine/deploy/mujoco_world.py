@@ -186,6 +186,10 @@ class ArmGains:
 class MujocoWorld:
     """The ``mujoco`` world (contracts.World): MuJoCo executes an episode's plan.
 
+    One model per world, one episode at a time: :meth:`execute` sets the model's
+    friction and the object's mass for its episode (from the nominal values kept at
+    construction) and simulates in a fresh ``MjData``.
+
     Args:
         scenario: the resolved scenario (object and support, as the data's).
         layout: where the arm base and the pick table stand (default: the cell of
