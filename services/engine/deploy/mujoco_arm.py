@@ -3,7 +3,7 @@
 MuJoCo reads the very URDF the Bullet side loads (docs/design.md §10): its mesh paths
 (``package://meshes/...``) are rewritten to absolute paths, the visual meshes are
 dropped, and the collision meshes are simulated as their convex hulls (MuJoCo
-collides every mesh as its hull; the Panda's collision meshes are convex already).
+collides every mesh as its hull).
 Static links are *not* fused (``fusestatic="false"``), so ``panda_hand`` stays a body
 of its own whose frame is the URDF link frame — the QDGP hand frame (docs/design.md
 §4: +z approach, fingers closing along y, TCP at z = 0.105 m).
@@ -14,17 +14,18 @@ What this module adds to the URDF, all of it named here:
   the URDF's effort limits (87 N·m for joints 1–4, 12 N·m for 5–7): the world computes
   the torques (:mod:`placeit.engine.deploy.mujoco_world`);
 - two ``velocity`` actuators, one per finger (``finger_left``, ``finger_right``): a
-  speed-limited, force-limited drive like the Bullet motor of the QDGP hand — the
-  control is the finger's speed (at most ``HandSpec.finger_speed``) and the gain is
-  ``finger_force / finger_speed``: a finger blocked at full speed command pushes with
-  exactly ``HandSpec.finger_force`` (N), and a free one moves at the commanded speed.
-  MuJoCo integrates the gain implicitly (``implicitfast``), so the stiff drive is
-  stable at the scene's time step — which it is only while its force is not clipped
-  (a clipped force has no velocity derivative): the actuator has no force limit, and
-  the joint's (the URDF's 20 N effort, replaced) is a safety bound of twice the finger
-  force, reached only by a finger pushed open faster than the finger speed. The world
-  turns a position goal into the speed (:data:`FINGER_POSITION_GAIN`). The URDF's
-  ``<mimic>`` of the right finger becomes MuJoCo's joint equality (the hand's rack);
+  speed-commanded drive whose blocked force is the finger force, like the Bullet motor
+  of the QDGP hand. The control is the finger's speed (at most
+  ``HandSpec.finger_speed``) and the gain is ``finger_force / finger_speed``: a finger
+  blocked at full speed command pushes with exactly ``HandSpec.finger_force`` (N), a
+  free one moves at the commanded speed. MuJoCo integrates the gain implicitly
+  (``implicitfast``), so the stiff drive is stable at the world's time step — but only
+  while its force is not clipped (a clipped force has no velocity derivative): the
+  actuator has no force limit, and the joint's (the URDF's 20 N effort, replaced) is a
+  safety bound of twice the finger force, reached only by a finger pushed open faster
+  than the finger speed. The world turns a position goal into the speed
+  (:data:`FINGER_POSITION_GAIN`). The URDF's ``<mimic>`` of the right finger becomes
+  MuJoCo's joint equality (the hand's rack);
 - contact filtering (``contype`` / ``conaffinity`` bits, :data:`ARM_BITS`,
   :data:`FINGER_BITS`): the arm's links collide with the object and the static
   geoms but not with each other; the fingers collide with the static geoms only — the
@@ -34,13 +35,9 @@ What this module adds to the URDF, all of it named here:
 
 from __future__ import annotations
 
-import logging
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import mujoco
-import numpy as np
 
 from placeit.schemas.grasping import HandSpec
 
@@ -55,13 +52,9 @@ __all__ = [
     "FINGER_POSITION_GAIN",
     "HAND_BODY",
     "PANDA_LINKS",
-    "UrdfJointLimits",
     "panda_spec",
     "panda_urdf_path",
-    "urdf_joint_limits",
 ]
-
-logger = logging.getLogger(__name__)
 
 #: The arm's revolute joints, base to flange (the URDF's names).
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
@@ -96,23 +89,6 @@ FINGER_BITS = (4, 0)
 _FORCE_BOUND = 2.0
 
 
-@dataclass(frozen=True)
-class UrdfJointLimits:
-    """The limits the URDF gives the arm's seven joints.
-
-    Attributes:
-        lower: (7,) rad.
-        upper: (7,) rad.
-        velocity: (7,) rad/s.
-        effort: (7,) N·m.
-    """
-
-    lower: np.ndarray
-    upper: np.ndarray
-    velocity: np.ndarray
-    effort: np.ndarray
-
-
 def panda_urdf_path() -> Path:
     """``pybullet_data/franka_panda/panda.urdf``.
 
@@ -125,29 +101,6 @@ def panda_urdf_path() -> Path:
     if not path.is_file():
         raise FileNotFoundError(f"the Panda's URDF is missing: {path}")
     return path
-
-
-def urdf_joint_limits(urdf: Path | None = None) -> UrdfJointLimits:
-    """The arm joints' position, velocity and effort limits, read from the URDF.
-
-    Args:
-        urdf: the URDF (default :func:`panda_urdf_path`).
-
-    Raises:
-        ValueError: an arm joint or its ``<limit>`` is missing.
-    """
-    root = ET.parse(urdf or panda_urdf_path()).getroot()
-    joints = {j.get("name"): j for j in root.iter("joint")}
-    rows = []
-    for name in ARM_JOINTS:
-        limit = joints[name].find("limit") if name in joints else None
-        if limit is None:
-            raise ValueError(f"the URDF has no <limit> for joint {name!r}")
-        rows.append([float(limit.get(k, "nan")) for k in ("lower", "upper", "velocity", "effort")])
-    table = np.array(rows)
-    if not np.all(np.isfinite(table)):
-        raise ValueError("the URDF's arm joint limits are incomplete")
-    return UrdfJointLimits(table[:, 0], table[:, 1], table[:, 2], table[:, 3])
 
 
 def _urdf_text(urdf: Path) -> str:
@@ -192,15 +145,15 @@ def panda_spec(hand: HandSpec, urdf: Path | None = None) -> mujoco.MjSpec:
             if link in FINGER_LINKS:
                 geom.friction = friction
                 geom.condim = 6
-    limits = urdf_joint_limits(path)
     for i, name in enumerate(ARM_JOINTS):
+        effort = float(spec.joint(name).actfrcrange[1])  # MuJoCo reads the URDF's effort
         spec.add_actuator(
             name=f"arm_joint{i + 1}",
             target=name,
             trntype=mujoco.mjtTrn.mjTRN_JOINT,
             gear=[1.0, 0, 0, 0, 0, 0],
             ctrllimited=True,
-            ctrlrange=[-limits.effort[i], limits.effort[i]],
+            ctrlrange=[-effort, effort],
         )
     kv = hand.finger_force / hand.finger_speed
     for name, joint in zip(FINGER_ACTUATORS, FINGER_JOINTS, strict=True):
