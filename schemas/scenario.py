@@ -6,8 +6,8 @@ A scenario file (YAML) loads into :class:`ScenarioSpec`::
     object:  {mesh: meshes/apple.obj, scale: 1.0, mass: 0.1, friction: [1.0, 0.01, 0.001]}
     support: {builtin: table}
 
-All quantities are SI (metres, kilograms, seconds, radians). Quaternions are
-``x, y, z, w``.
+A friction list is ``[lateral, spinning, rolling]``, in that order. All quantities
+are SI (metres, kilograms, seconds, radians). Quaternions are ``x, y, z, w``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,15 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    field_validator,
+    model_serializer,
+    model_validator,
+)
 
 from placeit.schemas.numbers import JsonBool, JsonFloat, JsonInt
 from placeit.schemas.references import MeshReference
@@ -54,6 +62,13 @@ class MeshRef(_Frozen):
         "for an object (at most 16) and for a concave support with support_collision "
         "'hulls'; computed with CoACD and cached when absent.",
     )
+    repair: JsonBool = Field(
+        default=False,
+        description="Repair the mesh before use: merge duplicate vertices, drop degenerate "
+        "triangles, fill holes, make the winding consistent and the normals point outwards "
+        "(what `placeit mesh repair FILE` does and reports). For scans and exports that "
+        "are not watertight.",
+    )
 
     @model_validator(mode="after")
     def _exactly_one_source(self) -> Self:
@@ -74,6 +89,15 @@ class MeshRef(_Frozen):
             )
         return self
 
+    @model_serializer(mode="wrap")
+    def _omit_no_repair(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # ``repair: false`` is left out, so scenarios written before the key existed keep
+        # their dumps, hence their jobs' identities and checkpoints.
+        out = dict(handler(self))
+        if not self.repair:
+            out.pop("repair", None)
+        return out
+
     def describe(self) -> str:
         """A short human-readable name of the source."""
         if self.builtin is not None:
@@ -84,7 +108,10 @@ class MeshRef(_Frozen):
 
 
 class Friction(_Frozen):
-    """Coulomb friction coefficients as PyBullet uses them (dimensionless)."""
+    """Coulomb friction coefficients as PyBullet uses them (dimensionless).
+
+    Given as a mapping or as a list ``[lateral, spinning, rolling]``, in that order.
+    """
 
     lateral: JsonFloat = Field(default=1.0, ge=0.0, le=10.0, description="Sliding friction.")
     spinning: JsonFloat = Field(default=0.01, ge=0.0, le=10.0, description="Torsional friction.")
@@ -132,6 +159,51 @@ class Pose(_Frozen):
         return q  # type: ignore[return-value]
 
 
+def _unit_vector(v: tuple[float, float, float], what: str) -> tuple[float, float, float]:
+    norm = math.sqrt(sum(x * x for x in v))
+    if not math.isfinite(norm) or norm < 1e-9:
+        raise ValueError(f"{what} must be a finite non-zero vector, got {list(v)}")
+    return (v[0] / norm, v[1] / norm, v[2] / norm)
+
+
+class ObjectSymmetry(_Frozen):
+    """The object's rotational symmetry, declared (else it is detected from the mesh).
+
+    The rotations are about the object's centre of mass, in the object frame; they
+    only merge resting poses into classes (``resting_poses``, docs/design.md §6e), never
+    change the simulation. ``{axis: [0, 0, 1], order: 1}`` declares "no symmetry".
+    """
+
+    axis: tuple[JsonFloat, JsonFloat, JsonFloat] = Field(
+        description="Symmetry axis in the object frame (normalised)."
+    )
+    order: JsonInt = Field(
+        ge=0,
+        le=64,
+        description="Turns about ``axis`` that leave the object unchanged: n = every 360°/n; "
+        "0 = every angle (a body of revolution); 1 = none.",
+    )
+    flip: tuple[JsonFloat, JsonFloat, JsonFloat] | None = Field(
+        default=None,
+        description="An axis perpendicular to ``axis`` about which a half turn leaves the "
+        "object unchanged (a torus or a cylinder is the same upside down), or none.",
+    )
+
+    @field_validator("axis")
+    @classmethod
+    def _unit_axis(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        return _unit_vector(v, "symmetry.axis")
+
+    @model_validator(mode="after")
+    def _flip_perpendicular(self) -> Self:
+        if self.flip is not None:
+            flip = _unit_vector(self.flip, "symmetry.flip")
+            if abs(sum(a * b for a, b in zip(flip, self.axis, strict=True))) > 1e-3:
+                raise ValueError("symmetry.flip must be perpendicular to symmetry.axis")
+            object.__setattr__(self, "flip", flip)
+        return self
+
+
 class ObjectSpec(_Frozen):
     """The dynamic object ``o`` that is placed."""
 
@@ -144,7 +216,14 @@ class ObjectSpec(_Frozen):
         description="Mass in kg; defaults to the built-in mesh's mass, required for files.",
     )
     friction: Friction | None = Field(
-        default=None, description="Friction; defaults to the built-in's or Friction()."
+        default=None,
+        description="Friction, [lateral, spinning, rolling] or a mapping; defaults to the "
+        "built-in's, else 1.0, 0.01, 0.001.",
+    )
+    symmetry: ObjectSymmetry | None = Field(
+        default=None,
+        description="The object's rotational symmetry (resting-pose classes only); "
+        "default: detected from the mesh.",
     )
 
     @model_validator(mode="before")
@@ -152,13 +231,25 @@ class ObjectSpec(_Frozen):
     def _flatten(cls, value: Any) -> Any:
         return _lift_mesh_ref(value)
 
+    @model_serializer(mode="wrap")
+    def _without_default_symmetry(self, handler: SerializerFunctionWrapHandler) -> Any:
+        """Leave ``symmetry`` out when not declared: job identities stay as they were."""
+        out = handler(self)
+        if isinstance(out, dict) and out.get("symmetry") is None:
+            out.pop("symmetry", None)
+        return out
+
 
 class SupportSpec(_Frozen):
     """The static support ``s``. Its frame is the mesh file's own frame after scale."""
 
     mesh: MeshRef
     scale: JsonFloat = Field(default=1.0, gt=0.0, le=100.0, description="Uniform scale factor.")
-    friction: Friction | None = None
+    friction: Friction | None = Field(
+        default=None,
+        description="Friction, [lateral, spinning, rolling] or a mapping; defaults to the "
+        "built-in's, else 1.0, 0.01, 0.001.",
+    )
     pose: Pose = Field(
         default_factory=Pose,
         description="Pose of the support frame in the world (gravity is -z in the world).",
@@ -176,7 +267,7 @@ def _lift_mesh_ref(value: Any) -> Any:
         return value
     if isinstance(value.get("mesh"), dict | MeshRef):
         return value
-    ref_keys = ("mesh", "builtin", "mesh_id", "hulls")
+    ref_keys = ("mesh", "builtin", "mesh_id", "hulls", "repair")
     ref = {k: value[k] for k in ref_keys if k in value}
     rest = {k: v for k, v in value.items() if k not in ref_keys}
     return {**rest, "mesh": ref}

@@ -116,6 +116,14 @@ YCB_ATTRIBUTION = (
     "education; credit it wherever these meshes or data derived from them are used."
 )
 
+PLACEIT_CITATION = (
+    'A. Ferrad, J. Huber, F. Hélénon, J. Gleyze, M. Khoramshahi, S. Doncieux, "Placeit! '
+    'A Framework for Learning Robot Object Placement Skills", Sorbonne Université, '
+    "CNRS, ISIR."
+)
+"""The paper of the Placeit method (authors, title and affiliation only: no venue,
+year or identifier is given here that the project has not been told)."""
+
 _TAGS = ["robotics", "placement", "physics-simulation", "pybullet", "quality-diversity"]
 
 
@@ -200,6 +208,9 @@ def _summary(files: Mapping[str, Path], meta: Mapping[str, Any]) -> dict[str, An
         summary["filled_cells"] = len(pc.unique(success["cell"].drop_null()))
     if "coverage" in meta:
         summary["coverage"] = meta["coverage"]
+    resting = meta.get("resting_poses")
+    if isinstance(resting, Mapping) and "count" in resting:
+        summary["resting_poses"] = resting["count"]
     if PLACEMENTS_FILE in files:
         placements = pq.read_table(files[PLACEMENTS_FILE], columns=["robust"])
         summary["placements"] = placements.num_rows
@@ -226,6 +237,7 @@ class CardFacts(TypedDict, total=False):
         bundle: the folder is an exported bundle (``placeit.bundle/2``) rather than a
             dataset folder (``placeit.dataset/1``; the default).
         notes: warnings for the reader (e.g. why a bundle carries no meshes).
+        report_file: the bundle's report page (relative to the folder), if it has one.
     """
 
     dataset_id: str | None
@@ -235,6 +247,7 @@ class CardFacts(TypedDict, total=False):
     licence: str | None
     bundle: bool
     notes: Sequence[str]
+    report_file: str | None
 
 
 def build_info(folder: Path, **facts: Unpack[CardFacts]) -> dict[str, Any]:
@@ -295,6 +308,9 @@ def build_info(folder: Path, **facts: Unpack[CardFacts]) -> dict[str, Any]:
         info["meshes"] = dict(meshes)
     if scenario_file is not None:
         info["scenario_file"] = scenario_file
+    report_file = facts.get("report_file")
+    if report_file is not None:
+        info["report_file"] = report_file
     if licence is not None:
         info["licence"] = licence
     if notes:
@@ -542,6 +558,12 @@ def render_card(info: Mapping[str, Any]) -> str:
             f"- `{info['scenario_file']}`: the scenario, with mesh paths relative to it "
             "(`placeit run` / `placeit sample` accept it as it is)."
         )
+    if info.get("report_file"):
+        lines.append(
+            f"- `{info['report_file']}`: the dataset's report (coverage, contact heatmap, "
+            "perturbation histogram, pose modes, renders), one self-contained page; the "
+            "numbers behind it are in `report.json` beside it."
+        )
     lines += [
         "",
         *_usage(info),
@@ -590,9 +612,18 @@ def render_card(info: Mapping[str, Any]) -> str:
         "",
     ]
     if summary:
-        keys = ("evaluations", "statuses", "success_rate", "coverage", "filled_cells",
-                "placements", "robust")  # fmt: skip
+        keys = ("evaluations", "statuses", "success_rate", "coverage", "resting_poses",
+                "filled_cells", "placements", "robust")  # fmt: skip
         lines += ["Outcome:", "", *_table([(k, summary[k]) for k in keys if k in summary]), ""]
+        resting = params.get("resting_poses")
+        if "resting_poses" in summary and isinstance(resting, Mapping):
+            lines += [
+                f'`resting_poses` answers "in how many different ways does the object rest": '
+                f"{_escape(str(resting.get('definition', '')))}. `coverage` (the paper's "
+                "measure) counts cells of the 6-D measurement archive, position and yaw "
+                "included.",
+                "",
+            ]
     lines += ["## Meshes: sources and licences", "", *_mesh_section(info)]
     if _uses_ycb(info):
         lines += ["### Attribution", "", YCB_ATTRIBUTION, ""]
@@ -610,7 +641,12 @@ def render_card(info: Mapping[str, Any]) -> str:
         "## Citation",
         "",
         "Generated with Placeit (quality-diversity search for robot object placement). "
-        "Cite the YCB set when YCB meshes are listed above.",
+        "When you use this dataset, cite the Placeit paper:",
+        "",
+        f"> {PLACEIT_CITATION}",
+        "",
+        "and, when YCB meshes are listed above, the YCB Object and Model Set (Calli et "
+        "al., ICAR 2015; the reference is under Attribution).",
         "",
     ]
     return "\n".join(lines)

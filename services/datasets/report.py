@@ -1,8 +1,8 @@
 """A dataset's report: figures, renders and numbers in one self-contained HTML page.
 
 :func:`write_report` runs :func:`placeit.datasets.analysis.analyse_dataset`, draws the
-paper's figures with matplotlib (coverage curve — Fig. 7; contact heatmap — Fig. 5;
-DR-variance histogram with its modes — Fig. 6; random vs robust examples — Fig. 4),
+paper's figures with matplotlib (coverage curve — Fig. 5; contact heatmap — Fig. 6;
+DR-variance histogram with its modes — Fig. 7; random vs robust examples — Fig. 4),
 renders placements with :mod:`placeit.engine.render`, and writes
 
 * ``report.html`` — every figure embedded as a ``data:`` URI, no external reference
@@ -43,13 +43,15 @@ from placeit.datasets.analysis import (
     PlacementSet,
     analyse_dataset,
     colormap,
+    dataset_labels,
     edge_mask,
     load_placements,
-    placement_modes,
     scenario_of,
     scene_geometry,
     write_heatmap,
 )
+from placeit.datasets.analysis.heatmap import HeatmapWeight
+from placeit.datasets.files import published_folder
 from placeit.engine.atomic_files import write_atomic
 from placeit.engine.render import Camera, SceneRenderer, VisualMesh, scene_renderer
 from placeit.engine.scene import resolve_scenario
@@ -72,6 +74,7 @@ failed one job with a ``ParseException`` from the font parser."""
 _ROBUST = "#1a9850"
 _FRAGILE = "#9e9e9e"
 _EDGE = "#d73027"
+_ALL_BAR = "#bdbdbd"
 
 
 # --------------------------------------------------------------------------------------
@@ -245,7 +248,8 @@ def render_grid(
     resolved = resolve_scenario(spec, mesh_dir=mesh_dir)
     scene = scene_geometry(dataset_dir, mesh_dir=mesh_dir, scenario=spec)
     placements = load_placements(dataset_dir)
-    edge = edge_mask(placements, scene)
+    labels = dataset_labels(dataset_dir, placements, scene)
+    edge = labels.edge
     keep = np.ones(len(placements), dtype=bool)
     what = []
     if robust_only:
@@ -255,7 +259,7 @@ def render_grid(
         keep &= ~edge
         what.append("no edge poses")
     if mode is not None:
-        modes = placement_modes(placements, scene)
+        modes = labels.modes(placements, scene, rng=np.random.default_rng(0))
         if not 0 <= mode < len(modes.modes):
             raise AnalysisError(
                 f"no pose mode {mode}: the dataset has {len(modes.modes)} "
@@ -320,6 +324,14 @@ def heatmap_views(heatmap: Heatmap, *, size: int = 300) -> tuple[list[np.ndarray
     return images, [v[2] for v in views]
 
 
+#: How the heatmap's caption names its weight (``placeit.datasets.analysis.heatmap``).
+HEATMAP_WEIGHT_NOTE: dict[str, str] = {
+    "robustness": "−log σ_DR, so the colour shows how robust the contacts are",
+    "paper": "appendix A's fitness − f_min, ≈ a contact frequency",
+    "frequency": "contact frequency, quality not shown",
+}
+
+
 def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heatmap) -> Figure:
     from matplotlib.cm import ScalarMappable
     from matplotlib.colors import ListedColormap, Normalize
@@ -336,7 +348,7 @@ def _heatmap_figure(images: list[np.ndarray], captions: list[str], heatmap: Heat
     fig.suptitle(
         f"Contact heatmap ({heatmap.placements} placements, chunk "
         f"{heatmap.params['height_fraction']:.0%} of the object's height, "
-        f"{heatmap.params['criterion']})",
+        f"{heatmap.params['criterion']}, weight: {HEATMAP_WEIGHT_NOTE[heatmap.params['weight']]})",
         fontsize=10,
     )
     return fig
@@ -422,12 +434,19 @@ def _modes_figure(analysis: DatasetAnalysis) -> Figure:
     robust = np.array(
         [m.count * (m.robust_share if math.isfinite(m.robust_share) else 0.0) for m in modes]
     )
-    ax.barh(y, counts, color=[_EDGE if m.edge else "#bdbdbd" for m in modes], label="all")
-    ax.barh(y, robust, color=_ROBUST, alpha=0.85, label="robust")
+    from matplotlib.patches import Patch
+
+    ax.barh(y, counts, color=[_EDGE if m.edge else _ALL_BAR for m in modes])
+    ax.barh(y, robust, color=_ROBUST, alpha=0.85)
     ax.set_yticks(y, [f"{m.index}: {m.name}" for m in modes], fontsize=8)
     ax.set_xlabel("placements")
     ax.set_title("Placement modes", fontsize=10)
-    ax.legend(fontsize=8)
+    # Explicit entries: one per bar colour drawn (an edge mode's bar has its own colour).
+    handles = [Patch(color=_ALL_BAR, label="all")]
+    if any(m.edge for m in modes):
+        handles.append(Patch(color=_EDGE, label="all, edge poses (held by the support's edge)"))
+    handles.append(Patch(color=_ROBUST, alpha=0.85, label="robust"))
+    ax.legend(handles=handles, fontsize=8)
     fig.tight_layout()
     return fig
 
@@ -437,8 +456,13 @@ def _modes_figure(analysis: DatasetAnalysis) -> Figure:
 # --------------------------------------------------------------------------------------
 
 
-def _qdgp_section(dataset_dir: Path, placements: PlacementSet) -> dict[str, Any]:
+def _qdgp_section(
+    dataset_dir: Path, placements: PlacementSet, metadata: Mapping[str, Any]
+) -> dict[str, Any]:
     out: dict[str, Any] = {"present": False}
+    options = (metadata.get("qdgp") or {}).get("options") or {}
+    if isinstance(options.get("pairs_per_placement"), int):
+        out["pairs_per_placement_cap"] = options["pairs_per_placement"]
     grasps = dataset_dir / GRASPS_FILE
     pairs = dataset_dir / GRASP_PLACE_PAIRS_FILE
     if grasps.is_file():
@@ -543,6 +567,19 @@ def _qdgp_figure(section: dict[str, Any]) -> Figure:
     )
     keys = sorted(int(k) for k in hist)
     ax.bar(keys, [hist[str(k)] for k in keys], color="#4575b4")
+    cap = section.get("pairs_per_placement_cap")
+    if cap is not None:
+        # Placements with every grasp tried valid pile up at the cap: not a natural mode.
+        ax.axvline(cap + 0.5, color="#555", lw=0.8, ls="--")
+        ax.annotate(
+            f"cap: pairs_per_placement = {cap}\n(at most {cap} grasps tried per placement)",
+            (cap - 0.7, 0.97),
+            xycoords=("data", "axes fraction"),
+            ha="right",
+            va="top",
+            fontsize=7.5,
+            color="#333",
+        )
     ax.set_xlabel(
         "valid grasps per placement" if "valid_grasps" in section else "pairs per placement"
     )
@@ -781,6 +818,9 @@ class ReportOptions(TypedDict, total=False):
         examples: placements per row of the random-vs-robust figure (default 6).
         samples_per_mode: renders per pose mode and per variance mode (default 4).
         exclude_edges: leave edge poses out of the heatmap and histogram (default no).
+        heatmap_weight: the heatmap's weight, ``"robustness"``, ``"paper"`` or
+            ``"frequency"`` (default: robustness when the placements have DR labels,
+            which shows quality, else frequency; see :func:`analyse_dataset`).
         seed: seeds every random choice of placements (default 0).
         extra_sections: sections added after the report's own (:class:`ReportSection`;
             default none).
@@ -792,6 +832,7 @@ class ReportOptions(TypedDict, total=False):
     examples: int
     samples_per_mode: int
     exclude_edges: bool
+    heatmap_weight: HeatmapWeight | None
     seed: int
     extra_sections: Sequence[ReportSection]
 
@@ -836,6 +877,7 @@ def gather_report(
         references=references,
         mesh_dir=mesh_dir,
         exclude_edges=options.get("exclude_edges", False),
+        heatmap_weight=options.get("heatmap_weight"),
         seed=int(seeds[0].generate_state(1)[0]),
     )
     progress("analysis", 1, 1)
@@ -887,7 +929,7 @@ def gather_report(
         examples_per_row=examples,
         mode_samples=tuple(strips),
         samples_per_mode=samples_per_mode,
-        qdgp=_qdgp_section(dataset_dir, p),
+        qdgp=_qdgp_section(dataset_dir, p, analysis.metadata),
         cross=_cross_check_section(p),
         extra_sections=list(extra_sections),
     )
@@ -1008,7 +1050,7 @@ def render_report(
     )
     context: dict[str, Any] = {
         "title": f"Placeit report: {analysis.scene.name}",
-        "dataset": str(data.dataset_dir),
+        "dataset": str(published_folder(data.dataset_dir)),  # not the staging folder
         "meta": meta,
         "scenario": meta.get("scenario", {}),
         "parameters_json": json.dumps(_parameters(meta), indent=1, default=_json_default),
@@ -1018,6 +1060,7 @@ def render_report(
         "heatmap": analysis.heatmap,
         "histogram": analysis.histogram,
         "pose_modes": analysis.pose_modes.modes,
+        "resting": analysis.resting_poses,
         "figures": {k: figure_uri(v) for k, v in figures.items()},
         "mode_mark": _mode_mark,
         "qdgp": data.qdgp,

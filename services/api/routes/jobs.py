@@ -22,6 +22,7 @@ from pydantic import ValidationError
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner, bearer_scheme
 from placeit.api.errors import ApiError, responses
+from placeit.api.paging import Paging
 from placeit.api.views import job_public
 from placeit.catalog import InvalidApiKey, Job, JobStatus, MeshNotFound, ScenarioNotFound
 from placeit.schemas.api import JobCreate, JobList, JobPublic, JobStatusName
@@ -34,7 +35,6 @@ logger = logging.getLogger(__name__)
 
 router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
 
-MAX_PAGE = 200
 IDEMPOTENCY_PATTERN = r"^[\x21-\x7e]{1,255}$"
 
 _EXAMPLES = {
@@ -147,7 +147,6 @@ def _submit(ctx: ApiContext, owner: str, body: JobCreate, key: str | None) -> Jo
 @router.post(
     "",
     status_code=202,
-    response_model=JobPublic,
     summary="Submit a job",
     description=(
         "Queues a search job (scenario, method, budget, seed, DR and QDGP options). The job "
@@ -182,7 +181,6 @@ async def submit(
 
 @router.get(
     "",
-    response_model=JobList,
     summary="List your jobs",
     description="This key's jobs, newest first, optionally with one status.",
     responses=responses(401, 422),
@@ -193,18 +191,12 @@ async def list_jobs(
     status: Annotated[
         JobStatusName | None, Query(description="Only jobs with this status.")
     ] = None,
-    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
+    *,
+    paging: Paging,
 ) -> JobList:
     """A page of this key's jobs."""
-    rows = await ctx.db(ctx.queue.list_jobs, owner, status, limit=limit + 1, offset=offset)
-    more = len(rows) > limit
-    return JobList(
-        items=[job_public(j) for j in rows[:limit]],
-        limit=limit,
-        offset=offset,
-        next_offset=offset + limit if more else None,
-    )
+    page = await paging.read(ctx, ctx.queue.list_jobs, owner, status)
+    return page.answer(JobList, [job_public(j) for j in page.rows])
 
 
 JobId = Annotated[str, Path(max_length=64, description="The job id.")]
@@ -212,7 +204,6 @@ JobId = Annotated[str, Path(max_length=64, description="The job id.")]
 
 @router.get(
     "/{job_id}",
-    response_model=JobPublic,
     summary="Get a job",
     description="Status, evaluations done / budget, coverage so far, ETA and the last error.",
     responses=responses(401, 404, 422),
@@ -226,7 +217,6 @@ async def get_job(ctx: Ctx, owner: Owner, job_id: JobId) -> JobPublic:
 @router.post(
     "/{job_id}/cancel",
     status_code=202,
-    response_model=JobPublic,
     summary="Cancel a job",
     description=(
         "A queued job is cancelled at once; a running one stops at its worker's next "

@@ -5,13 +5,14 @@ from __future__ import annotations
 from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Body, Path, Query
+from fastapi import APIRouter, Body, Path
 from pydantic import ValidationError
 from starlette.concurrency import run_in_threadpool
 
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner
 from placeit.api.errors import ApiError, responses
+from placeit.api.paging import Paging
 from placeit.api.views import scenario_public
 from placeit.catalog import MeshNotFound
 from placeit.schemas.api import (
@@ -24,8 +25,6 @@ from placeit.schemas.api import (
 from placeit.schemas.scenario import ScenarioSpec
 
 router = APIRouter(prefix="/v1/scenarios", tags=["scenarios"])
-
-MAX_PAGE = 200
 
 _EXAMPLES = {
     "uploaded-on-builtin": {
@@ -102,7 +101,7 @@ def _mesh_ref(ctx: ApiContext, owner: str, role: str, body: Any) -> dict[str, An
         upload_scale = float(report.get("scale") or 1.0)
         if extents.shape == (3,) and upload_scale > 0:
             _check_extents(extents / upload_scale * body.scale, role)
-        return {"mesh_id": body.mesh_id}
+        return {"mesh_id": body.mesh_id, **({"repair": True} if body.repair else {})}
     names = builtin_mesh_names()
     if body.builtin not in names:
         raise ApiError(
@@ -112,7 +111,7 @@ def _mesh_ref(ctx: ApiContext, owner: str, role: str, body: Any) -> dict[str, An
             field=f"{role}.builtin",
         )
     _check_extents(np.asarray(_builtin_extents(body.builtin)) * body.scale, role)
-    return {"builtin": body.builtin}
+    return {"builtin": body.builtin, **({"repair": True} if body.repair else {})}
 
 
 def build_scenario(ctx: ApiContext, owner: str, body: ScenarioCreate) -> ScenarioSpec:
@@ -168,7 +167,6 @@ def _create(ctx: ApiContext, owner: str, body: ScenarioCreate) -> ScenarioPublic
 @router.post(
     "",
     status_code=201,
-    response_model=ScenarioPublic,
     summary="Create a scenario",
     description=(
         "An object and a support, each an uploaded `mesh_id` (yours) or a `builtin` mesh, "
@@ -209,7 +207,6 @@ def _builtins() -> BuiltinScenarioList:
 
 @router.get(
     "/builtin",
-    response_model=BuiltinScenarioList,
     summary="List the built-in scenarios",
     description="The built-in scenarios (usable as `scenario` in POST /v1/jobs) and the "
     "built-in mesh names (usable as `builtin` in POST /v1/scenarios).",
@@ -222,31 +219,18 @@ async def list_builtin(owner: Owner) -> BuiltinScenarioList:
 
 @router.get(
     "",
-    response_model=ScenarioList,
     summary="List your scenarios",
     description="Scenarios created with this API key, newest first.",
     responses=responses(401, 422),
 )
-async def list_scenarios(
-    ctx: Ctx,
-    owner: Owner,
-    limit: Annotated[int, Query(ge=1, le=MAX_PAGE)] = 50,
-    offset: Annotated[int, Query(ge=0, le=10_000_000)] = 0,
-) -> ScenarioList:
+async def list_scenarios(ctx: Ctx, owner: Owner, paging: Paging) -> ScenarioList:
     """This key's scenarios."""
-    rows = await ctx.db(ctx.repo.list_scenarios, owner, limit=limit + 1, offset=offset)
-    more = len(rows) > limit
-    return ScenarioList(
-        items=[scenario_public(s) for s in rows[:limit]],
-        limit=limit,
-        offset=offset,
-        next_offset=offset + limit if more else None,
-    )
+    page = await paging.read(ctx, ctx.repo.list_scenarios, owner)
+    return page.answer(ScenarioList, [scenario_public(s) for s in page.rows])
 
 
 @router.get(
     "/{scenario_id}",
-    response_model=ScenarioPublic,
     summary="Get a scenario",
     description="404 unless this API key created it.",
     responses=responses(401, 404, 422),
