@@ -37,15 +37,15 @@ from placeit.workers.executors import LocalExecutor
 from placeit.workers.pipeline import JobContext
 
 SCENARIOS = (
-    "mug-on-table",
     "banana-on-table",
-    "power-drill-on-table",
+    "mug-on-table",
     "peg-in-hole",
     "spoon-in-mug",
+    "bowl-on-plate",
     "screwdriver-on-support",
     "hanging-mug",
 )
-"""Table I's scenarios (our choice of seven of the built-ins; ``--scenarios`` to change)."""
+"""The seven scenarios of the paper's Table I, in its order (``--scenarios`` to change)."""
 
 SELECTS = ("random", "robust")
 
