@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
-from placeit.engine.deploy.contracts import World, WorldPhysics
+from placeit.engine.deploy.contracts import PickPlace, World, WorldPhysics
 from placeit.engine.deploy.episode import (
     EpisodePlanner,
     EpisodeResults,
@@ -181,7 +181,7 @@ class DeployBench:
                 seed: int = seed,
                 plan_seed: np.random.SeedSequence = plan_seed,
             ) -> PlannedEpisode:
-                return planner.plan(
+                pair = PickPlace(
                     pick_position=pick_pos,
                     pick_quat=pick_quat,
                     target_position=target_pos,
@@ -189,6 +189,9 @@ class DeployBench:
                     grasp_position=_writable(episodes.grasp_position[i]),
                     grasp_quat=_writable(episodes.grasp_quat[i]),
                     open_width=width,
+                )
+                return planner.plan(
+                    pair,
                     rng=np.random.default_rng(plan_seed),
                     seed=seed,
                     timeout=task.options.planning_timeout,

@@ -19,25 +19,19 @@ import numpy as np
 
 from placeit.engine.body import canonical_quat
 from placeit.engine.bullet import pybullet
+from placeit.engine.deploy.panda import ARM_JOINTS, FINGER_JOINTS, panda_urdf_path
 
 __all__ = [
     "ACCELERATION_LIMITS",
-    "ARM_JOINTS",
-    "FINGER_JOINTS",
     "HAND_LINK",
     "HOME",
     "JointLimits",
     "PandaModel",
     "panda_limits",
-    "panda_urdf_path",
 ]
 
 logger = logging.getLogger(__name__)
 
-#: The arm's 7 revolute joints, base to flange.
-ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
-#: The two prismatic finger joints (left along +y, right along −y of the hand frame).
-FINGER_JOINTS: tuple[str, str] = ("panda_finger_joint1", "panda_finger_joint2")
 #: The hand link: its frame is the QDGP hand frame.
 HAND_LINK = "panda_hand"
 #: Joint acceleration limits, rad/s² — Franka Emika, "Robot and interface
@@ -49,13 +43,6 @@ ACCELERATION_LIMITS = np.array([15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0])
 #: straight down, its fingers closing along the base's y axis, the hand frame 0.31 m in
 #: front of the base and 0.59 m above it (the TCP 0.485 m above it).
 HOME = np.array([0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4])
-
-
-def panda_urdf_path() -> Path:
-    """The Panda URDF shipped with pybullet_data."""
-    import pybullet_data
-
-    return Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
 
 
 @dataclass(frozen=True)
@@ -88,10 +75,10 @@ def panda_limits(urdf: Path | None = None) -> JointLimits:
     """The Panda's joint limits, read from its URDF.
 
     Args:
-        urdf: the URDF (default: :func:`panda_urdf_path`).
+        urdf: the URDF (default: :func:`~placeit.engine.deploy.panda.panda_urdf_path`).
 
     Returns:
-        The limits of :data:`ARM_JOINTS` (and the finger travel).
+        The limits of :data:`~placeit.engine.deploy.panda.ARM_JOINTS` (and the finger travel).
 
     Raises:
         ValueError: a joint or its ``<limit>`` is missing.
@@ -137,8 +124,8 @@ class PandaModel:
 
     Attributes:
         body: the multibody id.
-        arm_joints: (7,) joint indices of :data:`ARM_JOINTS`.
-        finger_joints: (2,) joint indices of :data:`FINGER_JOINTS`.
+        arm_joints: (7,) joint indices of :data:`~placeit.engine.deploy.panda.ARM_JOINTS`.
+        finger_joints: (2,) joint indices of :data:`~placeit.engine.deploy.panda.FINGER_JOINTS`.
         hand_link: link index of ``panda_hand``.
         limits: :func:`panda_limits`.
     """

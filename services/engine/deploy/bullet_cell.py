@@ -19,7 +19,14 @@ from placeit.engine.deploy.cell import floor_height_world, pick_table_spec
 from placeit.engine.deploy.contracts import CellLayout
 from placeit.schemas.scenario import Friction
 
-__all__ = ["CellBodies", "add_cell_bodies", "body_from_object", "object_from_body", "set_friction"]
+__all__ = [
+    "CellBodies",
+    "add_cell_bodies",
+    "body_from_object",
+    "object_from_body",
+    "scale_friction",
+    "set_friction",
+]
 
 
 @dataclass(frozen=True)
@@ -71,18 +78,22 @@ def add_cell_bodies(client: int, layout: CellLayout, *, friction_scale: float = 
     return CellBodies(pick_table=table, floor=floor)
 
 
-def set_friction(client: int, body: int, friction: Friction, scale: float = 1.0) -> None:
-    """A static body's friction (times ``scale``), no restitution, no collision margin."""
+def scale_friction(client: int, body: int, friction: Friction, scale: float = 1.0) -> None:
+    """Set a body's (base link's) friction coefficients to ``friction`` times ``scale``."""
     pybullet.changeDynamics(
         body,
         -1,
         lateralFriction=friction.lateral * scale,
         spinningFriction=friction.spinning * scale,
         rollingFriction=friction.rolling * scale,
-        restitution=0.0,
-        collisionMargin=0.0,
         physicsClientId=client,
     )
+
+
+def set_friction(client: int, body: int, friction: Friction, scale: float = 1.0) -> None:
+    """A static body's friction (times ``scale``), no restitution, no collision margin."""
+    scale_friction(client, body, friction, scale)
+    pybullet.changeDynamics(body, -1, restitution=0.0, collisionMargin=0.0, physicsClientId=client)
 
 
 def body_from_object(

@@ -46,7 +46,12 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.body import canonical_quat
 from placeit.engine.bullet import pybullet
 from placeit.engine.deploy.arm import PandaModel
-from placeit.engine.deploy.bullet_cell import add_cell_bodies, body_from_object, object_from_body
+from placeit.engine.deploy.bullet_cell import (
+    add_cell_bodies,
+    body_from_object,
+    object_from_body,
+    scale_friction,
+)
 from placeit.engine.deploy.contracts import (
     CellLayout,
     EpisodeScript,
@@ -57,7 +62,6 @@ from placeit.engine.deploy.contracts import (
 from placeit.engine.scene import ResolvedScenario
 from placeit.engine.simulation import Simulation
 from placeit.schemas.grasping import HandSpec
-from placeit.schemas.scenario import Friction
 
 __all__ = ["COLLISION_FORCE", "COUPLING_FORCE", "BulletWorld", "draw_world_physics"]
 
@@ -144,9 +148,9 @@ class BulletWorld:
         self.model = PandaModel(c, self.layout.base_position, self.layout.base_quat)
         self.cell = add_cell_bodies(c, self.layout, friction_scale=fs)
         self.environment = (*sim.support_ids, self.cell.pick_table, self.cell.floor)
-        _scale_friction(c, sim.object_id, self.scenario.object_friction, fs)
+        scale_friction(c, sim.object_id, self.scenario.object_friction, fs)
         for body in sim.support_ids:
-            _scale_friction(c, body, self.scenario.support_friction, fs)
+            scale_friction(c, body, self.scenario.support_friction, fs)
         mp = sim.body.mass_properties
         pybullet.changeDynamics(
             sim.object_id,
@@ -186,16 +190,7 @@ class BulletWorld:
     def execute(
         self, script: EpisodeScript, physics: WorldPhysics, rng: np.random.Generator
     ) -> ExecutionTrace:
-        """Run ``script`` from its start to rest and report what happened.
-
-        Args:
-            script: the planned episode.
-            physics: how this world differs from the data's.
-            rng: draws the tracking offsets.
-
-        Returns:
-            The trace.
-        """
+        """See `World.execute`; ``rng`` draws the tracking offsets."""
         sim = self._build(physics)
         r_pick = Rotation.from_rotvec(physics.pick_rotation_noise) * Rotation.from_quat(
             script.object_quat
@@ -377,14 +372,3 @@ class _EpisodeState:
         self.collision = False
         self.length = 0.0
         self.last_q: np.ndarray | None = None
-
-
-def _scale_friction(client: int, body: int, friction: Friction, scale: float) -> None:
-    pybullet.changeDynamics(
-        body,
-        -1,
-        lateralFriction=friction.lateral * scale,
-        spinningFriction=friction.spinning * scale,
-        rollingFriction=friction.rolling * scale,
-        physicsClientId=client,
-    )

@@ -26,6 +26,7 @@ __all__ = [
     "GripperCommand",
     "JointTrajectory",
     "Outcome",
+    "PickPlace",
     "Segment",
     "World",
     "WorldPhysics",
@@ -123,6 +124,29 @@ class Segment:
     gripper: GripperCommand
     settle: float
     attached: bool
+
+
+@dataclass(frozen=True)
+class PickPlace:
+    """One grasp–place pair to plan: the object's poses in the world, the grasp on it.
+
+    Attributes:
+        pick_position: (3,) m, the object mesh frame at the pick pose, in the world.
+        pick_quat: (4,) xyzw.
+        target_position: (3,) m, the target placement (object mesh frame) in the world.
+        target_quat: (4,) xyzw.
+        grasp_position: (3,) m, the hand frame in the object mesh frame.
+        grasp_quat: (4,) xyzw.
+        open_width: m, the opening between the pads before grasping (0–0.08).
+    """
+
+    pick_position: np.ndarray
+    pick_quat: np.ndarray
+    target_position: np.ndarray
+    target_quat: np.ndarray
+    grasp_position: np.ndarray
+    grasp_quat: np.ndarray
+    open_width: float
 
 
 @dataclass(frozen=True)

@@ -41,6 +41,7 @@ from placeit.engine.deploy.contracts import (
     EpisodeScript,
     ExecutionTrace,
     Outcome,
+    PickPlace,
     World,
     WorldPhysics,
 )
@@ -331,14 +332,8 @@ class EpisodePlanner:
 
     def plan(
         self,
+        pair: PickPlace,
         *,
-        pick_position: np.ndarray,
-        pick_quat: np.ndarray,
-        target_position: np.ndarray,
-        target_quat: np.ndarray,
-        grasp_position: np.ndarray,
-        grasp_quat: np.ndarray,
-        open_width: float,
         rng: np.random.Generator,
         seed: int,
         timeout: float,
@@ -346,13 +341,7 @@ class EpisodePlanner:
         """Plan one episode (object poses in the world; grasp in the object frame).
 
         Args:
-            pick_position: (3,) m, the object mesh frame at the pick pose, world.
-            pick_quat: (4,) xyzw.
-            target_position: (3,) m, the target placement in the world.
-            target_quat: (4,) xyzw.
-            grasp_position: (3,) m, the hand frame in the object mesh frame.
-            grasp_quat: (4,) xyzw.
-            open_width: m, the opening before grasping.
+            pair: the object's pick and target poses, the grasp and the opening.
             rng: the plan's IK seeds' draws.
             seed: the planner's seed.
             timeout: s per free move.
@@ -368,16 +357,14 @@ class EpisodePlanner:
         model = self.scene.model
         t0 = time.perf_counter()
         check = np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(1,)))
-        for obj_p, obj_q in ((pick_position, pick_quat), (target_position, target_quat)):
-            hand_p, hand_q = hand_in_world(obj_p, obj_q, grasp_position, grasp_quat)
+        poses = ((pair.pick_position, pair.pick_quat), (pair.target_position, pair.target_quat))
+        for obj_p, obj_q in poses:
+            hand_p, hand_q = hand_in_world(obj_p, obj_q, pair.grasp_position, pair.grasp_quat)
             solve_ik(model, hand_p, hand_q, HOME, check)
         t1 = time.perf_counter()
         script = plan_episode(
-            self.scene, model, pick_position=pick_position, pick_quat=pick_quat,
-            target_position=target_position, target_quat=target_quat,
-            grasp_position=grasp_position, grasp_quat=grasp_quat, open_width=open_width,
-            q_start=HOME, rng=rng, seed=seed, timeout=timeout,
-        )  # fmt: skip
+            self.scene, model, pair, q_start=HOME, rng=rng, seed=seed, timeout=timeout
+        )
         return PlannedEpisode(script, t1 - t0, time.perf_counter() - t1)
 
     def close(self) -> None:

@@ -39,27 +39,21 @@ from pathlib import Path
 
 import mujoco
 
+from placeit.engine.deploy.panda import ARM_JOINTS, FINGER_JOINTS, panda_urdf_path
 from placeit.schemas.grasping import HandSpec
 
 __all__ = [
     "ARM_BITS",
-    "ARM_JOINTS",
     "FINGER_ACTUATORS",
     "FINGER_BITS",
     "FINGER_CLOSED_TARGET",
-    "FINGER_JOINTS",
     "FINGER_LINKS",
     "FINGER_POSITION_GAIN",
     "HAND_BODY",
     "PANDA_LINKS",
     "panda_spec",
-    "panda_urdf_path",
 ]
 
-#: The arm's revolute joints, base to flange (the URDF's names).
-ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
-#: The finger joints (left opens along the hand's +y, right along −y).
-FINGER_JOINTS: tuple[str, str] = ("panda_finger_joint1", "panda_finger_joint2")
 #: The finger links (bodies), left then right.
 FINGER_LINKS: tuple[str, str] = ("panda_leftfinger", "panda_rightfinger")
 #: The QDGP hand frame's body.
@@ -89,20 +83,6 @@ FINGER_BITS = (4, 0)
 _FORCE_BOUND = 2.0
 
 
-def panda_urdf_path() -> Path:
-    """``pybullet_data/franka_panda/panda.urdf``.
-
-    Raises:
-        FileNotFoundError: pybullet_data has no Panda.
-    """
-    import pybullet_data  # data only: the package holds files, no PyBullet code runs
-
-    path = Path(pybullet_data.getDataPath()) / "franka_panda" / "panda.urdf"
-    if not path.is_file():
-        raise FileNotFoundError(f"the Panda's URDF is missing: {path}")
-    return path
-
-
 def _urdf_text(urdf: Path) -> str:
     """The URDF with absolute mesh paths and MuJoCo's compiler options inserted."""
     text = urdf.read_text()
@@ -122,7 +102,7 @@ def panda_spec(hand: HandSpec, urdf: Path | None = None) -> mujoco.MjSpec:
     Args:
         hand: the hand's description (finger force and friction; the geometry is the
             URDF's, which is QDGP's Panda hand).
-        urdf: the URDF (default :func:`panda_urdf_path`).
+        urdf: the URDF (default :func:`~placeit.engine.deploy.panda.panda_urdf_path`).
 
     Returns:
         The spec: ``panda_link0`` at the spec's world origin, the actuators of the

@@ -96,16 +96,15 @@ from placeit.engine.deploy.contracts import (
     WorldPhysics,
 )
 from placeit.engine.deploy.mujoco_arm import (
-    ARM_JOINTS,
     FINGER_ACTUATORS,
     FINGER_CLOSED_TARGET,
-    FINGER_JOINTS,
     FINGER_LINKS,
     FINGER_POSITION_GAIN,
     HAND_BODY,
     PANDA_LINKS,
     panda_spec,
 )
+from placeit.engine.deploy.panda import ARM_JOINTS, FINGER_JOINTS
 from placeit.engine.mujoco_scene import (
     OBJECT_BODY,
     MujocoScene,
@@ -373,15 +372,7 @@ class MujocoWorld:
     def execute(
         self, script: EpisodeScript, physics: WorldPhysics, rng: np.random.Generator
     ) -> ExecutionTrace:
-        """Run ``script`` from its start to rest and report what happened.
-
-        Args:
-            script: the planned episode.
-            physics: how this world differs from the data's.
-            rng: draws of the tracking error (the only randomness of the world).
-
-        Returns:
-            The trace (module docstring).
+        """See `World.execute`; the trace is described in the module docstring.
 
         Raises:
             ValueError: the script or the physics is malformed, or the simulation

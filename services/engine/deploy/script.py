@@ -40,7 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.arm import PandaModel
-from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, Segment
+from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, PickPlace, Segment
 from placeit.engine.deploy.ik import IkFailed, pose_error, solve_ik
 from placeit.engine.deploy.planning import PlanFailed, PlanningScene, plan_path, time_parameterize
 
@@ -88,14 +88,8 @@ def _back(position: np.ndarray, quat: np.ndarray, distance: float) -> np.ndarray
 def plan_episode(
     scene: PlanningScene,
     model: PandaModel,
+    pair: PickPlace,
     *,
-    pick_position: np.ndarray,
-    pick_quat: np.ndarray,
-    target_position: np.ndarray,
-    target_quat: np.ndarray,
-    grasp_position: np.ndarray,
-    grasp_quat: np.ndarray,
-    open_width: float,
     q_start: np.ndarray,
     rng: np.random.Generator,
     seed: int,
@@ -106,13 +100,7 @@ def plan_episode(
     Args:
         scene: the planning scene (its object state is changed).
         model: the arm in ``scene`` (``scene.model``).
-        pick_position: (3,) m, the object mesh frame at the pick pose, in the world.
-        pick_quat: (4,) xyzw.
-        target_position: (3,) m, the target placement (object mesh frame) in the world.
-        target_quat: (4,) xyzw.
-        grasp_position: (3,) m, the hand frame in the object mesh frame.
-        grasp_quat: (4,) xyzw.
-        open_width: m, the opening between the pads before grasping (0–0.08).
+        pair: the object's pick and target poses, the grasp and the opening.
         q_start: (7,) rad, the arm's configuration at the start.
         rng: draws IK seeds.
         seed: seeds the planner (each free move gets ``seed`` + its index).
@@ -126,15 +114,10 @@ def plan_episode(
         PlanFailed: a free move has no path.
     """
     limits = model.limits
-    pick_p, pick_q = np.asarray(pick_position, float), canonical_quat(np.asarray(pick_quat, float))
-    tgt_p, tgt_q = (
-        np.asarray(target_position, float),
-        canonical_quat(np.asarray(target_quat, float)),
-    )
-    grasp_p, grasp_q = (
-        np.asarray(grasp_position, float),
-        canonical_quat(np.asarray(grasp_quat, float)),
-    )
+    open_width = pair.open_width
+    pick_p, pick_q = _pose(pair.pick_position, pair.pick_quat)
+    tgt_p, tgt_q = _pose(pair.target_position, pair.target_quat)
+    grasp_p, grasp_q = _pose(pair.grasp_position, pair.grasp_quat)
     q_start = np.asarray(q_start, dtype=np.float64).reshape(7)
     hand_pick_p, hand_q_pick = hand_in_world(pick_p, pick_q, grasp_p, grasp_q)
     hand_place_p, hand_q_place = hand_in_world(tgt_p, tgt_q, grasp_p, grasp_q)
@@ -184,6 +167,11 @@ def plan_episode(
         target_position=tgt_p,
         target_quat=tgt_q,
     )
+
+
+def _pose(position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(3,) m and canonical (4,) xyzw float arrays of a pose."""
+    return np.asarray(position, float), canonical_quat(np.asarray(quat, float))
 
 
 def _descent(

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.deploy.arm import HOME
 from placeit.engine.deploy.bullet_world import BulletWorld
 from placeit.engine.deploy.cell import cell_layout
-from placeit.engine.deploy.contracts import EpisodeScript, Segment, WorldPhysics
+from placeit.engine.deploy.contracts import EpisodeScript, PickPlace, Segment, WorldPhysics
 from placeit.engine.deploy.ik import pose_error, solve_ik
 from placeit.engine.deploy.planning import PlanningScene, time_parameterize
 from placeit.engine.deploy.script import plan_episode
@@ -53,13 +53,15 @@ def test_the_cube_is_lifted_carried_and_placed(scene: PlanningScene, world: Bull
     script = plan_episode(
         scene,
         scene.model,
-        pick_position=pick,
-        pick_quat=UPRIGHT,
-        target_position=target,
-        target_quat=UPRIGHT,
-        grasp_position=GRASP_P,
-        grasp_quat=DOWN.as_quat(),
-        open_width=0.07,
+        PickPlace(
+            pick_position=pick,
+            pick_quat=UPRIGHT,
+            target_position=target,
+            target_quat=UPRIGHT,
+            grasp_position=GRASP_P,
+            grasp_quat=DOWN.as_quat(),
+            open_width=0.07,
+        ),
         q_start=HOME,
         rng=np.random.default_rng(0),
         seed=0,

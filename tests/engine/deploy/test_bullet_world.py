@@ -9,7 +9,13 @@ from scipy.spatial.transform import Rotation
 from placeit.engine.deploy.arm import HOME
 from placeit.engine.deploy.bullet_world import BulletWorld, draw_world_physics
 from placeit.engine.deploy.cell import cell_layout
-from placeit.engine.deploy.contracts import EpisodeScript, JointTrajectory, Segment, WorldPhysics
+from placeit.engine.deploy.contracts import (
+    EpisodeScript,
+    JointTrajectory,
+    PickPlace,
+    Segment,
+    WorldPhysics,
+)
 from placeit.engine.deploy.ik import IkFailed, pose_error
 from placeit.engine.deploy.planning import PlanningScene
 from placeit.engine.deploy.script import plan_episode
@@ -48,13 +54,15 @@ def _plan(scene: PlanningScene, target: np.ndarray, seed: int = 0) -> EpisodeScr
     return plan_episode(
         scene,
         scene.model,
-        pick_position=pick,
-        pick_quat=UPRIGHT,
-        target_position=target,
-        target_quat=UPRIGHT,
-        grasp_position=GRASP_P,
-        grasp_quat=GRASP_Q,
-        open_width=0.03,
+        PickPlace(
+            pick_position=pick,
+            pick_quat=UPRIGHT,
+            target_position=target,
+            target_quat=UPRIGHT,
+            grasp_position=GRASP_P,
+            grasp_quat=GRASP_Q,
+            open_width=0.03,
+        ),
         q_start=HOME,
         rng=np.random.default_rng(seed),
         seed=seed,

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.deploy.contracts import ExecutionTrace, World, WorldPhysics
+from placeit.engine.deploy.contracts import ExecutionTrace, PickPlace, World, WorldPhysics
 from placeit.engine.deploy.episode import (
     EpisodePlanner,
     EpisodeResults,
@@ -68,10 +68,13 @@ def _episode(
     pick = layout.pick_table_position + PICK
 
     def plan() -> object:
-        return planner.plan(
+        pair = PickPlace(
             pick_position=pick, pick_quat=np.array([0.0, 0.0, 0.0, 1.0]),
             target_position=layout.support_position + target, target_quat=TARGET_QUAT,
             grasp_position=GRASP_POSITION, grasp_quat=GRASP_QUAT, open_width=0.03,
+        )  # fmt: skip
+        return planner.plan(
+            pair,
             rng=np.random.default_rng(seed), seed=seed, timeout=1.5,
         )  # fmt: skip
 

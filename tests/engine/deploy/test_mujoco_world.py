@@ -26,16 +26,13 @@ from placeit.engine.deploy.contracts import (
     EpisodeScript,
     ExecutionTrace,
     JointTrajectory,
+    PickPlace,
     Segment,
     WorldPhysics,
 )
-from placeit.engine.deploy.mujoco_arm import (
-    ARM_JOINTS,
-    HAND_BODY,
-    panda_spec,
-    panda_urdf_path,
-)
+from placeit.engine.deploy.mujoco_arm import HAND_BODY, panda_spec
 from placeit.engine.deploy.mujoco_world import ARM_PREFIX, MujocoWorld
+from placeit.engine.deploy.panda import ARM_JOINTS, panda_urdf_path
 from placeit.engine.deploy.planning import PlanningScene
 from placeit.engine.deploy.script import plan_episode
 from placeit.engine.scenarios import builtin_scenario
@@ -341,13 +338,15 @@ def test_a_mug_pick_and_place_episode_succeeds(
     script = plan_episode(
         planning,
         planning.model,
-        pick_position=planning.layout.pick_table_position + np.array([*pick_offset, 0.0]),
-        pick_quat=_IDENTITY,  # upright, at rest
-        target_position=target,
-        target_quat=target_quat,
-        grasp_position=tcp - hand.apply(_TCP),
-        grasp_quat=hand.as_quat(),
-        open_width=opening,
+        PickPlace(
+            pick_position=planning.layout.pick_table_position + np.array([*pick_offset, 0.0]),
+            pick_quat=_IDENTITY,  # upright, at rest
+            target_position=target,
+            target_quat=target_quat,
+            grasp_position=tcp - hand.apply(_TCP),
+            grasp_quat=hand.as_quat(),
+            open_width=opening,
+        ),
         q_start=HOME,
         rng=np.random.default_rng(0),
         seed=0,
