@@ -23,6 +23,7 @@ import numpy as np
 import pyarrow as pa
 
 from placeit.engine.grasping import GraspResults, PairResults
+from placeit.engine.records import RowRecords
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_SCHEMA, GRASPS_SCHEMA
 
 __all__ = [
@@ -35,7 +36,7 @@ __all__ = [
 
 
 @dataclass(frozen=True)
-class GraspSet:
+class GraspSet(RowRecords):
     """The grasps a job pairs with its placements: the grasp search's elites.
 
     Attributes:
@@ -58,9 +59,6 @@ class GraspSet:
     fitness: np.ndarray
     measures: np.ndarray
     cells: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.grasp_id)
 
     @staticmethod
     def of(results: GraspResults, cells: np.ndarray, index: np.ndarray) -> GraspSet:

@@ -36,6 +36,7 @@ from placeit.engine.deploy.episode import (
 from placeit.engine.records import RowRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions, DeployWorld
+from placeit.workers.bench import Bench, writable
 
 __all__ = ["OPEN_MARGIN", "DeployBench", "DeployTask", "EpisodeInputs"]
 
@@ -105,20 +106,11 @@ def _compose(
     return pos, canonical_quat((rot * Rotation.from_quat(quat)).as_quat())
 
 
-def _writable(values: np.ndarray) -> np.ndarray:
-    """A float64 copy: arrays from Ray's object store are read-only."""
-    return np.array(values, dtype=np.float64, copy=True)
-
-
-class DeployBench:
-    """The deployment's engine objects of one backend (one per process or actor).
-
-    Args:
-        resolved: the job's scenario, meshes loaded.
-    """
+class DeployBench(Bench):
+    """The deployment's engine objects of one backend (see `Bench`)."""
 
     def __init__(self, resolved: ResolvedScenario) -> None:
-        self.resolved = resolved
+        super().__init__(resolved)
         self._planner: EpisodePlanner | None = None
         self._worlds: dict[str, World] = {}
 
@@ -160,14 +152,14 @@ class DeployBench:
             pick_pos, pick_quat = _compose(
                 layout.pick_table_position,
                 layout.pick_table_quat,
-                _writable(episodes.pick_position[i]),
-                _writable(episodes.pick_quat[i]),
+                writable(episodes.pick_position[i]),
+                writable(episodes.pick_quat[i]),
             )
             target_pos, target_quat = _compose(
                 layout.support_position,
                 layout.support_quat,
-                _writable(episodes.target_position[i]),
-                _writable(episodes.target_quat[i]),
+                writable(episodes.target_position[i]),
+                writable(episodes.target_quat[i]),
             )
             width = float(min(_MAX_OPENING, float(episodes.finger_width[i]) + OPEN_MARGIN))
 
@@ -186,8 +178,8 @@ class DeployBench:
                     pick_quat=pick_quat,
                     target_position=target_pos,
                     target_quat=target_quat,
-                    grasp_position=_writable(episodes.grasp_position[i]),
-                    grasp_quat=_writable(episodes.grasp_quat[i]),
+                    grasp_position=writable(episodes.grasp_position[i]),
+                    grasp_quat=writable(episodes.grasp_quat[i]),
                     open_width=width,
                 )
                 return planner.plan(

@@ -23,6 +23,7 @@ import numpy as np
 import pyarrow.parquet as pq
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.records import RowRecords
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE, PLACEMENTS_FILE
 from placeit.schemas.deploy import DeploySelect
 
@@ -149,7 +150,7 @@ class PairSource:
 
 
 @dataclass(frozen=True)
-class EpisodePlan:
+class EpisodePlan(RowRecords):
     """The episodes chosen, one row each (the same rows in every world).
 
     Attributes:
@@ -179,9 +180,6 @@ class EpisodePlan:
     pick_position: np.ndarray
     pick_quat: np.ndarray
     seed: np.ndarray
-
-    def __len__(self) -> int:
-        return len(self.eval_index)
 
 
 def _usable_pick_grasps(pick: PairSource) -> dict[int, np.ndarray]:

@@ -54,6 +54,7 @@ from placeit.engine.grasping import (
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.grasping import GraspEvalParams, GraspSpaceName, PairParams, QdgpOptions
 from placeit.schemas.identity import canonical_sha256
+from placeit.workers.bench import Bench, writable
 
 if TYPE_CHECKING:
     from placeit.datasets.qdgp import GraspSet
@@ -239,20 +240,11 @@ def _hand_key(hand: HandGeometry) -> str:
     return f"{hand.spec.model_dump_json()}|{hand.palm_sha256}|{hand.finger_sha256}"
 
 
-def _writable(values: np.ndarray) -> np.ndarray:
-    """A float64 copy: arrays from Ray's object store are read-only, scipy needs writable."""
-    return np.array(values, dtype=np.float64, copy=True)
-
-
-class QdgpBench:
-    """The QDGP engine objects of one backend (one per process or actor), built on use.
-
-    Args:
-        resolved: the job's scenario, meshes loaded.
-    """
+class QdgpBench(Bench):
+    """The QDGP engine objects of one backend (see `Bench`), built on use."""
 
     def __init__(self, resolved: ResolvedScenario) -> None:
-        self.resolved = resolved
+        super().__init__(resolved)
         self._grasp: tuple[tuple[object, ...], GraspEvaluator, GraspSpace] | None = None
         self._pairs: tuple[tuple[str, str], PairValidator] | None = None
 
@@ -261,7 +253,7 @@ class QdgpBench:
         if self._grasp is None or self._grasp[0] != key:
             self.close_grasps()
             evaluator = GraspEvaluator.from_scenario(
-                self.resolved, task.hand, task.params, _writable(task.perturbations)
+                self.resolved, task.hand, task.params, writable(task.perturbations)
             )
             space = make_grasp_space(task.space, self.resolved.object.mesh, task.hand)
             self._grasp = (key, evaluator, space)
@@ -270,7 +262,7 @@ class QdgpBench:
     def evaluate_grasps(self, task: GraspTask, genomes: np.ndarray) -> GraspResults:
         """Grasp evaluations of genomes (n, d) of the task's grasp space."""
         evaluator, space = self._grasp_evaluator(task)
-        return evaluator.evaluate(_writable(genomes), space)
+        return evaluator.evaluate(writable(genomes), space)
 
     def _validator(self, task: PairTask) -> PairValidator:
         key = task.key()
@@ -293,12 +285,12 @@ class QdgpBench:
         validator = self._validator(task)
         local, grasp_index, results = validate_ranked(
             validator,
-            _writable(place_pos).reshape(-1, 3),
-            _writable(place_quat).reshape(-1, 4),
-            _writable(task.grasp_pos),
-            _writable(task.grasp_quat),
-            _writable(task.finger_width),
-            _writable(task.robustness),
+            writable(place_pos).reshape(-1, 3),
+            writable(place_quat).reshape(-1, 4),
+            writable(task.grasp_pos),
+            writable(task.grasp_quat),
+            writable(task.finger_width),
+            writable(task.robustness),
             task.limit,
         )
         return PlacementPairs(
