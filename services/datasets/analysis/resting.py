@@ -312,33 +312,40 @@ def _chord(angle_rad: float) -> float:
     return 2.0 * math.sin(angle_rad / 2.0)
 
 
+def _com_place(
+    placements: PlacementSet, scene: SceneGeometry, invariant: bool, radius: float, tol: float
+) -> np.ndarray:
+    """The COM part of the features: (n, 1) its height (``invariant``), else (n, 3) its place.
+
+    In the support frame, m, scaled by ``radius / tol`` (``tol`` in m). The symmetry
+    turns about the COM: the COM's place is the same in every image.
+    """
+    if invariant:
+        return (com_heights(placements, scene) * radius / tol)[:, None]
+    return com_in_support(placements, scene) * radius / tol
+
+
 def _features(
-    placements: PlacementSet,
-    scene: SceneGeometry,
+    rotation: np.ndarray,
+    where: np.ndarray,
+    up_support: np.ndarray,
     symmetry: SymmetryGroup,
     invariant: bool,
     radius: float,
-    height_tol: float,
-    position_tol: float,
 ) -> np.ndarray:
     """(images, n, d) one feature vector per placement and symmetry image.
 
-    The distance between two placements is the least distance between the first's
-    image 0 and any image of the second: within ``radius`` when they rest the same way.
+    ``rotation`` is (n, 3, 3), object → support; ``where`` the COM part
+    (:func:`_com_place`); ``up_support`` (3,) the support's up. The distance between two
+    placements is the least distance between the first's image 0 and any image of the
+    second: within ``radius`` when they rest the same way.
     """
-    rotation = placements.rotation.as_matrix()  # (n, 3, 3): object → support
-    # The symmetry turns about the COM: the COM's place is the same in every image.
-    where = (
-        (com_heights(placements, scene) * radius / height_tol)[:, None]
-        if invariant
-        else com_in_support(placements, scene) * radius / position_tol
-    )
     images: list[np.ndarray] = []
     for s in symmetry.rotations:
         r = rotation @ s  # the same placement with the object turned by s
         parts: list[np.ndarray] = []
         if invariant:
-            up = np.einsum("nji,j->ni", r, scene.up)  # the support's up in the object frame
+            up = np.einsum("nji,j->ni", r, up_support)  # the support's up in the object frame
             if symmetry.axis is not None:
                 along = up @ symmetry.axis
                 across = np.linalg.norm(up - along[:, None] * symmetry.axis, axis=1)
@@ -419,15 +426,10 @@ def resting_poses(
         empty = np.zeros(0, dtype=np.int64)
         return RestingPoses(empty, empty, flat, symmetry, params)
     radius = _chord(math.radians(angle_tolerance_deg))
-    feats = _features(
-        placements,
-        scene,
-        symmetry,
-        flat,
-        radius,
-        height_tolerance * diagonal,
-        position_tolerance * diagonal,
-    )
+    place_tolerance = (height_tolerance if flat else position_tolerance) * diagonal
+    where = _com_place(placements, scene, flat, radius, place_tolerance)
+    rotation = placements.rotation.as_matrix()
+    feats = _features(rotation, where, scene.up, symmetry, flat, radius)
     labels = _complete_linkage(feats, radius)
     counts = np.bincount(labels)
     first = np.array([np.flatnonzero(labels == k)[0] for k in range(len(counts))])
