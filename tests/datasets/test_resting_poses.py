@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from placeit.datasets.analysis import (
     PlacementSet,
+    RestingTolerances,
     SceneGeometry,
     SymmetryGroup,
     detect_symmetry,
@@ -144,9 +145,12 @@ def test_resting_poses_are_deterministic_and_the_tolerance_matters(
     assert first.count == 2 and first.labels[0] == first.labels[1] != first.labels[2]
     again = resting_poses(placements, scene, NONE)
     assert np.array_equal(first.labels, again.labels)
-    assert resting_poses(placements, scene, NONE, angle_tolerance_deg=3.0).count == 3
+    narrow = RestingTolerances(angle_deg=3.0)
+    assert resting_poses(placements, scene, NONE, tolerances=narrow).count == 3
     with pytest.raises(ValueError, match="angle_tolerance_deg"):
-        resting_poses(placements, scene, NONE, angle_tolerance_deg=0.0)
+        RestingTolerances(angle_deg=0.0)
+    with pytest.raises(ValueError, match="position_tolerance"):
+        RestingTolerances(position=0.0)
     assert resting_poses(placements.subset(np.zeros(3, bool)), scene, NONE).count == 0
 
 

@@ -65,6 +65,7 @@ from placeit.datasets.analysis.reading import (
 from placeit.datasets.analysis.resting import (
     RESTING_POSES_DEFINITION,
     RestingPoses,
+    RestingTolerances,
     SymmetryGroup,
     detect_symmetry,
     resting_poses,
@@ -97,6 +98,7 @@ __all__ = [
     "PoseMode",
     "PoseModes",
     "RestingPoses",
+    "RestingTolerances",
     "SceneGeometry",
     "SymmetryGroup",
     "VarianceHistogram",

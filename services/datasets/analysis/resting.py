@@ -50,8 +50,10 @@ __all__ = [
     "DEFAULT_ANGLE_TOLERANCE_DEG",
     "DEFAULT_HEIGHT_TOLERANCE",
     "DEFAULT_POSITION_TOLERANCE",
+    "DEFAULT_RESTING_TOLERANCES",
     "RESTING_POSES_DEFINITION",
     "RestingPoses",
+    "RestingTolerances",
     "SymmetryGroup",
     "declared_symmetry",
     "detect_symmetry",
@@ -372,14 +374,42 @@ def _tolerance_angle(radius: float) -> float:
     return 2.0 * math.asin(radius / 2.0)
 
 
+@dataclass(frozen=True)
+class RestingTolerances:
+    """How far apart two placements of one resting-pose class may be (module docstring).
+
+    Attributes:
+        angle_deg: the largest turn between two placements of a class, degrees, in
+            (0, 180).
+        height: on a flat top, the largest COM height difference, share of the object's
+            bounding-box diagonal (> 0).
+        position: off a flat top, the largest COM displacement, share of the diagonal
+            (> 0).
+
+    Raises:
+        ValueError: a tolerance is not positive (or the angle not below 180°).
+    """
+
+    angle_deg: float = DEFAULT_ANGLE_TOLERANCE_DEG
+    height: float = DEFAULT_HEIGHT_TOLERANCE
+    position: float = DEFAULT_POSITION_TOLERANCE
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.angle_deg < 180.0:
+            raise ValueError(f"angle_tolerance_deg must be in (0, 180), got {self.angle_deg}")
+        if self.height <= 0.0 or self.position <= 0.0:
+            raise ValueError("height_tolerance and position_tolerance must be > 0")
+
+
+DEFAULT_RESTING_TOLERANCES = RestingTolerances()
+
+
 def resting_poses(
     placements: PlacementSet,
     scene: SceneGeometry,
     symmetry: SymmetryGroup,
     *,
-    angle_tolerance_deg: float = DEFAULT_ANGLE_TOLERANCE_DEG,
-    height_tolerance: float = DEFAULT_HEIGHT_TOLERANCE,
-    position_tolerance: float = DEFAULT_POSITION_TOLERANCE,
+    tolerances: RestingTolerances = DEFAULT_RESTING_TOLERANCES,
     invariant: bool | None = None,
 ) -> RestingPoses:
     """Cluster the placements into resting-pose classes (see the module docstring).
@@ -390,21 +420,12 @@ def resting_poses(
         placements: the placements.
         scene: their scene.
         symmetry: the object's symmetry (:func:`symmetry_of`).
-        angle_tolerance_deg: the largest turn between two placements of a class, degrees.
-        height_tolerance: on a flat top, the largest COM height difference, share of
-            the object's bounding-box diagonal.
-        position_tolerance: off a flat top, the largest COM displacement, share of the
-            diagonal.
+        tolerances: the class's angle and height or position tolerances.
         invariant: classify modulo the support's translation and yaw; default
             :attr:`SceneGeometry.flat_top`.
-
-    Raises:
-        ValueError: a tolerance is not positive (or the angle not below 180°).
     """
-    if not 0.0 < angle_tolerance_deg < 180.0:
-        raise ValueError(f"angle_tolerance_deg must be in (0, 180), got {angle_tolerance_deg}")
-    if height_tolerance <= 0.0 or position_tolerance <= 0.0:
-        raise ValueError("height_tolerance and position_tolerance must be > 0")
+    angle_tolerance_deg = tolerances.angle_deg
+    height_tolerance, position_tolerance = tolerances.height, tolerances.position
     flat = scene.flat_top if invariant is None else bool(invariant)
     diagonal = scene.object_diagonal
     params = {
