@@ -25,14 +25,14 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
-from placeit.engine.deploy.contracts import PickPlace, World, WorldPhysics
-from placeit.engine.deploy.episode import (
-    EpisodePlanner,
-    EpisodeResults,
+from placeit.engine.deploy.contracts import (
     EpisodeTolerances,
+    PickPlace,
     PlannedEpisode,
-    run_episode,
+    World,
+    WorldPhysics,
 )
+from placeit.engine.deploy.episode import EpisodePlanner, EpisodeResults, run_episode
 from placeit.engine.records import RowRecords
 from placeit.engine.scene import ResolvedScenario
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions, DeployWorld

@@ -13,6 +13,7 @@ relative to the support frame by :class:`CellLayout`. Quaternions are ``x, y, z,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -22,11 +23,13 @@ __all__ = [
     "OUTCOMES",
     "CellLayout",
     "EpisodeScript",
+    "EpisodeTolerances",
     "ExecutionTrace",
     "GripperCommand",
     "JointTrajectory",
     "Outcome",
     "PickPlace",
+    "PlannedEpisode",
     "Segment",
     "World",
     "WorldPhysics",
@@ -222,6 +225,34 @@ class ExecutionTrace:
     executed_length: float
     frames: np.ndarray
     frame_objects: np.ndarray
+
+
+@dataclass(frozen=True)
+class EpisodeTolerances:
+    """The success test of an episode (the issue's 1 cm / 10°).
+
+    Attributes:
+        position: m, largest distance of the object frame from the target's.
+        rotation: rad, largest angle between the two orientations.
+    """
+
+    position: float = 0.01
+    rotation: float = math.radians(10.0)
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    """A planner's answer: the script and what its parts cost.
+
+    Attributes:
+        script: the planned episode.
+        ik_seconds: s spent in inverse kinematics.
+        planning_seconds: s spent in motion planning and time parameterisation.
+    """
+
+    script: EpisodeScript
+    ik_seconds: float
+    planning_seconds: float
 
 
 class World(Protocol):

@@ -39,9 +39,11 @@ from placeit.engine.deploy.contracts import (
     OUTCOMES,
     CellLayout,
     EpisodeScript,
+    EpisodeTolerances,
     ExecutionTrace,
     Outcome,
     PickPlace,
+    PlannedEpisode,
     World,
     WorldPhysics,
 )
@@ -51,42 +53,12 @@ from placeit.engine.scene import ResolvedScenario
 __all__ = [
     "EpisodePlanner",
     "EpisodeResults",
-    "EpisodeTolerances",
-    "PlannedEpisode",
     "classify",
     "pose_in_frame",
     "run_episode",
 ]
 
 logger = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class EpisodeTolerances:
-    """The success test of an episode (the issue's 1 cm / 10°).
-
-    Attributes:
-        position: m, largest distance of the object frame from the target's.
-        rotation: rad, largest angle between the two orientations.
-    """
-
-    position: float = 0.01
-    rotation: float = math.radians(10.0)
-
-
-@dataclass(frozen=True)
-class PlannedEpisode:
-    """A planner's answer: the script and what its parts cost.
-
-    Attributes:
-        script: the planned episode.
-        ik_seconds: s spent in inverse kinematics.
-        planning_seconds: s spent in motion planning and time parameterisation.
-    """
-
-    script: EpisodeScript
-    ik_seconds: float
-    planning_seconds: float
 
 
 @dataclass(frozen=True)

@@ -15,11 +15,16 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.deploy.contracts import ExecutionTrace, PickPlace, World, WorldPhysics
+from placeit.engine.deploy.contracts import (
+    EpisodeTolerances,
+    ExecutionTrace,
+    PickPlace,
+    World,
+    WorldPhysics,
+)
 from placeit.engine.deploy.episode import (
     EpisodePlanner,
     EpisodeResults,
-    EpisodeTolerances,
     classify,
     run_episode,
 )
