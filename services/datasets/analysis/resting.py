@@ -50,8 +50,10 @@ __all__ = [
     "DEFAULT_ANGLE_TOLERANCE_DEG",
     "DEFAULT_HEIGHT_TOLERANCE",
     "DEFAULT_POSITION_TOLERANCE",
+    "DEFAULT_RESTING_TOLERANCES",
     "RESTING_POSES_DEFINITION",
     "RestingPoses",
+    "RestingTolerances",
     "SymmetryGroup",
     "declared_symmetry",
     "detect_symmetry",
@@ -312,33 +314,40 @@ def _chord(angle_rad: float) -> float:
     return 2.0 * math.sin(angle_rad / 2.0)
 
 
+def _com_place(
+    placements: PlacementSet, scene: SceneGeometry, invariant: bool, radius: float, tol: float
+) -> np.ndarray:
+    """The COM part of the features: (n, 1) its height (``invariant``), else (n, 3) its place.
+
+    In the support frame, m, scaled by ``radius / tol`` (``tol`` in m). The symmetry
+    turns about the COM: the COM's place is the same in every image.
+    """
+    if invariant:
+        return (com_heights(placements, scene) * radius / tol)[:, None]
+    return com_in_support(placements, scene) * radius / tol
+
+
 def _features(
-    placements: PlacementSet,
-    scene: SceneGeometry,
+    rotation: np.ndarray,
+    where: np.ndarray,
+    up_support: np.ndarray,
     symmetry: SymmetryGroup,
     invariant: bool,
     radius: float,
-    height_tol: float,
-    position_tol: float,
 ) -> np.ndarray:
     """(images, n, d) one feature vector per placement and symmetry image.
 
-    The distance between two placements is the least distance between the first's
-    image 0 and any image of the second: within ``radius`` when they rest the same way.
+    ``rotation`` is (n, 3, 3), object → support; ``where`` the COM part
+    (:func:`_com_place`); ``up_support`` (3,) the support's up. The distance between two
+    placements is the least distance between the first's image 0 and any image of the
+    second: within ``radius`` when they rest the same way.
     """
-    rotation = placements.rotation.as_matrix()  # (n, 3, 3): object → support
-    # The symmetry turns about the COM: the COM's place is the same in every image.
-    where = (
-        (com_heights(placements, scene) * radius / height_tol)[:, None]
-        if invariant
-        else com_in_support(placements, scene) * radius / position_tol
-    )
     images: list[np.ndarray] = []
     for s in symmetry.rotations:
         r = rotation @ s  # the same placement with the object turned by s
         parts: list[np.ndarray] = []
         if invariant:
-            up = np.einsum("nji,j->ni", r, scene.up)  # the support's up in the object frame
+            up = np.einsum("nji,j->ni", r, up_support)  # the support's up in the object frame
             if symmetry.axis is not None:
                 along = up @ symmetry.axis
                 across = np.linalg.norm(up - along[:, None] * symmetry.axis, axis=1)
@@ -365,14 +374,42 @@ def _tolerance_angle(radius: float) -> float:
     return 2.0 * math.asin(radius / 2.0)
 
 
+@dataclass(frozen=True)
+class RestingTolerances:
+    """How far apart two placements of one resting-pose class may be (module docstring).
+
+    Attributes:
+        angle_deg: the largest turn between two placements of a class, degrees, in
+            (0, 180).
+        height: on a flat top, the largest COM height difference, share of the object's
+            bounding-box diagonal (> 0).
+        position: off a flat top, the largest COM displacement, share of the diagonal
+            (> 0).
+
+    Raises:
+        ValueError: a tolerance is not positive (or the angle not below 180°).
+    """
+
+    angle_deg: float = DEFAULT_ANGLE_TOLERANCE_DEG
+    height: float = DEFAULT_HEIGHT_TOLERANCE
+    position: float = DEFAULT_POSITION_TOLERANCE
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.angle_deg < 180.0:
+            raise ValueError(f"angle_tolerance_deg must be in (0, 180), got {self.angle_deg}")
+        if self.height <= 0.0 or self.position <= 0.0:
+            raise ValueError("height_tolerance and position_tolerance must be > 0")
+
+
+DEFAULT_RESTING_TOLERANCES = RestingTolerances()
+
+
 def resting_poses(
     placements: PlacementSet,
     scene: SceneGeometry,
     symmetry: SymmetryGroup,
     *,
-    angle_tolerance_deg: float = DEFAULT_ANGLE_TOLERANCE_DEG,
-    height_tolerance: float = DEFAULT_HEIGHT_TOLERANCE,
-    position_tolerance: float = DEFAULT_POSITION_TOLERANCE,
+    tolerances: RestingTolerances = DEFAULT_RESTING_TOLERANCES,
     invariant: bool | None = None,
 ) -> RestingPoses:
     """Cluster the placements into resting-pose classes (see the module docstring).
@@ -383,21 +420,12 @@ def resting_poses(
         placements: the placements.
         scene: their scene.
         symmetry: the object's symmetry (:func:`symmetry_of`).
-        angle_tolerance_deg: the largest turn between two placements of a class, degrees.
-        height_tolerance: on a flat top, the largest COM height difference, share of
-            the object's bounding-box diagonal.
-        position_tolerance: off a flat top, the largest COM displacement, share of the
-            diagonal.
+        tolerances: the class's angle and height or position tolerances.
         invariant: classify modulo the support's translation and yaw; default
             :attr:`SceneGeometry.flat_top`.
-
-    Raises:
-        ValueError: a tolerance is not positive (or the angle not below 180°).
     """
-    if not 0.0 < angle_tolerance_deg < 180.0:
-        raise ValueError(f"angle_tolerance_deg must be in (0, 180), got {angle_tolerance_deg}")
-    if height_tolerance <= 0.0 or position_tolerance <= 0.0:
-        raise ValueError("height_tolerance and position_tolerance must be > 0")
+    angle_tolerance_deg = tolerances.angle_deg
+    height_tolerance, position_tolerance = tolerances.height, tolerances.position
     flat = scene.flat_top if invariant is None else bool(invariant)
     diagonal = scene.object_diagonal
     params = {
@@ -419,15 +447,10 @@ def resting_poses(
         empty = np.zeros(0, dtype=np.int64)
         return RestingPoses(empty, empty, flat, symmetry, params)
     radius = _chord(math.radians(angle_tolerance_deg))
-    feats = _features(
-        placements,
-        scene,
-        symmetry,
-        flat,
-        radius,
-        height_tolerance * diagonal,
-        position_tolerance * diagonal,
-    )
+    place_tolerance = (height_tolerance if flat else position_tolerance) * diagonal
+    where = _com_place(placements, scene, flat, radius, place_tolerance)
+    rotation = placements.rotation.as_matrix()
+    feats = _features(rotation, where, scene.up, symmetry, flat, radius)
     labels = _complete_linkage(feats, radius)
     counts = np.bincount(labels)
     first = np.array([np.flatnonzero(labels == k)[0] for k in range(len(counts))])

@@ -13,6 +13,7 @@ relative to the support frame by :class:`CellLayout`. Quaternions are ``x, y, z,
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Literal, Protocol
 
@@ -22,10 +23,13 @@ __all__ = [
     "OUTCOMES",
     "CellLayout",
     "EpisodeScript",
+    "EpisodeTolerances",
     "ExecutionTrace",
     "GripperCommand",
     "JointTrajectory",
     "Outcome",
+    "PickPlace",
+    "PlannedEpisode",
     "Segment",
     "World",
     "WorldPhysics",
@@ -126,6 +130,29 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class PickPlace:
+    """One grasp–place pair to plan: the object's poses in the world, the grasp on it.
+
+    Attributes:
+        pick_position: (3,) m, the object mesh frame at the pick pose, in the world.
+        pick_quat: (4,) xyzw.
+        target_position: (3,) m, the target placement (object mesh frame) in the world.
+        target_quat: (4,) xyzw.
+        grasp_position: (3,) m, the hand frame in the object mesh frame.
+        grasp_quat: (4,) xyzw.
+        open_width: m, the opening between the pads before grasping (0–0.08).
+    """
+
+    pick_position: np.ndarray
+    pick_quat: np.ndarray
+    target_position: np.ndarray
+    target_quat: np.ndarray
+    grasp_position: np.ndarray
+    grasp_quat: np.ndarray
+    open_width: float
+
+
+@dataclass(frozen=True)
 class EpisodeScript:
     """A planned episode: what every world executes, and what it is checked against.
 
@@ -198,6 +225,34 @@ class ExecutionTrace:
     executed_length: float
     frames: np.ndarray
     frame_objects: np.ndarray
+
+
+@dataclass(frozen=True)
+class EpisodeTolerances:
+    """The success test of an episode (the issue's 1 cm / 10°).
+
+    Attributes:
+        position: m, largest distance of the object frame from the target's.
+        rotation: rad, largest angle between the two orientations.
+    """
+
+    position: float = 0.01
+    rotation: float = math.radians(10.0)
+
+
+@dataclass(frozen=True)
+class PlannedEpisode:
+    """A planner's answer: the script and what its parts cost.
+
+    Attributes:
+        script: the planned episode.
+        ik_seconds: s spent in inverse kinematics.
+        planning_seconds: s spent in motion planning and time parameterisation.
+    """
+
+    script: EpisodeScript
+    ik_seconds: float
+    planning_seconds: float
 
 
 class World(Protocol):
