@@ -10,7 +10,7 @@ import typer
 from placeit.cli.app import app
 from placeit.cli.catalogue import dataset_folder
 from placeit.cli.options import DatabaseUrlOpt, DataDirOpt, DatasetArg, JsonOpt
-from placeit.cli.output import console, fail, print_json, progress_bar
+from placeit.cli.output import console, fail, print_json, progress_bar, validated
 from placeit.cli.run import GRASP_CACHE_FOLDER
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeploySelect, DeployWorld
 from placeit.schemas.limits import MAX_DEPLOY_EPISODES
@@ -61,25 +61,22 @@ def deploy(
 
     Example: placeit deploy out/mug --n 20 --select robust --world mujoco
     """
-    from pydantic import ValidationError
-
     from placeit.schemas.deploy import DeployOptions
     from placeit.workers.deploy_folder import deploy_folder
     from placeit.workers.deploy_pick import PickSideMismatchError
     from placeit.workers.deploy_selection import NoUsablePairsError
 
     worlds: tuple[DeployWorld, ...] = tuple(world or DEPLOY_WORLDS)
-    try:
-        options = DeployOptions(
-            episodes=n,
-            select=select,
-            worlds=worlds,
-            pick_budget=pick_budget,
-            pick_dr_trials=pick_dr_trials,
-            pick_placements=pick_placements,
-        )
-    except ValidationError as exc:
-        raise fail(f"bad deployment options: {exc.errors()[0]['msg']}") from exc
+    options = validated(
+        DeployOptions,
+        "deployment options",
+        episodes=n,
+        select=select,
+        worlds=worlds,
+        pick_budget=pick_budget,
+        pick_dr_trials=pick_dr_trials,
+        pick_placements=pick_placements,
+    )
     chosen: DeploySelect = options.select
     folder, mesh_dir = dataset_folder(ident, data_dir, database_url)
     cache = grasp_cache or folder.resolve().parent / GRASP_CACHE_FOLDER

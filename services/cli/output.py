@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import typer
 from rich.console import Console
@@ -32,6 +32,34 @@ def fail(message: str) -> typer.Exit:
 
     console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, highlight=False)
     return typer.Exit(code=2)
+
+
+Model = TypeVar("Model")
+
+
+def validated(model: Callable[..., Model], source: str, **fields: Any) -> Model:
+    """``model(**fields)`` (a pydantic model built from a command's options), or exit 2.
+
+    Args:
+        model: the model class.
+        source: what the message calls the options (``"options"``, ``"deployment
+            options"``).
+        **fields: the model's fields.
+
+    Returns:
+        The validated model.
+
+    Raises:
+        typer.Exit: code 2, the problems of every field in one message naming ``source``.
+    """
+    from pydantic import ValidationError
+
+    from placeit.schemas.errors import validation_message
+
+    try:
+        return model(**fields)
+    except ValidationError as exc:
+        raise fail(validation_message(exc, source=source)) from exc
 
 
 def print_json(data: object) -> None:

@@ -22,7 +22,15 @@ from placeit.cli.options import (
     OverwriteOpt,
     ReportOpt,
 )
-from placeit.cli.output import StageBars, console, fail, print_json, print_mesh_event, progress_bar
+from placeit.cli.output import (
+    StageBars,
+    console,
+    fail,
+    print_json,
+    print_mesh_event,
+    progress_bar,
+    validated,
+)
 from placeit.cli.scenarios import load_scenario_arg
 from placeit.engine.meshes import MeshError
 from placeit.schemas.layout import REPORT_FOLDER, REPORT_HTML
@@ -107,8 +115,6 @@ def _run(
     qdgp: dict[str, Any] | None = None,
     grasp_cache: Path | None = None,
 ) -> None:
-    from pydantic import ValidationError
-
     from placeit.schemas.jobs import MAX_BUDGET, JobSpec
     from placeit.workers.executors import LocalExecutor
     from placeit.workers.local import EvaluationProcessError, default_processes
@@ -123,22 +129,19 @@ def _run(
         raise fail(f"--workers must be between 0 (all cores) and 1024, got {workers}")
     processes = workers or default_processes()
     loaded = load_scenario_arg(scenario)
-    try:
-        spec = JobSpec(
-            scenario=loaded,
-            scenario_ref=scenario,
-            method=method,
-            budget=budget,
-            seed=seed,
-            dr={"trials": dr_trials} if dr_trials is not None else {},
-            placements=placements,
-            report=report,
-            qdgp=qdgp,
-        )
-    except ValidationError as exc:
-        from placeit.workers.jobs import format_validation_error
-
-        raise fail(format_validation_error(exc, "options")) from exc
+    spec = validated(
+        JobSpec,
+        "options",
+        scenario=loaded,
+        scenario_ref=scenario,
+        method=method,
+        budget=budget,
+        seed=seed,
+        dr={"trials": dr_trials} if dr_trials is not None else {},
+        placements=placements,
+        report=report,
+        qdgp=qdgp,
+    )
     if spec.qdgp is not None and grasp_cache is None:
         grasp_cache = out.absolute().parent / GRASP_CACHE_FOLDER
     from placeit.datasets.files import check_output_folder, relocated, replace_folder
