@@ -52,7 +52,15 @@ def tables_equal(a: Path, b: Path) -> None:
 def test_stage_seeds_are_fixed_children_of_the_job_seed() -> None:
     keys = default_registry().seed_keys()
     # search and dr are SeedSequence(seed).spawn(2): datasets of earlier versions hold.
-    assert keys == {"search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4, "labels": 5}
+    assert keys == {
+        "search": 0,
+        "dr": 1,
+        "grasps": 2,
+        "pairs": 3,
+        "crosscheck": 4,
+        "labels": 5,
+        "deploy": 6,
+    }
     for stage, child in zip(("search", "dr"), np.random.SeedSequence(7).spawn(2), strict=True):
         state = stage_seed(7, keys[stage]).generate_state(4).tolist()
         assert state == child.generate_state(4).tolist()
