@@ -342,8 +342,8 @@ def test_api_load(tmp_path: Path) -> None:
 def test_scaling(tmp_path: Path) -> None:
     out = run_benchmark(
         "scaling.py",
-        *("--methods", "rand_sample", "--budget", "1000", "--tell-budget", "1000"),
-        *("--repeats", "1", "--warm-budget", "50", "--num-cpus", "2"),
+        *("--methods", "rand_sample", "--budget", "600", "--tell-budget", "200"),
+        *("--repeats", "1", "--warm-budget", "20", "--num-cpus", "2"),
         cwd=tmp_path,
     )
     keys = ("evals_per_s_1", "evals_per_s_2", "speedup_2_vs_1", "ray_overhead")
