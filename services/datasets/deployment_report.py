@@ -79,11 +79,14 @@ def deployment_sections(dataset_dir: Path) -> list[ReportSection]:
     for world, r in rates.items():
         counts = cast(dict[str, int], r["outcomes"])
         cells = "".join(f"<td>{counts[n]}</td>" for n in OUTCOMES)
-        secs = cast(dict[str, float], r["median_seconds"])
+        secs = {
+            step: "–" if value is None else f"{value:.3f}"
+            for step, value in cast(dict[str, float | None], r["median_seconds"]).items()
+        }
         body.append(
             f"<tr><td>{html.escape(world)}</td><td>{r['episodes']}</td>"
             f"<td>{float(r['success_rate'] or 0.0):.2f}</td>{cells}"
-            f"<td>{secs['ik']:.3f} / {secs['planning']:.3f} / {secs['execution']:.3f}</td></tr>"
+            f"<td>{secs['ik']} / {secs['planning']} / {secs['execution']}</td></tr>"
         )
     select = html.escape(str(table["select"][0].as_py()))
     text = (

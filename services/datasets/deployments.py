@@ -124,7 +124,9 @@ def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
     Returns:
         ``{world: {"episodes": n, "success_rate": r, "outcomes": {class: count},
         "median_seconds": {"ik": s, "planning": s, "execution": s}}}``, worlds in order
-        of appearance.
+        of appearance; each median is over the episodes that reached that step
+        (planning: not ``ik_failed``; execution: neither ``ik_failed`` nor
+        ``plan_failed``), None when none did.
     """
     worlds = table["world"].to_pylist()
     outcomes = np.asarray(table["outcome"].to_pylist(), dtype=object)
@@ -134,17 +136,22 @@ def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
         n = int(at.sum())
         counts = {name: int(np.sum(outcomes[at] == name)) for name in OUTCOMES}
 
-        def median(column: str, at: np.ndarray = at) -> float:
-            return float(np.median(np.asarray(table[column].to_numpy(), dtype=np.float64)[at]))
+        def median(column: str, skip: tuple[str, ...], at: np.ndarray = at) -> float | None:
+            """Median over this world's episodes that reached the step (None: none did)."""
+            reached = at & ~np.isin(outcomes, skip)
+            if not reached.any():
+                return None
+            values = np.asarray(table[column].to_numpy(), dtype=np.float64)
+            return float(np.median(values[reached]))
 
         out[str(world)] = {
             "episodes": n,
             "success_rate": counts["success"] / n if n else None,
             "outcomes": counts,
             "median_seconds": {
-                "ik": median("ik_seconds"),
-                "planning": median("planning_seconds"),
-                "execution": median("execution_seconds"),
+                "ik": median("ik_seconds", ()),
+                "planning": median("planning_seconds", ("ik_failed",)),
+                "execution": median("execution_seconds", ("ik_failed", "plan_failed")),
             },
         }
     return out

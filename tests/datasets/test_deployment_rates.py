@@ -1,0 +1,52 @@
+"""The deployment outcome table's per-world rates and median costs."""
+
+from __future__ import annotations
+
+import pyarrow as pa
+import pytest
+
+from placeit.datasets.deployments import outcome_rates
+from placeit.schemas.datasets import DEPLOYMENTS_SCHEMA
+
+
+def _table(rows: list[dict[str, object]]) -> pa.Table:
+    """A deployments table: the given columns, every other column a typed placeholder."""
+    cols: dict[str, list[object]] = {}
+    for field in DEPLOYMENTS_SCHEMA:
+        if pa.types.is_string(field.type):
+            filler: object = "robust"
+        elif pa.types.is_boolean(field.type):
+            filler = True
+        elif pa.types.is_integer(field.type):
+            filler = 0
+        else:
+            filler = 0.0
+        cols[field.name] = [row.get(field.name, filler) for row in rows]
+    return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
+
+
+def test_median_costs_count_only_the_episodes_that_reached_each_step() -> None:
+    def row(world: str, outcome: str, ik: float, plan: float, run: float) -> dict[str, object]:
+        return {
+            "world": world, "outcome": outcome, "ik_seconds": ik,
+            "planning_seconds": plan, "execution_seconds": run,
+        }  # fmt: skip
+
+    table = _table(
+        [
+            row("mujoco", "ik_failed", 0.1, 0.0, 0.0),
+            row("mujoco", "ik_failed", 0.1, 0.0, 0.0),
+            row("mujoco", "plan_failed", 0.2, 1.5, 0.0),
+            row("mujoco", "success", 0.3, 0.5, 0.8),
+            row("bullet-dr", "ik_failed", 0.4, 0.0, 0.0),
+        ]
+    )
+    rates = outcome_rates(table)
+    assert list(rates) == ["mujoco", "bullet-dr"]
+    mujoco = rates["mujoco"]
+    assert mujoco["episodes"] == 4 and mujoco["success_rate"] == pytest.approx(0.25)
+    assert mujoco["outcomes"]["ik_failed"] == 2  # type: ignore[index]
+    # planning over the 2 planned episodes, execution over the 1 executed one
+    medians = mujoco["median_seconds"]
+    assert medians == {"ik": pytest.approx(0.15), "planning": 1.0, "execution": 0.8}
+    assert rates["bullet-dr"]["median_seconds"] == {"ik": 0.4, "planning": None, "execution": None}
