@@ -23,23 +23,14 @@ from placeit.engine.search_spaces import (
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import DEFAULT_OMITTED, SearchParams
 from placeit.workers.checkpoints import job_identity
+from tests.engine.test_search_spaces import _geometry as space_geometry
 
 N = 6000  # genomes; the standard error of a share of 1/6 is 0.005
 
 
 def _geometry(support: trimesh.Trimesh) -> SpaceGeometry:
     """A 2 × 4 × 8 cm brick over ``support`` (meshes only, no physics)."""
-    obj = trimesh.creation.box((0.02, 0.04, 0.08))
-    com = np.asarray(obj.center_mass, dtype=float)
-    radius = float(np.linalg.norm(obj.vertices - com, axis=1).max())
-    lo, hi = support.bounds
-    return SpaceGeometry(
-        object_mesh=obj,
-        object_com=com,
-        object_radius=radius,
-        support_mesh=support,
-        box=np.stack([lo - radius, hi + radius]),
-    )
+    return space_geometry(trimesh.creation.box((0.02, 0.04, 0.08)), support)
 
 
 @pytest.fixture(scope="module")
