@@ -65,6 +65,7 @@ def _job(scenario: str, args: argparse.Namespace, work: Path) -> tuple[Path, flo
             "grasp_budget": args.grasp_budget,
             "pairs_per_placement": args.pairs_per_placement,
             "max_placements": args.pair_placements,
+            "pair_order": args.pair_order,
         },
         crosscheck=False,
         report=False,
@@ -87,7 +88,17 @@ def main() -> None:
     parser.add_argument("--grasp-budget", type=int, default=1000)
     parser.add_argument("--pairs-per-placement", type=int, default=5)
     parser.add_argument("--pair-placements", type=int, default=100)
+    parser.add_argument(
+        "--pair-order",
+        default="uniform",
+        choices=("uniform", "robust_first"),
+        help="which placements --pair-placements keeps (uniform: in their dataset proportions, "
+        "so that the random selection is random over the dataset)",
+    )
     parser.add_argument("--pick-budget", type=int, default=1000)
+    parser.add_argument(
+        "--jobs-only", action="store_true", help="make the datasets (and their caches), then stop"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("deploy-bench"))
     args = parser.parse_args()
@@ -98,6 +109,9 @@ def main() -> None:
     for scenario in args.scenarios:
         folder, job_s = _job(scenario, args, work)
         row: dict[str, Any] = {"job_seconds": job_s}
+        if args.jobs_only:
+            print(json.dumps({"scenario": scenario, **row}), flush=True)
+            continue
         for select in SELECTS:
             options = DeployOptions(
                 episodes=args.episodes, select=select, worlds=tuple(args.worlds),

@@ -586,8 +586,18 @@ class QdgpOptions(_Frozen):
         default=None,
         ge=0,
         le=MAX_PAIR_PLACEMENTS,
-        description="Placements paired at most, robust ones first (None: every placement). "
+        description="Placements paired at most, in pair_order (None: every placement). "
         "A placement not paired has valid_grasps null.",
+    )
+    pair_order: Literal["robust_first", "uniform"] = Field(
+        default="robust_first",
+        exclude_if=lambda v: v == "robust_first",
+        description="Which placements max_placements keeps. 'robust_first' (default): the "
+        "DR-robust ones, then the others, each in the placements' order. 'uniform': a "
+        "uniform random sample of all placements (drawn from the pairs stage's seed), so "
+        "that robust and non-robust placements are paired in their dataset proportions "
+        "(what a deployment's 'random' selection needs, issue 29's Table I). Left out of "
+        "the job identity at its default.",
     )
     grasp_measure_resolution: tuple[JsonInt, JsonInt, JsonInt, JsonInt, JsonInt] = Field(
         default=(6, 6, 6, 8, 4),

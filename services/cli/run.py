@@ -290,6 +290,14 @@ def run(
             show_default=False,
         ),
     ] = None,
+    pair_order: Annotated[
+        str | None,
+        typer.Option(
+            help="QDGP: which placements --pair-placements keeps: robust_first (default) "
+            "or uniform (a seeded random sample, robust and non-robust in proportion).",
+            show_default=False,
+        ),
+    ] = None,
     grasp_cache: Annotated[
         Path | None,
         typer.Option(
@@ -313,13 +321,14 @@ def run(
             ("grasp_method", grasp_method),
             ("pairs_per_placement", pairs_per_placement),
             ("max_placements", pair_placements),
+            ("pair_order", pair_order),
         )
         if v is not None
     }
     if (qdgp_options or grasp_cache is not None) and not qdgp:
         raise fail(
-            "--grasp-budget, --grasp-method, --pairs-per-placement, --pair-placements and "
-            "--grasp-cache are QDGP options: add --qdgp"
+            "--grasp-budget, --grasp-method, --pairs-per-placement, --pair-placements, "
+            "--pair-order and --grasp-cache are QDGP options: add --qdgp"
         )
     _run(
         scenario,

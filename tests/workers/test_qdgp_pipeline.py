@@ -268,6 +268,27 @@ def test_pairing_order_puts_robust_placements_first() -> None:
     assert pairing_order(Labels(), 5, 2).tolist() == [1, 3]  # type: ignore[arg-type]
 
 
+def test_uniform_pairing_order_is_a_seeded_sample_of_every_placement() -> None:
+    class Labels:
+        robust = np.arange(1000) % 4 != 0  # a quarter not robust
+
+    def sample(seed: int) -> np.ndarray:
+        rng = np.random.default_rng(seed)
+        return pairing_order(Labels(), 1000, 200, order="uniform", rng=rng)  # type: ignore[arg-type]
+
+    first = sample(3)
+    assert len(first) == 200 and len(set(first.tolist())) == 200
+    assert np.array_equal(first, sample(3)) and not np.array_equal(first, sample(4))
+    # Robust first would keep 200 robust placements; a uniform sample keeps the mix.
+    share = float(np.mean(Labels.robust[first]))
+    assert 0.65 < share < 0.85, share
+    assert Labels.robust[pairing_order(Labels(), 1000, 200)].all()  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="generator"):
+        pairing_order(Labels(), 5, 2, order="uniform")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="unknown pair_order"):
+        pairing_order(Labels(), 5, 2, order="sideways", rng=np.random.default_rng(0))  # type: ignore[arg-type]
+
+
 def test_no_successful_grasp_gives_empty_pairs_and_zero_valid_grasps(tmp_path: Path) -> None:
     from placeit.engine.scenarios import builtin_scenario
 

@@ -1,10 +1,11 @@
-"""The ``pairs`` stage (QDGP): every placement, robust ones first, paired with the grasps.
+"""The ``pairs`` stage (QDGP): the placements (all, or max_placements) paired with grasps.
 
 Each placement is paired with the grasp search's elites and validated on the backend
 (``validate_pairs``: geometric checks, then the release simulated), in chunks with its
 own checkpoint like DR. It runs after DR (the pairing order and the pairs' ``robust``
-column need its labels). No random draw: the ranking and the checks are deterministic
-(the stage's seed key stays reserved).
+column need its labels). The checks are deterministic; the one draw is the sample of
+placements under ``pair_order: uniform``, from the stage's seed (key 3), so a resumed
+job pairs the same ones.
 """
 
 from __future__ import annotations
@@ -29,24 +30,47 @@ PAIRS_CHUNK = 4
 to ``pairs_per_placement`` release simulations and several geometric checks."""
 
 
-def pairing_order(stability: StabilityResults | None, n: int, limit: int | None) -> np.ndarray:
-    """Which placements are paired, in which order: robust ones first (at most ``limit``).
+def pairing_order(
+    stability: StabilityResults | None,
+    n: int,
+    limit: int | None,
+    *,
+    order: str = "robust_first",
+    rng: np.random.Generator | None = None,
+) -> np.ndarray:
+    """Which placements are paired, in which order (at most ``limit``).
 
     Args:
         stability: the placements' DR results (None: DR did not run; the placements'
             own order).
         n: placements.
         limit: placements paired at most (None: all).
+        order: ``robust_first`` — the robust placements, then the others, each in
+            the placements' order; ``uniform`` — a uniform random permutation of all
+            placements (from ``rng``), so a capped sample keeps the dataset's
+            robust/non-robust proportions.
+        rng: the draws of ``uniform`` (required there; unused otherwise).
 
     Returns:
         (k,) int64 placement indices (into the dataset's placements).
+
+    Raises:
+        ValueError: an unknown ``order``, or ``uniform`` without ``rng``.
     """
-    if stability is None:
-        order = np.arange(n, dtype=np.int64)
+    if order == "uniform":
+        if rng is None:
+            raise ValueError("pair_order 'uniform' needs the pairs stage's generator")
+        ranked = rng.permutation(n).astype(np.int64)
+    elif order == "robust_first":
+        if stability is None:
+            ranked = np.arange(n, dtype=np.int64)
+        else:
+            robust = np.asarray(stability.robust, dtype=bool)
+            ranked = np.concatenate([np.flatnonzero(robust), np.flatnonzero(~robust)])
+            ranked = ranked.astype(np.int64)
     else:
-        robust = np.asarray(stability.robust, dtype=bool)
-        order = np.concatenate([np.flatnonzero(robust), np.flatnonzero(~robust)]).astype(np.int64)
-    return order if limit is None else order[:limit]
+        raise ValueError(f"unknown pair_order {order!r}: use robust_first or uniform")
+    return ranked if limit is None else ranked[:limit]
 
 
 def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
@@ -54,7 +78,13 @@ def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
     grasp: GraspStageResult = ctx.results["grasps"]
     stability: StabilityResults | None = ctx.results.get("dr")
     placements = np.asarray(search.placements, dtype=np.int64)
-    order = pairing_order(stability, len(placements), options.max_placements)
+    order = pairing_order(
+        stability,
+        len(placements),
+        options.max_placements,
+        order=options.pair_order,
+        rng=np.random.default_rng(ctx.seed()),
+    )
     grasps = grasp.grasps
     pos, quat = search.poses(order)
     task = PairTask.of(grasp.hand, options, grasps)
