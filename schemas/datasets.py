@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.3"
+SCHEMA_VERSION = "1.4"
 """1.1 (2026-12-16): placements gain dr_trials_run, dr_steps_run, mj_* and engines_agree
 (additive). 1.2 (2026-12-16): QDGP — grasps.parquet, grasp_place_pairs.parquet and
 placements' valid_grasps (additive). 1.3 (2026-12-24): placements gain the labels
 edge, mode and com_height (:data:`LABEL_FIELDS`) and the metadata ``resting_poses``;
-deployments.parquet, simulated pick-and-place episodes (additive)."""
+deployments.parquet, simulated pick-and-place episodes (additive). 1.4 (2026-12-24):
+deployments.parquet gains grasps_tried (an episode tries up to deploy.grasp_tries
+(grasp, pick pose) alternatives; additive)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
@@ -407,8 +409,8 @@ DEPLOYMENTS_SCHEMA = pa.schema(
         ),
         _doc(
             pa.field("grasp_id", pa.int64(), nullable=False),
-            "the grasp: grasp_id of its row in grasps.parquet (valid at the target and at "
-            "the pick pose)",
+            "the grasp executed (or, when none was, the last one tried): grasp_id of its "
+            "row in grasps.parquet (valid at the target and at the pick pose)",
         ),
         _doc(
             pa.field("robust", pa.bool_()),
@@ -462,6 +464,12 @@ DEPLOYMENTS_SCHEMA = pa.schema(
         _doc(
             pa.field("trajectory_length", pa.float64()),
             "joint-space length of the path the arm really followed, rad (null when not executed)",
+        ),
+        _doc(
+            pa.field("grasps_tried", pa.int32(), nullable=False),
+            "(grasp, pick pose) alternatives tried until one was reachable and planned "
+            "(deploy.grasp_tries at most); grasp_id and the pick pose are the last one "
+            "tried; ik_seconds and planning_seconds add up all of them",
         ),
     ]
 )

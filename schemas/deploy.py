@@ -25,6 +25,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, PlainSeriali
 
 from placeit.schemas.limits import (
     MAX_DEPLOY_EPISODES,
+    MAX_DEPLOY_GRASP_TRIES,
     MAX_DEPLOY_PICK_BUDGET,
     MAX_DEPLOY_PICK_PLACEMENTS,
 )
@@ -69,6 +70,17 @@ class DeployOptions(BaseModel):
         min_length=1,
         max_length=len(DEPLOY_WORLDS),
         description="The worlds each episode is executed in, each reported on its own.",
+    )
+    grasp_tries: JsonInt = Field(
+        default=8,
+        ge=1,
+        le=MAX_DEPLOY_GRASP_TRIES,
+        description="(grasp, pick pose) alternatives an episode tries in order until one is "
+        "reachable and planned, as a cell would choose a reachable grasp: the target's usable "
+        "grasps approaching from above first, each with a robust pick pose where it is "
+        "valid. The episode is ik_failed or plan_failed only when every alternative failed "
+        "so (the last one's class); grasps_tried in deployments.parquet says how many were "
+        "tried. 1: only the first.",
     )
     pick_method: MethodName = Field(
         default=MethodName.CMA_MAE,

@@ -56,6 +56,9 @@ MAX_DEPLOY_PICK_BUDGET = 1_000_000
 MAX_DEPLOY_PICK_PLACEMENTS = 10_000
 """The most pick-side placements paired with the grasps."""
 
+MAX_DEPLOY_GRASP_TRIES = 32
+"""The most (grasp, pick pose) alternatives one episode tries (``deploy.grasp_tries``)."""
+
 LIMITS: Mapping[str, int] = MappingProxyType(
     {
         "budget": MAX_BUDGET,
@@ -68,6 +71,7 @@ LIMITS: Mapping[str, int] = MappingProxyType(
         "deploy.episodes": MAX_DEPLOY_EPISODES,
         "deploy.pick_budget": MAX_DEPLOY_PICK_BUDGET,
         "deploy.pick_placements": MAX_DEPLOY_PICK_PLACEMENTS,
+        "deploy.grasp_tries": MAX_DEPLOY_GRASP_TRIES,
     }
 )
 """Each limited job field (dotted path) → its largest value."""

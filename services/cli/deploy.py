@@ -13,7 +13,7 @@ from placeit.cli.options import DatabaseUrlOpt, DataDirOpt, DatasetArg, JsonOpt
 from placeit.cli.output import console, fail, print_json, progress_bar, validated
 from placeit.cli.run import GRASP_CACHE_FOLDER
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeploySelect, DeployWorld
-from placeit.schemas.limits import MAX_DEPLOY_EPISODES
+from placeit.schemas.limits import MAX_DEPLOY_EPISODES, MAX_DEPLOY_GRASP_TRIES
 
 
 @app.command()
@@ -30,6 +30,15 @@ def deploy(
         list[str] | None,
         typer.Option(help="mujoco or bullet-dr (repeat for both; default: both)."),
     ] = None,
+    grasp_tries: Annotated[
+        int,
+        typer.Option(
+            min=1,
+            max=MAX_DEPLOY_GRASP_TRIES,
+            help="(grasp, pick pose) alternatives an episode tries until one is reachable "
+            "and planned (1: only the first).",
+        ),
+    ] = 8,
     pick_budget: Annotated[
         int, typer.Option(help="Evaluations of the pick-side table-top search (cached).")
     ] = 1000,
@@ -73,6 +82,7 @@ def deploy(
         episodes=n,
         select=select,
         worlds=worlds,
+        grasp_tries=grasp_tries,
         pick_budget=pick_budget,
         pick_dr_trials=pick_dr_trials,
         pick_placements=pick_placements,

@@ -112,6 +112,7 @@ def deployments_table(rows: DeploymentRows) -> pa.Table:
     cols["execution_seconds"] = pa.array(np.asarray(res.execution_seconds, dtype=np.float64))
     cols["planned_length"] = _maybe(res.planned_length)
     cols["trajectory_length"] = _maybe(res.trajectory_length)
+    cols["grasps_tried"] = pa.array(np.asarray(res.grasps_tried, dtype=np.int32))
     return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
 
 

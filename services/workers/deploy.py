@@ -19,6 +19,7 @@ planner's), so any split of the rows gives the same results.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,17 +74,20 @@ class EpisodeInputs(RowRecords):
         world: (n,) int64 index of each episode's world in :data:`DEPLOY_WORLDS`.
         target_position: (n, 3) m, the target placements in the support frame.
         target_quat: (n, 4) xyzw.
-        grasp_position: (n, 3) m, the hand frame in the object mesh frame.
-        grasp_quat: (n, 4) xyzw.
-        finger_width: (n,) m, the grasps' openings.
-        pick_position: (n, 3) m, the pick poses in the pick table's frame.
-        pick_quat: (n, 4) xyzw.
+        alternatives: (n,) int64 the real (grasp, pick pose) alternatives of each (the
+            first ``alternatives[i]`` of its K, tried in order).
+        grasp_position: (n, K, 3) m, the hand frame in the object mesh frame.
+        grasp_quat: (n, K, 4) xyzw.
+        finger_width: (n, K) m, the grasps' openings.
+        pick_position: (n, K, 3) m, the pick poses in the pick table's frame.
+        pick_quat: (n, K, 4) xyzw.
         seed: (n,) int64 the episodes' seeds.
     """
 
     world: np.ndarray
     target_position: np.ndarray
     target_quat: np.ndarray
+    alternatives: np.ndarray
     grasp_position: np.ndarray
     grasp_quat: np.ndarray
     finger_width: np.ndarray
@@ -139,8 +143,58 @@ class DeployBench(Bench):
             return draw_world_physics(rng)
         return WorldPhysics()
 
+    def _alternative(
+        self,
+        episodes: EpisodeInputs,
+        i: int,
+        k: int,
+        target_pos: np.ndarray,
+        target_quat: np.ndarray,
+        task: DeployTask,
+        plan_seed: np.random.SeedSequence,
+    ) -> Callable[[], PlannedEpisode]:
+        """The planner of alternative ``k`` of episode ``i`` (each draws its own IK seeds)."""
+        planner = self._planner_parts()
+        layout = planner.layout
+        pick_pos, pick_quat = _compose(
+            layout.pick_table_position,
+            layout.pick_table_quat,
+            writable(episodes.pick_position[i, k]),
+            writable(episodes.pick_quat[i, k]),
+        )
+        pair = PickPlace(
+            pick_position=pick_pos,
+            pick_quat=pick_quat,
+            target_position=target_pos,
+            target_quat=target_quat,
+            grasp_position=writable(episodes.grasp_position[i, k]),
+            grasp_quat=writable(episodes.grasp_quat[i, k]),
+            open_width=float(min(_MAX_OPENING, float(episodes.finger_width[i, k]) + OPEN_MARGIN)),
+        )
+        seed = int(episodes.seed[i])
+        # Alternative 0 keeps the episode's plan seed; alternative k > 0 its child k.
+        rng_seed = (
+            plan_seed
+            if k == 0
+            else np.random.SeedSequence(plan_seed.entropy, spawn_key=(*plan_seed.spawn_key, k))
+        )
+
+        def plan() -> PlannedEpisode:
+            return planner.plan(
+                pair,
+                rng=np.random.default_rng(rng_seed),
+                seed=seed,
+                timeout=task.options.planning_timeout,
+            )
+
+        return plan
+
     def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
-        """Run episodes (n rows): plan each, execute it in its world, classify it."""
+        """Run episodes (n rows): plan, execute in its world and classify each.
+
+        An episode is planned with its first (grasp, pick pose) alternative that is
+        reachable and planned (:func:`~placeit.engine.deploy.episode.run_episode`).
+        """
         planner = self._planner_parts()
         layout = planner.layout
         parts = []
@@ -149,49 +203,19 @@ class DeployBench(Bench):
             seed = int(episodes.seed[i])
             physics_seed, plan_seed, world_seed = np.random.SeedSequence(seed).spawn(3)
             physics = self._physics(name, np.random.default_rng(physics_seed))
-            pick_pos, pick_quat = _compose(
-                layout.pick_table_position,
-                layout.pick_table_quat,
-                writable(episodes.pick_position[i]),
-                writable(episodes.pick_quat[i]),
-            )
             target_pos, target_quat = _compose(
                 layout.support_position,
                 layout.support_quat,
                 writable(episodes.target_position[i]),
                 writable(episodes.target_quat[i]),
             )
-            width = float(min(_MAX_OPENING, float(episodes.finger_width[i]) + OPEN_MARGIN))
-
-            def plan(
-                pick_pos: np.ndarray = pick_pos,
-                pick_quat: np.ndarray = pick_quat,
-                target_pos: np.ndarray = target_pos,
-                target_quat: np.ndarray = target_quat,
-                i: int = i,
-                width: float = width,
-                seed: int = seed,
-                plan_seed: np.random.SeedSequence = plan_seed,
-            ) -> PlannedEpisode:
-                pair = PickPlace(
-                    pick_position=pick_pos,
-                    pick_quat=pick_quat,
-                    target_position=target_pos,
-                    target_quat=target_quat,
-                    grasp_position=writable(episodes.grasp_position[i]),
-                    grasp_quat=writable(episodes.grasp_quat[i]),
-                    open_width=width,
-                )
-                return planner.plan(
-                    pair,
-                    rng=np.random.default_rng(plan_seed),
-                    seed=seed,
-                    timeout=task.options.planning_timeout,
-                )
-
+            plans = [
+                self._alternative(episodes, i, k, target_pos, target_quat, task, plan_seed)
+                for k in range(int(episodes.alternatives[i]))
+            ]
             parts.append(
                 run_episode(
-                    plan,
+                    plans,
                     self._world(name),
                     physics,
                     np.random.default_rng(world_seed),

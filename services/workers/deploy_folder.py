@@ -32,7 +32,7 @@ from placeit.schemas.layout import stage_seed
 from placeit.workers.checkpoints import job_identity
 from placeit.workers.deploy import DeployBench, DeployTask
 from placeit.workers.deploy_pick import pick_job_spec, pick_side_dataset
-from placeit.workers.deploy_selection import PairSource, select_episodes
+from placeit.workers.deploy_selection import PairSource, plan_deployment
 
 __all__ = ["DEPLOY_SEED_KEY", "FolderDeployment", "deploy_folder", "spec_of_dataset"]
 
@@ -110,7 +110,7 @@ def deploy_folder(
     ) as pick_dir:
         pick = PairSource.from_folder(pick_dir)
     rng = np.random.default_rng(stage_seed(spec.seed, DEPLOY_SEED_KEY))
-    plan = select_episodes(target, pick, select=options.select, episodes=options.episodes, rng=rng)
+    plan = plan_deployment(target, pick, options, rng)
     from placeit.workers.pipeline.stages.deploy import (  # the stage's own row layout
         DeployStageResult,
         deploy_metadata,

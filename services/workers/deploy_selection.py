@@ -9,9 +9,9 @@ archive), and is put down at the target.
 * :class:`PairSource` — the placements and pairs of one dataset as plain arrays (from
   the job's own results, or read back from a dataset folder);
 * :func:`select_episodes` — the episodes, every choice drawn from one seeded
-  Generator: the targets by ``select`` (robust | random | all), then per episode a
-  grasp usable on both sides, then a pick placement where that grasp is valid, then
-  the episode's own seed.
+  Generator: the targets by ``select`` (robust | random | all), then per episode up
+  to ``grasp_tries`` grasps usable on both sides (ranked, tried in order until one is
+  reachable), each with a pick placement where it is valid, then the episode's seed.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.records import RowRecords
 from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE, GRASPS_FILE, PLACEMENTS_FILE
-from placeit.schemas.deploy import DeploySelect
+from placeit.schemas.deploy import DeployOptions, DeploySelect
 
 __all__ = [
     "DOWNWARD_SLACK",
@@ -34,6 +34,7 @@ __all__ = [
     "EpisodePlan",
     "NoUsablePairsError",
     "PairSource",
+    "plan_deployment",
     "select_episodes",
 ]
 
@@ -153,18 +154,23 @@ class PairSource:
 class EpisodePlan(RowRecords):
     """The episodes chosen, one row each (the same rows in every world).
 
+    Each episode has K (grasp, pick pose) alternatives, tried in order until one is
+    reachable and planned (``deploy.grasp_tries``); alternative ``k < alternatives[i]``
+    of episode ``i`` is real, the others repeat its last one.
+
     Attributes:
         eval_index: (n,) int64 target placements.
         robust: (n,) bool their DR labels, or None when DR did not run.
         target_position: (n, 3) m, the targets in the support frame.
         target_quat: (n, 4) xyzw.
-        grasp_id: (n,) int64 the grasps.
-        grasp_position: (n, 3) m, hand frame in the object mesh frame.
-        grasp_quat: (n, 4) xyzw.
-        finger_width: (n,) m.
-        pick_eval_index: (n,) int64 the pick-side placements.
-        pick_position: (n, 3) m, the pick poses in the pick table's frame.
-        pick_quat: (n, 4) xyzw.
+        alternatives: (n,) int64 real alternatives per episode (1 ≤ · ≤ K).
+        grasp_id: (n, K) int64 the grasps.
+        grasp_position: (n, K, 3) m, hand frame in the object mesh frame.
+        grasp_quat: (n, K, 4) xyzw.
+        finger_width: (n, K) m.
+        pick_eval_index: (n, K) int64 the pick-side placements.
+        pick_position: (n, K, 3) m, the pick poses in the pick table's frame.
+        pick_quat: (n, K, 4) xyzw.
         seed: (n,) int64 each episode's own seed.
     """
 
@@ -172,6 +178,7 @@ class EpisodePlan(RowRecords):
     robust: np.ndarray | None
     target_position: np.ndarray
     target_quat: np.ndarray
+    alternatives: np.ndarray
     grasp_id: np.ndarray
     grasp_position: np.ndarray
     grasp_quat: np.ndarray
@@ -207,6 +214,21 @@ def _downward(source: PairSource, eval_index: int, grasp_ids: np.ndarray) -> np.
     return -np.asarray(approach, dtype=np.float64).reshape(-1, 3)[:, 2]
 
 
+def _ranked_grasps(
+    source: PairSource, eval_index: int, candidates: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """A target's usable grasps in the order an episode tries them.
+
+    First, in a random order, those whose approach points down about as well as the
+    best one (:data:`DOWNWARD_SLACK`); then the others, most downward first.
+    """
+    down = _downward(source, eval_index, candidates)
+    top = down >= down.max() - DOWNWARD_SLACK
+    rest = np.flatnonzero(~top)
+    rest = rest[np.argsort(-down[rest], kind="stable")]
+    return np.concatenate([rng.permutation(candidates[top]), candidates[rest]])
+
+
 def select_episodes(
     target: PairSource,
     pick: PairSource,
@@ -215,6 +237,7 @@ def select_episodes(
     episodes: int,
     rng: np.random.Generator,
     pick_xy: np.ndarray | None = PICK_XY,
+    grasp_tries: int = 1,
 ) -> EpisodePlan:
     """The episodes of a deployment (every draw from ``rng``, in a fixed order).
 
@@ -223,10 +246,11 @@ def select_episodes(
     DR-robust placements, ``random`` among every usable placement whatever its label
     (both: a random permutation, repeated when more episodes are asked than there are
     targets), ``all`` takes every usable placement in eval_index order (at most
-    ``episodes``). Then, per episode: a grasp uniformly among the usable ones of the
-    target that approach it from above about as well as the best one
-    (:data:`DOWNWARD_SLACK`), a pick placement uniformly among the robust ones where that grasp is
-    valid, and the episode's seed.
+    ``episodes``). Then, per episode: its usable grasps ranked (those that approach the
+    target from above about as well as the best one, :data:`DOWNWARD_SLACK`, in a
+    random order, then the others, most downward first), the first ``grasp_tries`` of
+    them each with a pick placement drawn uniformly among the robust ones where that
+    grasp is valid, and the episode's seed.
 
     Args:
         target: the dataset's placements and pairs (the support side).
@@ -237,16 +261,20 @@ def select_episodes(
         pick_xy: (2,) m, where on the pick table a pick pose is put: its drawn
             placement's orientation and height, its mesh frame's x, y moved here (None:
             where the pick-side search found it).
+        grasp_tries: K, the (grasp, pick pose) alternatives per episode at most (≥ 1).
 
     Returns:
         The episodes.
 
     Raises:
-        ValueError: ``episodes`` < 1, or ``select: robust`` without DR labels.
+        ValueError: ``episodes`` or ``grasp_tries`` < 1, or ``select: robust`` without
+            DR labels.
         NoUsablePairsError: no target placement is usable (or none is robust for ``robust``).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
+    if grasp_tries < 1:
+        raise ValueError(f"grasp_tries must be >= 1, got {grasp_tries}")
     pick_grasps = _usable_pick_grasps(pick)
     usable: list[int] = []
     grasps_of: dict[int, np.ndarray] = {}
@@ -268,35 +296,61 @@ def select_episodes(
         )
     pool = np.asarray(usable, dtype=np.int64)
     chosen = pool[:episodes] if select == "all" else np.resize(rng.permutation(pool), episodes)
-    n = len(chosen)
+    n, k = len(chosen), grasp_tries
     rows = np.asarray([target.row_of(int(e)) for e in chosen], dtype=np.int64)
-    grasp_ids = np.zeros(n, dtype=np.int64)
-    picks = np.zeros(n, dtype=np.int64)
+    grasp_ids = np.zeros((n, k), dtype=np.int64)
+    picks = np.zeros((n, k), dtype=np.int64)
+    alternatives = np.zeros(n, dtype=np.int64)
     seeds = np.zeros(n, dtype=np.int64)
     for i, e in enumerate(chosen.tolist()):
-        candidates = grasps_of[e]
-        down = _downward(target, e, candidates)
-        top = candidates[down >= down.max() - DOWNWARD_SLACK]
-        grasp_ids[i] = rng.choice(top)
-        picks[i] = rng.choice(pick_grasps[int(grasp_ids[i])])
+        ranked = _ranked_grasps(target, e, grasps_of[e], rng)[:k]
+        alternatives[i] = len(ranked)
+        for j, g in enumerate(ranked.tolist()):
+            grasp_ids[i, j] = g
+            picks[i, j] = rng.choice(pick_grasps[g])
+        grasp_ids[i, len(ranked) :] = grasp_ids[i, len(ranked) - 1]
+        picks[i, len(ranked) :] = picks[i, len(ranked) - 1]
         seeds[i] = rng.integers(0, EPISODE_SEED_LIMIT, dtype=np.int64)
-    g_rows = np.asarray([int(np.flatnonzero(target.grasp_id == g)[0]) for g in grasp_ids])
-    p_rows = np.asarray([pick.row_of(int(p)) for p in picks], dtype=np.int64)
-    g_rows = g_rows.astype(np.int64).reshape(-1)
-    pick_position = pick.position[p_rows].reshape(-1, 3).copy()
+    g_rows = np.asarray(
+        [[int(np.flatnonzero(target.grasp_id == g)[0]) for g in row] for row in grasp_ids],
+        dtype=np.int64,
+    ).reshape(n, k)
+    p_rows = np.asarray(
+        [[pick.row_of(int(p)) for p in row] for row in picks], dtype=np.int64
+    ).reshape(n, k)
+    pick_position = pick.position[p_rows].reshape(n, k, 3).copy()
     if pick_xy is not None:
-        pick_position[:, :2] = np.asarray(pick_xy, dtype=np.float64).reshape(2)
+        pick_position[:, :, :2] = np.asarray(pick_xy, dtype=np.float64).reshape(2)
     return EpisodePlan(
         eval_index=chosen.astype(np.int64),
         robust=None if target.robust is None else target.robust[rows].astype(bool),
         target_position=target.position[rows].reshape(-1, 3),
         target_quat=target.quat[rows].reshape(-1, 4),
+        alternatives=alternatives,
         grasp_id=grasp_ids,
-        grasp_position=target.grasp_position[g_rows].reshape(-1, 3),
-        grasp_quat=target.grasp_quat[g_rows].reshape(-1, 4),
-        finger_width=target.finger_width[g_rows],
+        grasp_position=target.grasp_position[g_rows].reshape(n, k, 3),
+        grasp_quat=target.grasp_quat[g_rows].reshape(n, k, 4),
+        finger_width=target.finger_width[g_rows].reshape(n, k),
         pick_eval_index=picks,
         pick_position=pick_position,
-        pick_quat=pick.quat[p_rows].reshape(-1, 4),
+        pick_quat=pick.quat[p_rows].reshape(n, k, 4),
         seed=seeds,
+    )
+
+
+def plan_deployment(
+    target: PairSource, pick: PairSource, options: DeployOptions, rng: np.random.Generator
+) -> EpisodePlan:
+    """The episodes of ``deploy:`` options (:func:`select_episodes` with its fields).
+
+    Raises:
+        ValueError, NoUsablePairsError: as :func:`select_episodes`.
+    """
+    return select_episodes(
+        target,
+        pick,
+        select=options.select,
+        episodes=options.episodes,
+        rng=rng,
+        grasp_tries=options.grasp_tries,
     )

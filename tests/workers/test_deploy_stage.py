@@ -64,6 +64,8 @@ def test_a_deploying_job_writes_one_row_per_episode(job: dict[str, Any]) -> None
     assert len(table) == DEPLOY["episodes"] * len(DEPLOY["worlds"])
     assert set(table["outcome"].to_pylist()) <= set(OUTCOMES)
     assert table["world"].to_pylist() == ["bullet-dr"] * len(table)
+    tried = table["grasps_tried"].to_numpy()
+    assert ((tried >= 1) & (tried <= DeployOptions().grasp_tries)).all()
     placements = pq.read_table(job["out"] / PLACEMENTS_FILE)
     pairs = pq.read_table(job["out"] / "grasp_place_pairs.parquet")
     valid = {
@@ -110,13 +112,14 @@ def test_selection_is_seeded_and_follows_select(job: dict[str, Any]) -> None:
     (pick,) = list(job["grasps"].glob("pick-*/dataset"))
     target, side = PairSource.from_folder(job["out"]), PairSource.from_folder(pick)
 
-    def draw(select: str, seed: int, n: int = 6) -> Any:
+    def draw(select: str, seed: int, n: int = 6, tries: int = 1) -> Any:
         return select_episodes(
             target,
             side,
             select=select,
             episodes=n,
             rng=np.random.default_rng(seed),
+            grasp_tries=tries,
         )
 
     a, b = draw("random", 1), draw("random", 1)
@@ -127,6 +130,18 @@ def test_selection_is_seeded_and_follows_select(job: dict[str, Any]) -> None:
     everything = draw("all", 0, n=1000)
     assert np.all(np.diff(everything.eval_index) > 0)  # every usable target once, in order
     assert set(a.eval_index) <= set(everything.eval_index)
+    several = draw("random", 1, tries=4)
+    assert several.grasp_id.shape == (6, 4) and several.pick_quat.shape == (6, 4, 4)
+    for i, e in enumerate(several.eval_index.tolist()):
+        k = int(several.alternatives[i])
+        real = several.grasp_id[i, :k].tolist()
+        assert 1 <= k <= 4 and len(set(real)) == k  # distinct grasps, as many as there are
+        assert set(real) <= set(target.valid_grasps(e).tolist())
+        for g, p in zip(real, several.pick_eval_index[i, :k].tolist(), strict=True):
+            assert g in side.valid_grasps(p) and side.is_robust(p)
+        assert (several.grasp_id[i, k:] == real[-1]).all()  # padding repeats the last
+    with pytest.raises(ValueError, match="grasp_tries"):
+        draw("random", 1, tries=0)
     nothing = PairSource(**{**target.__dict__, "pair_valid": np.zeros_like(target.pair_valid)})
     with pytest.raises(NoUsablePairsError):
         select_episodes(nothing, side, select="all", episodes=1, rng=np.random.default_rng(0))

@@ -1,15 +1,17 @@
 """One pick-and-place episode: plan it, execute it in a world, classify its outcome.
 
-An episode (docs/design.md §10) is planned once against the Bullet model of the cell
-(:func:`placeit.engine.deploy.script.plan_episode`), then executed in one
-:class:`~placeit.engine.deploy.contracts.World`. Its outcome is exactly one of
-:data:`~placeit.engine.deploy.contracts.OUTCOMES`, decided in this order:
+An episode (docs/design.md §10) is planned against the Bullet model of the cell
+(:func:`placeit.engine.deploy.script.plan_episode`) with its first (grasp, pick pose)
+alternative that is reachable and planned, as a cell would choose among its grasps,
+then executed in one :class:`~placeit.engine.deploy.contracts.World`. Its outcome is
+exactly one of :data:`~placeit.engine.deploy.contracts.OUTCOMES`, decided in this order:
 
-1. ``ik_failed`` — a hand pose of the episode has no verified IK solution
-   (:class:`~placeit.engine.deploy.ik.IkFailed`);
-2. ``plan_failed`` — a segment has no collision-free joint path within the planning
-   timeout (:class:`~placeit.engine.deploy.planning.PlanFailed`). Both are planning
-   failures, never placement failures;
+1. ``ik_failed`` — for every alternative, a hand pose has no verified IK solution
+   (:class:`~placeit.engine.deploy.ik.IkFailed`), or the last one tried has none;
+2. ``plan_failed`` — the last alternative tried reached planning and a segment has no
+   collision-free joint path within the planning timeout
+   (:class:`~placeit.engine.deploy.planning.PlanFailed`). Both are planning failures,
+   never placement failures;
 3. ``grasp_slipped`` — the world reports the object not held at the end of a segment
    the plan has it attached in;
 4. ``collision`` — the world reports an unexpected contact of the arm, the hand or
@@ -28,7 +30,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +79,7 @@ class EpisodeResults(RowRecords):
         execution_seconds: (n,) s (0: not executed).
         planned_length: (n,) rad, joint-space length of the plan (NaN: no plan).
         trajectory_length: (n,) rad, of the path the arm followed (NaN: not executed).
+        grasps_tried: (n,) int64 alternatives tried (the executed one is the last).
     """
 
     outcome: np.ndarray
@@ -89,6 +92,7 @@ class EpisodeResults(RowRecords):
     execution_seconds: np.ndarray
     planned_length: np.ndarray
     trajectory_length: np.ndarray
+    grasps_tried: np.ndarray
 
     @staticmethod
     def empty() -> EpisodeResults:
@@ -114,6 +118,7 @@ class EpisodeResults(RowRecords):
             execution_seconds=col("execution_seconds"),
             planned_length=col("planned_length"),
             trajectory_length=col("trajectory_length"),
+            grasps_tried=np.asarray([int(r["grasps_tried"]) for r in rows], dtype=np.int64),
         )
 
     def counts(self) -> dict[str, int]:
@@ -191,18 +196,18 @@ def classify(
     return outcome, pos_err, rot_err, final_pos, final_quat
 
 
-def _not_executed(outcome: Outcome, ik_s: float, plan_s: float) -> dict[str, object]:
+def _not_executed(outcome: Outcome, ik_s: float, plan_s: float, tried: int) -> dict[str, object]:
     nan3, nan4 = np.full(3, np.nan), np.full(4, np.nan)
     return {
         "outcome": outcome, "position_error": np.nan, "rotation_error": np.nan,
         "final_position": nan3, "final_quat": nan4, "ik_seconds": ik_s,
         "planning_seconds": plan_s, "execution_seconds": 0.0, "planned_length": np.nan,
-        "trajectory_length": np.nan,
+        "trajectory_length": np.nan, "grasps_tried": tried,
     }  # fmt: skip
 
 
 def run_episode(
-    plan: Callable[[], PlannedEpisode],
+    plans: Sequence[Callable[[], PlannedEpisode]],
     world: World,
     physics: WorldPhysics,
     rng: np.random.Generator,
@@ -212,10 +217,11 @@ def run_episode(
     tolerances: EpisodeTolerances,
     planning_failures: tuple[type[Exception], type[Exception]],
 ) -> EpisodeResults:
-    """Plan one episode, execute it in ``world``, classify it (one row).
+    """Plan one episode with its first workable alternative, execute it, classify it.
 
     Args:
-        plan: plans the episode (raises the IK or the planning failure).
+        plans: one planner per (grasp, pick pose) alternative, tried in order; each
+            raises the IK or the planning failure (at least one).
         world: where it is executed.
         physics: how the world differs from the data's.
         rng: the world's draws (the tracking error).
@@ -226,18 +232,43 @@ def run_episode(
             (``ik_failed``, ``plan_failed``), in that order.
 
     Returns:
-        The episode, one row.
+        The episode, one row: ``ik_seconds`` and ``planning_seconds`` add up every
+        alternative tried; ``grasps_tried`` counts them.
+
+    Raises:
+        ValueError: no alternative was given.
     """
+    if not plans:
+        raise ValueError("an episode needs at least one (grasp, pick pose) alternative")
     ik_failure, plan_failure = planning_failures
-    t0 = time.perf_counter()
-    try:
-        planned = plan()
-    except ik_failure as exc:
-        logger.info("episode: %s", exc, extra={"action": "deploy_ik_failed"})
-        return EpisodeResults.one_of([_not_executed("ik_failed", time.perf_counter() - t0, 0.0)])
-    except plan_failure as exc:
-        logger.info("episode: %s", exc, extra={"action": "deploy_plan_failed"})
-        return EpisodeResults.one_of([_not_executed("plan_failed", 0.0, time.perf_counter() - t0)])
+    ik_s = plan_s = 0.0
+    planned: PlannedEpisode | None = None
+    failed: Outcome = "ik_failed"
+    tried = 0
+    for plan in plans:
+        tried += 1
+        t0 = time.perf_counter()
+        try:
+            planned = plan()
+        except ik_failure as exc:
+            ik_s += time.perf_counter() - t0
+            failed = "ik_failed"
+            logger.debug("alternative %d: %s", tried, exc, extra={"action": "deploy_ik_failed"})
+            continue
+        except plan_failure as exc:
+            plan_s += time.perf_counter() - t0
+            failed = "plan_failed"
+            logger.debug("alternative %d: %s", tried, exc, extra={"action": "deploy_plan_failed"})
+            continue
+        break
+    if planned is None:
+        logger.info(
+            "episode %s after %d alternatives",
+            failed,
+            tried,
+            extra={"action": f"deploy_{failed}", "grasps_tried": tried},
+        )
+        return EpisodeResults.one_of([_not_executed(failed, ik_s, plan_s, tried)])
     t1 = time.perf_counter()
     trace = world.execute(planned.script, physics, rng)
     t2 = time.perf_counter()
@@ -263,11 +294,12 @@ def run_episode(
                 "rotation_error": rot_err,
                 "final_position": final_pos,
                 "final_quat": final_quat,
-                "ik_seconds": planned.ik_seconds,
-                "planning_seconds": planned.planning_seconds,
+                "ik_seconds": ik_s + planned.ik_seconds,
+                "planning_seconds": plan_s + planned.planning_seconds,
                 "execution_seconds": t2 - t1,
                 "planned_length": planned.script.length,
                 "trajectory_length": trace.executed_length,
+                "grasps_tried": tried,
             }
         ]
     )

@@ -3,7 +3,8 @@
 The known-good pair is an analytic one: a rim grasp of the YCB mug from above (the
 hand pointing down, the grasp centre on the wall at y = −4.3 cm, 7 cm up from the
 mug's base, the fingers closing across the wall), picked upright from the pick table
-and put upright on the table. The same pair with its target 1.5 m beyond the table is out of reach.
+and put upright on the table. The same pair with its target 1.5 m beyond the table is out of
+reach, and so is the grasp with the hand 1.5 m above the mug (an alternative tried first).
 """
 
 from __future__ import annotations
@@ -61,6 +62,9 @@ def _world(name: str, mug: ResolvedScenario, planner: EpisodePlanner) -> World:
     return BulletWorld(mug, planner.layout)
 
 
+FAR_GRASP = GRASP_POSITION + np.array([0.0, 0.0, 1.5])  # the hand 1.5 m above: out of reach
+
+
 def _episode(
     planner: EpisodePlanner,
     world: World,
@@ -68,23 +72,28 @@ def _episode(
     seed: int,
     target: np.ndarray = TARGET,
     world_seed: int = 0,
+    grasps: tuple[np.ndarray, ...] = (GRASP_POSITION,),
 ) -> EpisodeResults:
+    """One episode whose alternatives are ``grasps`` (hand positions, all pointing down)."""
     layout = planner.layout
     pick = layout.pick_table_position + PICK
 
-    def plan() -> object:
-        pair = PickPlace(
-            pick_position=pick, pick_quat=np.array([0.0, 0.0, 0.0, 1.0]),
-            target_position=layout.support_position + target, target_quat=TARGET_QUAT,
-            grasp_position=GRASP_POSITION, grasp_quat=GRASP_QUAT, open_width=0.03,
-        )  # fmt: skip
-        return planner.plan(
-            pair,
-            rng=np.random.default_rng(seed), seed=seed, timeout=1.5,
-        )  # fmt: skip
+    def alternative(grasp: np.ndarray) -> object:
+        def plan() -> object:
+            pair = PickPlace(
+                pick_position=pick, pick_quat=np.array([0.0, 0.0, 0.0, 1.0]),
+                target_position=layout.support_position + target, target_quat=TARGET_QUAT,
+                grasp_position=grasp, grasp_quat=GRASP_QUAT, open_width=0.03,
+            )  # fmt: skip
+            return planner.plan(
+                pair,
+                rng=np.random.default_rng(seed), seed=seed, timeout=1.5,
+            )  # fmt: skip
+
+        return plan
 
     return run_episode(
-        plan,
+        [alternative(g) for g in grasps],
         world,
         physics,
         np.random.default_rng(world_seed),
@@ -123,10 +132,13 @@ def test_the_same_seed_gives_the_same_episode(
     world = _world("bullet-dr", mug, planner)
     try:
         physics = WorldPhysics(tracking_noise=0.003)
-        a, b = (_episode(planner, world, physics, seed=5) for _ in range(2))
+        grasps = (FAR_GRASP, GRASP_POSITION)  # the first is out of reach: the second is run
+        a, b = (_episode(planner, world, physics, seed=5, grasps=grasps) for _ in range(2))
     finally:
         world.close()
+    assert a.grasps_tried.tolist() == b.grasps_tried.tolist() == [2]
     assert a.outcome.tolist() == b.outcome.tolist()
+    assert a.outcome[0] not in ("ik_failed", "plan_failed") and a.execution_seconds[0] > 0
     for name in ("position_error", "rotation_error", "planned_length", "trajectory_length"):
         np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
     np.testing.assert_array_equal(a.final_position, b.final_position)
@@ -137,12 +149,25 @@ def test_a_place_pose_out_of_reach_is_ik_failed(
 ) -> None:
     world = _world("bullet-dr", mug, planner)
     try:  # 1.5 m beyond the table: the Panda reaches 0.855 m
-        result = _episode(planner, world, WorldPhysics(), 0, target=np.array([1.5, 0.0, 0.0]))
+        result = _episode(
+            planner, world, WorldPhysics(), 0, target=np.array([1.5, 0.0, 0.0]),
+            grasps=(GRASP_POSITION, FAR_GRASP),
+        )  # fmt: skip
     finally:
         world.close()
     assert result.outcome.tolist() == ["ik_failed"]
+    assert result.grasps_tried.tolist() == [2]  # every alternative tried before giving up
     assert np.isnan(result.position_error[0]) and result.execution_seconds[0] == 0.0
     assert result.ik_seconds[0] > 0.0
+
+
+def test_an_episode_needs_an_alternative(planner: EpisodePlanner) -> None:
+    with pytest.raises(ValueError, match="at least one"):
+        run_episode(
+            [], None, WorldPhysics(), np.random.default_rng(0),  # type: ignore[arg-type]
+            support_position=np.zeros(3), support_quat=np.array([0, 0, 0, 1.0]),
+            tolerances=EpisodeTolerances(), planning_failures=planner.failures,
+        )  # fmt: skip
 
 
 def _trace(position: np.ndarray, held: tuple[bool, ...], collision: bool) -> ExecutionTrace:

@@ -27,7 +27,7 @@ from placeit.schemas.datasets import DEPLOYMENTS_FILE
 from placeit.schemas.deploy import DeployOptions
 from placeit.workers.deploy import DeployTask, EpisodeInputs
 from placeit.workers.deploy_pick import pick_job_spec, pick_side_dataset
-from placeit.workers.deploy_selection import EpisodePlan, PairSource, select_episodes
+from placeit.workers.deploy_selection import EpisodePlan, PairSource, plan_deployment
 from placeit.workers.pipeline.loops import run_chunked
 from placeit.workers.pipeline.stage import DatasetPart, Stage, StageContext
 from placeit.workers.pipeline.stages.grasps import GraspStageResult
@@ -57,24 +57,27 @@ class DeployStageResult:
     metadata: dict[str, Any]
 
     def rows(self, select: str) -> DeploymentRows:
-        """The rows of ``deployments.parquet``."""
+        """The rows of ``deployments.parquet`` (each with the alternative it tried last)."""
         n = len(self.plan)
         w = len(self.worlds)
 
         def tile(values: np.ndarray) -> np.ndarray:
             return np.concatenate([values] * w) if w else values[:0]
 
+        episode = tile(np.arange(n, dtype=np.int64))
+        last = np.asarray(self.results.grasps_tried, dtype=np.int64) - 1
+        plan = self.plan
         return DeploymentRows(
             world=np.repeat(np.asarray(self.worlds, dtype=object), n),
-            episode=tile(np.arange(n, dtype=np.int64)),
+            episode=episode,
             select=select,
-            eval_index=tile(self.plan.eval_index),
-            grasp_id=tile(self.plan.grasp_id),
-            robust=None if self.plan.robust is None else tile(self.plan.robust),
-            pick_eval_index=tile(self.plan.pick_eval_index),
-            pick_position=np.concatenate([self.plan.pick_position] * w),
-            pick_quat=np.concatenate([self.plan.pick_quat] * w),
-            seed=tile(self.plan.seed),
+            eval_index=tile(plan.eval_index),
+            grasp_id=plan.grasp_id[episode, last],
+            robust=None if plan.robust is None else tile(plan.robust),
+            pick_eval_index=plan.pick_eval_index[episode, last],
+            pick_position=plan.pick_position[episode, last].reshape(-1, 3),
+            pick_quat=plan.pick_quat[episode, last].reshape(-1, 4),
+            seed=tile(plan.seed),
             results=self.results,
         )
 
@@ -115,6 +118,7 @@ def episode_inputs(plan: EpisodePlan, worlds: tuple[str, ...]) -> EpisodeInputs:
         ),
         target_position=tile(plan.target_position),
         target_quat=tile(plan.target_quat),
+        alternatives=tile(plan.alternatives),
         grasp_position=tile(plan.grasp_position),
         grasp_quat=tile(plan.grasp_quat),
         finger_width=tile(plan.finger_width),
@@ -172,7 +176,7 @@ def _run(ctx: StageContext, options: DeployOptions) -> DeployStageResult:
     except InterruptedError:
         raise clock.cancelled("while waiting for the pick-side cache") from None
     rng = np.random.default_rng(ctx.seed())
-    plan = select_episodes(target, pick, select=options.select, episodes=options.episodes, rng=rng)
+    plan = plan_deployment(target, pick, options, rng)
     worlds = tuple(options.worlds)
     inputs = episode_inputs(plan, worlds)
     task = DeployTask(options)
