@@ -27,8 +27,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pyarrow.parquet as pq
+
+from placeit.datasets.deployments import wilson_interval
 from placeit.engine.deploy.contracts import OUTCOMES
 from placeit.engine.scenarios import builtin_scenario
+from placeit.schemas.datasets import GRASP_PLACE_PAIRS_FILE
 from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions
 from placeit.schemas.jobs import JobSpec
 from placeit.workers.deploy_folder import deploy_folder
@@ -77,6 +82,36 @@ def _job(scenario: str, args: argparse.Namespace, work: Path) -> tuple[Path, flo
     return out, time.perf_counter() - t0
 
 
+def _pair_shares(folder: Path) -> dict[str, Any]:
+    """The dataset's QDGP valid share per release simulated and per candidate pair."""
+    pairs = pq.read_table(folder / GRASP_PLACE_PAIRS_FILE, columns=["valid", "release_pos_error"])
+    valid = pairs["valid"].to_numpy(zero_copy_only=False).astype(bool)
+    released = np.isfinite(
+        pairs["release_pos_error"].to_numpy(zero_copy_only=False).astype(np.float64)
+    )
+    return {
+        "candidate_pairs": len(valid),
+        "releases_simulated": int(released.sum()),
+        "valid_pairs": int(valid.sum()),
+        "valid_share_of_releases": float(valid.sum() / released.sum()) if released.any() else None,
+        "valid_share_of_candidates": float(valid.mean()) if len(valid) else None,
+    }
+
+
+def _pooled_rates(acc: dict[str, int]) -> dict[str, Any]:
+    """Pooled counts with the success rates (all episodes, executed ones) and intervals."""
+    n, k = acc["episodes"], acc["success"]
+    executed = n - acc["ik_failed"] - acc["plan_failed"]
+    return {
+        **acc,
+        "success_rate": k / n if n else None,
+        "success_interval": wilson_interval(k, n),
+        "executed": executed,
+        "success_rate_executed": k / executed if executed else None,
+        "success_interval_executed": wilson_interval(k, executed),
+    }
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenarios", nargs="*", default=list(SCENARIOS))
@@ -97,6 +132,10 @@ def main() -> None:
     )
     parser.add_argument("--pick-budget", type=int, default=1000)
     parser.add_argument(
+        "--grasp-tries", type=int, default=DeployOptions().grasp_tries,
+        help="(grasp, pick pose) alternatives per episode (deploy.grasp_tries)",
+    )  # fmt: skip
+    parser.add_argument(
         "--jobs-only", action="store_true", help="make the datasets (and their caches), then stop"
     )
     parser.add_argument("--seed", type=int, default=0)
@@ -112,10 +151,11 @@ def main() -> None:
         if args.jobs_only:
             print(json.dumps({"scenario": scenario, **row}), flush=True)
             continue
+        row["qdgp"] = _pair_shares(folder)
         for select in SELECTS:
             options = DeployOptions(
                 episodes=args.episodes, select=select, worlds=tuple(args.worlds),
-                pick_budget=args.pick_budget,
+                pick_budget=args.pick_budget, grasp_tries=args.grasp_tries,
             )  # fmt: skip
             t0 = time.perf_counter()
             try:
@@ -134,13 +174,7 @@ def main() -> None:
         cells[scenario] = row
         print(json.dumps({"scenario": scenario, **row}, default=float), flush=True)
     summary = {
-        select: {
-            world: {
-                **acc,
-                "success_rate": acc["success"] / acc["episodes"] if acc["episodes"] else None,
-            }
-            for world, acc in worlds.items()
-        }
+        select: {world: _pooled_rates(acc) for world, acc in worlds.items()}
         for select, worlds in pooled.items()
     }
     print(

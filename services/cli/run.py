@@ -196,12 +196,15 @@ def _run(
     if summary.qdgp is not None:
         q = summary.qdgp
         share = "n/a" if q["valid_share"] is None else f"{q['valid_share']:.3f}"
+        of_all = q.get("valid_share_of_candidates")
+        share_all = "n/a" if of_all is None else f"{of_all:.3f}"
         console.print(
             f"QDGP: {q['grasps']} grasps ({q['grasp_filled_cells']} cells, "
             f"{q['grasp_evaluations']} grasp evaluations"
             + (", from the cache" if q["grasps_from_cache"] else "")
             + f") · {q['pairs_checked']} pairs checked at {q['placements_paired']} placements, "
-            f"{q['valid_pairs']} valid (share {share} of {q['releases_simulated']} releases) · "
+            f"{q['valid_pairs']} valid (share {share} of {q['releases_simulated']} releases, "
+            f"{share_all} of every candidate pair) · "
             f"{q['placements_with_a_valid_pair']} placements with a valid pair",
             soft_wrap=True,
         )

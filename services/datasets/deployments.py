@@ -32,6 +32,7 @@ __all__ = [
     "deployments_table",
     "outcome_rates",
     "read_deployments",
+    "wilson_interval",
     "write_deployments",
 ]
 
@@ -116,6 +117,38 @@ def deployments_table(rows: DeploymentRows) -> pa.Table:
     return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
 
 
+Z_95 = 1.959963984540054
+"""The standard normal's 97.5 % quantile: a two-sided 95 % interval."""
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float] | None:
+    """Wilson score interval of a binomial proportion (95 % by default).
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n
+    successes, which matters at Table I's 20 episodes per cell.
+
+    Args:
+        successes: k, 0 ≤ k ≤ n.
+        trials: n (0: no interval).
+        z: the normal quantile of the interval's confidence.
+
+    Returns:
+        (low, high), or None when ``trials`` is 0.
+
+    Raises:
+        ValueError: k outside [0, n].
+    """
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must be in [0, {trials}], got {successes}")
+    if trials == 0:
+        return None
+    p = successes / trials
+    z2 = z * z
+    centre = (p + z2 / (2 * trials)) / (1 + z2 / trials)
+    half = z * np.sqrt(p * (1 - p) / trials + z2 / (4 * trials * trials)) / (1 + z2 / trials)
+    return max(0.0, float(centre - half)), min(1.0, float(centre + half))
+
+
 def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
     """Per world: episodes, the count and share of each outcome class, median costs.
 
@@ -123,11 +156,15 @@ def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
         table: a ``deployments.parquet`` table.
 
     Returns:
-        ``{world: {"episodes": n, "success_rate": r, "outcomes": {class: count},
-        "median_seconds": {"ik": s, "planning": s, "execution": s}}}``, worlds in order
-        of appearance; each median is over the episodes that reached that step
-        (planning: not ``ik_failed``; execution: neither ``ik_failed`` nor
-        ``plan_failed``), None when none did.
+        ``{world: {"episodes": n, "success_rate": r, "success_interval": (lo, hi),
+        "executed": m, "success_rate_executed": r, "success_interval_executed": (lo,
+        hi), "outcomes": {class: count}, "median_seconds": {"ik": s, "planning": s,
+        "execution": s}}}``, worlds in order of appearance. ``executed`` counts the
+        episodes that were neither ``ik_failed`` nor ``plan_failed`` (the placements the
+        arm attempted: the paper's Table I denominators); intervals are 95 % Wilson
+        intervals (None when there are no episodes). Each median is over the episodes
+        that reached that step (planning: not ``ik_failed``; execution: neither
+        ``ik_failed`` nor ``plan_failed``), None when none did.
     """
     worlds = table["world"].to_pylist()
     outcomes = np.asarray(table["outcome"].to_pylist(), dtype=object)
@@ -145,9 +182,14 @@ def outcome_rates(table: pa.Table) -> dict[str, dict[str, object]]:
             values = np.asarray(table[column].to_numpy(), dtype=np.float64)
             return float(np.median(values[reached]))
 
+        executed = n - counts["ik_failed"] - counts["plan_failed"]
         out[str(world)] = {
             "episodes": n,
             "success_rate": counts["success"] / n if n else None,
+            "success_interval": wilson_interval(counts["success"], n),
+            "executed": executed,
+            "success_rate_executed": counts["success"] / executed if executed else None,
+            "success_interval_executed": wilson_interval(counts["success"], executed),
             "outcomes": counts,
             "median_seconds": {
                 "ik": median("ik_seconds", ()),

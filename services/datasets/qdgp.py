@@ -117,6 +117,7 @@ class QdgpTables:
             "releases_simulated": int(released.sum()),
             "valid_pairs": int(valid.sum()),
             "valid_share": float(valid.sum() / released.sum()) if released.any() else None,
+            "valid_share_of_candidates": float(valid.mean()) if len(valid) else None,
             "placements_with_a_valid_pair": len(np.unique(self.pair_eval_index[valid])),
         }
         if self.pair_robust is not None:

@@ -290,6 +290,9 @@ def test_deploy(tmp_path: Path) -> None:
     for select in ("random", "robust"):
         world = mug[select]["worlds"]["bullet-dr"]
         assert world["episodes"] == 1 and sum(world["outcomes"].values()) == 1
+        assert world["executed"] in (0, 1) and world["success_interval"] is not None
+    shares = mug["qdgp"]  # per release simulated and per candidate pair (rejects included)
+    assert shares["valid_pairs"] <= shares["releases_simulated"] <= shares["candidate_pairs"]
     assert set(out["pooled"]) == {"random", "robust"}
     assert (
         tmp_path / "deploy-bench" / "datasets" / "mug-on-table" / "deployments.parquet"

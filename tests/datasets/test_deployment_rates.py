@@ -50,3 +50,23 @@ def test_median_costs_count_only_the_episodes_that_reached_each_step() -> None:
     medians = mujoco["median_seconds"]
     assert medians == {"ik": pytest.approx(0.15), "planning": 1.0, "execution": 0.8}
     assert rates["bullet-dr"]["median_seconds"] == {"ik": 0.4, "planning": None, "execution": None}
+    # executed: neither ik_failed nor plan_failed — 1 of mujoco's 4, 0 of bullet-dr's 1
+    assert mujoco["executed"] == 1 and mujoco["success_rate_executed"] == 1.0
+    assert rates["bullet-dr"]["executed"] == 0
+    assert rates["bullet-dr"]["success_rate_executed"] is None
+    assert rates["bullet-dr"]["success_interval_executed"] is None
+    low, high = mujoco["success_interval"]  # type: ignore[misc]
+    assert low < 0.25 < high
+
+
+def test_wilson_intervals_match_their_closed_form() -> None:
+    from placeit.datasets.deployments import wilson_interval
+
+    # Reference values (Wilson 1927; e.g. Agresti & Coull 1998, table 1 style), z = 1.96
+    assert wilson_interval(0, 20) == pytest.approx((0.0, 0.16113), abs=1e-4)
+    assert wilson_interval(18, 20) == pytest.approx((0.69897, 0.97211), abs=1e-4)
+    assert wilson_interval(10, 20) == pytest.approx((0.29930, 0.70070), abs=1e-4)
+    assert wilson_interval(20, 20) == pytest.approx((0.83887, 1.0), abs=1e-4)
+    assert wilson_interval(0, 0) is None
+    with pytest.raises(ValueError, match="successes"):
+        wilson_interval(3, 2)
