@@ -99,6 +99,36 @@ def is_disk_full(exc: BaseException) -> bool:
     return isinstance(exc, OSError) and exc.errno in DISK_FULL_ERRNOS
 
 
+def mesh_not_found(mesh_id: str, field: str) -> ApiError:
+    """The 404 of a ``mesh_id`` this API key did not upload.
+
+    Args:
+        mesh_id: The id asked for.
+        field: The request field that named it, e.g. ``"object.mesh_id"``.
+    """
+    return ApiError(
+        404,
+        "mesh_not_found",
+        f"no mesh {mesh_id!r} uploaded with this API key; upload it with POST /v1/meshes first",
+        field=field,
+    )
+
+
+def scenario_not_found(scenario_id: str, field: str = "scenario_id") -> ApiError:
+    """The 404 of a ``scenario_id`` this API key did not create.
+
+    Args:
+        scenario_id: The id asked for.
+        field: The request field that named it.
+    """
+    return ApiError(
+        404,
+        "scenario_not_found",
+        f"no scenario {scenario_id!r} created with this API key; create it with POST /v1/scenarios",
+        field=field,
+    )
+
+
 def storage_full(what: str) -> ApiError:
     """The 507 ``storage_full`` answer of a write that found the server's disk full.
 

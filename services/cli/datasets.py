@@ -12,7 +12,7 @@ from rich.table import Table
 from placeit.cli.app import app
 from placeit.cli.catalogue import dataset_folder, get_dataset, open_catalogue, short_ids
 from placeit.cli.options import DatabaseUrlOpt, DataDirOpt, JsonOpt, OverwriteOpt
-from placeit.cli.output import console, fail, print_json, stdout
+from placeit.cli.output import console, fail, print_json, stdout, write_errors
 from placeit.engine.meshes import MeshError
 
 
@@ -272,26 +272,27 @@ def export(
     folder = Path(ident).expanduser()
     dataset_id: str | None = None
     try:
-        if folder.is_dir():
-            result: Any = export_bundle(folder, dest, overwrite=overwrite)
-        else:
-            from placeit.catalog import JobNotFound
-            from placeit.datasets.catalogue import export_dataset
+        with write_errors(dest, "the bundle"):
+            if folder.is_dir():
+                result: Any = export_bundle(folder, dest, overwrite=overwrite)
+            else:
+                from placeit.catalog import JobNotFound
+                from placeit.datasets.catalogue import export_dataset
 
-            with open_catalogue(data_dir, database_url) as (queue, repo, layout):
-                dataset = get_dataset(repo, queue, ident)
-                dataset_id = dataset.id
-                try:
-                    job = queue.get(dataset.job_id)
-                except JobNotFound:
-                    job = None
-            result = export_dataset(dataset, job, dest, overwrite=overwrite, mesh_dir=layout.meshes)
-    except (FileExistsError, BundleError) as exc:
+                with open_catalogue(data_dir, database_url) as (queue, repo, layout):
+                    dataset = get_dataset(repo, queue, ident)
+                    dataset_id = dataset.id
+                    try:
+                        job = queue.get(dataset.job_id)
+                    except JobNotFound:
+                        job = None
+                result = export_dataset(
+                    dataset, job, dest, overwrite=overwrite, mesh_dir=layout.meshes
+                )
+    except BundleError as exc:
         raise fail(str(exc)) from exc
     except ValueError as exc:
         raise fail(f"{exc}; run `placeit verify {dataset_id or ident}`") from exc
-    except OSError as exc:
-        raise fail(f"could not write the bundle to {dest}: {exc}") from exc
     for warning in result.warnings:
         console.print(f"[yellow]warning:[/] {warning}", soft_wrap=True, highlight=False)
     if as_json:

@@ -6,9 +6,11 @@ stage registry (each stage declares its own: :mod:`placeit.workers.pipeline.regi
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any, TypeVar
 
 import typer
@@ -32,6 +34,25 @@ def fail(message: str) -> typer.Exit:
 
     console.print(f"[bold red]error:[/] {escape(message)}", soft_wrap=True, highlight=False)
     return typer.Exit(code=2)
+
+
+@contextlib.contextmanager
+def write_errors(dest: Path, what: str) -> Iterator[None]:
+    """A command's write to ``dest`` failing as an exit (2) with what to do.
+
+    ``FileExistsError`` says itself (the folder is there: ``--overwrite``); any other
+    ``OSError`` names what could not be written where.
+
+    Args:
+        dest: the file or folder written.
+        what: what is written, e.g. ``"the dataset"``.
+    """
+    try:
+        yield
+    except FileExistsError as exc:
+        raise fail(str(exc)) from exc
+    except OSError as exc:
+        raise fail(f"could not write {what} to {dest}: {exc}") from exc
 
 
 Model = TypeVar("Model")

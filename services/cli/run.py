@@ -30,6 +30,7 @@ from placeit.cli.output import (
     print_mesh_event,
     progress_bar,
     validated,
+    write_errors,
 )
 from placeit.cli.scenarios import load_scenario_arg
 from placeit.engine.meshes import MeshError
@@ -92,34 +93,49 @@ GRASP_CACHE_FOLDER = ".placeit-grasps"
 """``placeit run --qdgp``'s default grasp cache: this folder beside OUT."""
 
 
-def _dr_trials(dr: bool, dr_trials: int | None) -> int | None:
+def _dr_spec(dr: bool, dr_trials: int | None) -> dict[str, int]:
+    """The job's ``dr:`` from --dr/--no-dr and --dr-trials (empty: the scenario's)."""
     if not dr:
-        return 0
-    return dr_trials
+        return {"trials": 0}
+    return {} if dr_trials is None else {"trials": dr_trials}
+
+
+@dataclasses.dataclass(frozen=True)
+class _Output:
+    """Where and how ``run``/``sample`` write: the folder and the output flags."""
+
+    out: Path
+    report: bool
+    overwrite: bool
+    as_json: bool
 
 
 def _run(
     scenario: str,
-    method: MethodName,
-    budget: int,
-    seed: int,
-    out: Path,
-    dr_trials: int | None,
-    workers: int,
+    job: dict[str, Any],
+    output: _Output,
     *,
+    workers: int,
     budget_option: str,
-    as_json: bool,
-    overwrite: bool,
-    report: bool,
-    placements: str = "elites",
-    qdgp: dict[str, Any] | None = None,
     grasp_cache: Path | None = None,
 ) -> None:
+    """Run one job in this process and write its dataset to ``output.out``.
+
+    Args:
+        scenario: the scenario argument (a built-in name or a YAML path).
+        job: the job's own fields (method, budget, seed, dr, placements, qdgp).
+        output: the output folder and flags.
+        workers: evaluation processes (0: all cores).
+        budget_option: the option that set the budget, named in its error.
+        grasp_cache: the QDGP grasp cache (default: beside the output folder).
+    """
     from placeit.schemas.jobs import MAX_BUDGET, JobSpec
     from placeit.workers.executors import LocalExecutor
     from placeit.workers.local import EvaluationProcessError, default_processes
     from placeit.workers.pipeline import JobContext
 
+    out, overwrite = output.out, output.overwrite
+    budget = job["budget"]
     if not 1 <= budget <= MAX_BUDGET:
         raise fail(
             f"{budget_option} (the number of evaluations, the job's budget) must be between 1 "
@@ -134,13 +150,8 @@ def _run(
         "options",
         scenario=loaded,
         scenario_ref=scenario,
-        method=method,
-        budget=budget,
-        seed=seed,
-        dr={"trials": dr_trials} if dr_trials is not None else {},
-        placements=placements,
-        report=report,
-        qdgp=qdgp,
+        report=output.report,
+        **job,
     )
     if spec.qdgp is not None and grasp_cache is None:
         grasp_cache = out.absolute().parent / GRASP_CACHE_FOLDER
@@ -156,7 +167,10 @@ def _run(
         progress_bar() if interactive else contextlib.nullcontext() as bar,
     ):
         try:
-            with replace_folder(out, overwrite=overwrite) as staging:
+            with (
+                write_errors(out, "the dataset"),
+                replace_folder(out, overwrite=overwrite) as staging,
+            ):
                 summary = LocalExecutor(processes=processes).run(
                     JobContext(
                         spec,
@@ -166,10 +180,8 @@ def _run(
                         grasp_dir=grasp_cache,
                     )
                 )
-        except (MeshError, FileExistsError) as exc:
+        except MeshError as exc:
             raise fail(str(exc)) from exc
-        except OSError as exc:
-            raise fail(f"could not write the dataset to {out}: {exc}") from exc
         except EvaluationProcessError as exc:
             raise fail(f"{exc} Nothing was written to {out}.") from exc
         except KeyboardInterrupt:
@@ -212,7 +224,7 @@ def _run(
         console.print(f"wrote {f.path} ({f.rows} rows)")
     if spec.report:
         console.print(f"report: {out / REPORT_FOLDER / REPORT_HTML}")
-    if as_json:
+    if output.as_json:
         typer.echo(json.dumps(d, default=str))
 
 
@@ -235,20 +247,23 @@ def sample(
 
     Example: placeit sample mug-on-table --n 2000 --seed 0 --out out/mug
     """
+    job = {"method": MethodName.RAND_SAMPLE, "budget": n, "seed": seed, "placements": "successes"}
     _run(
         scenario,
-        MethodName.RAND_SAMPLE,
-        n,
-        seed,
-        out,
-        _dr_trials(dr, dr_trials),
-        workers,
+        {**job, "dr": _dr_spec(dr, dr_trials)},
+        _Output(out, report, overwrite, as_json),
+        workers=workers,
         budget_option="--n",
-        as_json=as_json,
-        overwrite=overwrite,
-        report=report,
-        placements="successes",
     )
+
+
+_QDGP_PANEL = "QDGP (grasps and grasp–place pairs)"
+"""The help panel of ``run``'s QDGP options (listed apart from the search's)."""
+
+
+def _qdgp(help_text: str) -> Any:
+    """A QDGP option of ``run`` (None unless given: the schema's default holds)."""
+    return typer.Option(help=help_text, rich_help_panel=_QDGP_PANEL, show_default=False)
 
 
 @app.command()
@@ -257,57 +272,40 @@ def run(
     method: Annotated[MethodName, typer.Option(help="Search method.")] = MethodName.CMA_MAE,
     budget: Annotated[int, typer.Option(help="Evaluations.")] = 20_000,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
-    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("placeit-out"),
     dr: DrOpt = True,
     dr_trials: DrTrialsOpt = None,
     workers: Annotated[int, typer.Option(help="Evaluation processes (0: all cores).")] = 0,
-    report: ReportOpt = True,
-    overwrite: OverwriteOpt = False,
-    as_json: JsonOpt = False,
     qdgp: Annotated[
         bool,
         typer.Option(
             "--qdgp",
+            rich_help_panel=_QDGP_PANEL,
             help="Then QDGP: a grasp search of the object and every placement paired with "
             "its grasps (grasps.parquet, grasp_place_pairs.parquet, valid_grasps).",
         ),
     ] = False,
-    grasp_budget: Annotated[
-        int | None,
-        typer.Option(help="QDGP grasp evaluations (default 2000).", show_default=False),
-    ] = None,
-    grasp_method: Annotated[
-        str | None,
-        typer.Option(help="QDGP grasp search optimiser (default me_scs).", show_default=False),
-    ] = None,
+    grasp_budget: Annotated[int | None, _qdgp("Grasp evaluations (default 2000).")] = None,
+    grasp_method: Annotated[str | None, _qdgp("Grasp search optimiser (default me_scs).")] = None,
     pairs_per_placement: Annotated[
-        int | None,
-        typer.Option(
-            help="QDGP release simulations per placement (default 20).", show_default=False
-        ),
+        int | None, _qdgp("Release simulations per placement (default 20).")
     ] = None,
     pair_placements: Annotated[
-        int | None,
-        typer.Option(
-            help="QDGP: placements paired at most, robust first (default: all).",
-            show_default=False,
-        ),
+        int | None, _qdgp("Placements paired at most, in --pair-order (default: all).")
     ] = None,
     pair_order: Annotated[
         str | None,
-        typer.Option(
-            help="QDGP: which placements --pair-placements keeps: robust_first (default) "
-            "or uniform (a seeded random sample, robust and non-robust in proportion).",
-            show_default=False,
+        _qdgp(
+            "Which placements --pair-placements keeps: robust_first (default) or uniform "
+            "(a seeded random sample, robust and non-robust in proportion)."
         ),
     ] = None,
     grasp_cache: Annotated[
-        Path | None,
-        typer.Option(
-            help=f"QDGP grasp cache folder (default: {GRASP_CACHE_FOLDER} beside OUT).",
-            show_default=False,
-        ),
+        Path | None, _qdgp(f"Grasp cache folder (default: {GRASP_CACHE_FOLDER} beside OUT).")
     ] = None,
+    out: Annotated[Path, typer.Option(help="Output folder.")] = Path("placeit-out"),
+    report: ReportOpt = True,
+    overwrite: OverwriteOpt = False,
+    as_json: JsonOpt = False,
 ) -> None:
     """A search, then the DR filter on its archive (then QDGP), then the Parquet dataset in OUT.
 
@@ -333,19 +331,13 @@ def run(
             "--grasp-budget, --grasp-method, --pairs-per-placement, --pair-placements, "
             "--pair-order and --grasp-cache are QDGP options: add --qdgp"
         )
+    job = {"method": method, "budget": budget, "seed": seed, "dr": _dr_spec(dr, dr_trials)}
     _run(
         scenario,
-        method,
-        budget,
-        seed,
-        out,
-        _dr_trials(dr, dr_trials),
-        workers,
+        {**job, "qdgp": qdgp_options if qdgp else None},
+        _Output(out, report, overwrite, as_json),
+        workers=workers,
         budget_option="--budget",
-        as_json=as_json,
-        overwrite=overwrite,
-        report=report,
-        qdgp=qdgp_options if qdgp else None,
         grasp_cache=grasp_cache,
     )
 

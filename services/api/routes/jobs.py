@@ -21,7 +21,7 @@ from pydantic import ValidationError
 
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner, bearer_scheme
-from placeit.api.errors import ApiError, responses
+from placeit.api.errors import ApiError, mesh_not_found, responses, scenario_not_found
 from placeit.api.paging import Paging
 from placeit.api.views import job_public
 from placeit.catalog import InvalidApiKey, Job, JobStatus, MeshNotFound, ScenarioNotFound
@@ -86,13 +86,7 @@ def _resolve(ctx: ApiContext, owner: str, body: JobCreate) -> JobSpec:
         try:
             stored = ctx.repo.get_scenario(body.scenario_id, owner)
         except ScenarioNotFound:
-            raise ApiError(
-                404,
-                "scenario_not_found",
-                f"no scenario {body.scenario_id!r} created with this API key; create it with "
-                "POST /v1/scenarios",
-                field="scenario_id",
-            ) from None
+            raise scenario_not_found(body.scenario_id) from None
         scenario = ScenarioSpec.model_validate(stored.spec)
         ref = f"scenario_id:{stored.id}"
     else:
@@ -131,13 +125,7 @@ def _check_uploaded_meshes(ctx: ApiContext, owner: str, body: JobCreate) -> None
         try:
             ctx.repo.get_mesh(mesh_id, owner)
         except MeshNotFound:
-            raise ApiError(
-                404,
-                "mesh_not_found",
-                f"no mesh {mesh_id!r} uploaded with this API key; upload it with "
-                "POST /v1/meshes first",
-                field=f"qdgp.{field}",
-            ) from None
+            raise mesh_not_found(mesh_id, f"qdgp.{field}") from None
 
 
 def _submit(ctx: ApiContext, owner: str, body: JobCreate, key: str | None) -> Job:

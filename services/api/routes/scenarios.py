@@ -11,7 +11,7 @@ from starlette.concurrency import run_in_threadpool
 
 from placeit.api.context import ApiContext
 from placeit.api.deps import Ctx, JsonBody, Owner
-from placeit.api.errors import ApiError, responses
+from placeit.api.errors import ApiError, mesh_not_found, responses
 from placeit.api.paging import Paging
 from placeit.api.views import scenario_public
 from placeit.catalog import MeshNotFound
@@ -89,13 +89,7 @@ def _mesh_ref(ctx: ApiContext, owner: str, role: str, body: Any) -> dict[str, An
         try:
             mesh = ctx.repo.get_mesh(body.mesh_id, owner)
         except MeshNotFound:
-            raise ApiError(
-                404,
-                "mesh_not_found",
-                f"no mesh {body.mesh_id!r} uploaded with this API key; upload it with "
-                "POST /v1/meshes first",
-                field=f"{role}.mesh_id",
-            ) from None
+            raise mesh_not_found(body.mesh_id, f"{role}.mesh_id") from None
         report = mesh.report
         extents = np.asarray(report.get("extents") or [], dtype=float)
         upload_scale = float(report.get("scale") or 1.0)
