@@ -65,6 +65,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pyarrow as pa
+from proc_tree import process_tree
 
 from placeit.api.keys_cli import create_key
 from placeit.catalog import DatasetFileRecord, DatasetRecord, JobQueue, make_engine, upgrade
@@ -298,31 +299,6 @@ def wait_until(predicate: Any, timeout: float, what: str) -> None:
 
 
 # ------------------------------------------------------------------ placeit serve
-
-
-def _proc_children() -> dict[int, list[int]]:
-    """``ppid → [pid]`` of every process on the machine (from ``/proc``)."""
-    children: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        children.setdefault(int(fields[1]), []).append(int(entry.name))
-    return children
-
-
-def process_tree(root: int) -> list[int]:
-    """``root`` and all its descendants."""
-    children = _proc_children()
-    out, todo = [], [root]
-    while todo:
-        pid = todo.pop()
-        out.append(pid)
-        todo.extend(children.get(pid, []))
-    return out
 
 
 def _first_word(path: Path) -> str:

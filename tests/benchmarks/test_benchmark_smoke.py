@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 BENCHMARKS = ROOT / "benchmarks"
 PLACEIT = Path(sys.executable).parent / "placeit"
 
-#: Scripts of ``benchmarks/`` that are not benchmarks (they print no JSON).
-HELPERS = frozenset({"show_dataset.py"})
+#: Scripts of ``benchmarks/`` that are not benchmarks (a viewer; a module the others import).
+HELPERS = frozenset({"show_dataset.py", "proc_tree.py"})
 
 #: The scripts a smoke test below runs (filled by :func:`smoke`).
 SMOKED: set[str] = set()
@@ -299,6 +299,21 @@ def test_deploy(tmp_path: Path) -> None:
     ).is_file()
 
 
+@smoke("throughput.py")
+def test_throughput_runs_a_whole_job_in_each_engine(tmp_path: Path) -> None:
+    out = run_benchmark("throughput.py", *("--budget", "200", "--processes", "1"), cwd=tmp_path)
+    assert out["benchmark"] == "throughput"
+    bullet, mujoco = out["runs"]
+    assert (bullet["engine"], mujoco["engine"]) == ("bullet", "mujoco")
+    for run in (bullet, mujoco):
+        assert run["evaluations"] == 200 and run["cpu_s"] > 0
+        assert {"search", "dr", "labels", "dataset"} <= set(run["stage_cpu_s"])
+        assert set(run["stage_wall_s"]) <= set(run["stage_cpu_s"])
+        assert sum(run["stage_cpu_s"].values()) <= run["cpu_s"] + 0.05
+    assert "crosscheck" in bullet["stage_wall_s"]  # MuJoCo jobs have no cross-check yet
+    assert set(out["mujoco_over_bullet"]) >= {"cpu_s", "robust_per_cpu_minute"}
+
+
 @smoke("heatmap_weights.py")
 def test_heatmap_weights_compares_the_three_maps(tmp_path: Path) -> None:
     dataset = tmp_path / "mug"
@@ -370,9 +385,13 @@ def test_warm_start(tmp_path: Path) -> None:
     assert out["runs"]["cold"][0]["prepare_s"] == 0.0
 
 
-def test_api_load_reads_an_empty_or_absent_proc_file_as_no_word(tmp_path: Path) -> None:
+def test_api_load_reads_an_empty_or_absent_proc_file_as_no_word(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """CI's kernel leaves ``/proc/<pid>/autogroup`` empty; the sampler must not fail on it."""
     import importlib.util
+
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # its sibling proc_tree, as when run
 
     spec = importlib.util.spec_from_file_location("api_load", ROOT / "benchmarks" / "api_load.py")
     assert spec is not None and spec.loader is not None
