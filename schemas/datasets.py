@@ -15,7 +15,8 @@ placements' valid_grasps (additive). 1.3 (2026-12-24): placements gain the label
 edge, mode and com_height (:data:`LABEL_FIELDS`) and the metadata ``resting_poses``;
 deployments.parquet, simulated pick-and-place episodes (additive). 1.4 (2026-12-24):
 deployments.parquet gains grasps_tried (an episode tries up to deploy.grasp_tries
-(grasp, pick pose) alternatives; additive)."""
+(grasp, pick pose) alternatives) and the keyframes keyframes_q and keyframes_object
+(the arm and the object at the :data:`KEYFRAMES` instants; additive)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
@@ -23,6 +24,15 @@ EVALUATIONS_FILE = "evaluations.parquet"
 GRASP_PLACE_PAIRS_FILE = "grasp_place_pairs.parquet"
 GRASPS_FILE = "grasps.parquet"
 DEPLOYMENTS_FILE = "deployments.parquet"
+
+KEYFRAMES: tuple[str, ...] = (
+    "start", "approach", "grasp", "lift", "move", "place", "release", "retreat",
+)  # fmt: skip
+"""The K = 8 instants of a deployment episode's keyframes, in order: ``start`` (the arm
+at HOME, the object at rest at its pick pose, before the first segment), then the end
+of each segment: ``approach`` (the hand at the grasp, fingers open), ``grasp`` (fingers
+closed), ``lift`` (10 cm up), ``move`` (at the pre-place), ``place`` (the object at its
+target, still held), ``release`` (fingers open), ``retreat`` (the hand 10 cm back)."""
 
 FRAMES_DOC = {
     "pose": "transform of the object mesh frame in the support mesh frame (both after scale)",
@@ -386,6 +396,28 @@ def _final_pose_fields() -> list[pa.Field]:
     return fields
 
 
+def _keyframe_fields() -> list[pa.Field]:
+    """The arm's joints and the object's pose at the :data:`KEYFRAMES` instants."""
+    k = len(KEYFRAMES)
+    at = (
+        f"at the {k} keyframe instants start, {', '.join(KEYFRAMES[1:])} (the start, then "
+        "each segment's end), instant-major"
+    )
+    none = "null when the episode was not executed; NaN for an instant the world did not report"
+    return [
+        _doc(
+            pa.field("keyframes_q", pa.list_(pa.float64(), k * 7)),
+            f"the arm's 7 joint angles (panda_joint1-7), rad, {at}: element 7 i + j is "
+            f"joint j + 1 at instant i ({none})",
+        ),
+        _doc(
+            pa.field("keyframes_object", pa.list_(pa.float64(), k * 7)),
+            f"the object mesh frame's pose in the support frame {at}: element 7 i to "
+            f"7 i + 6 is x, y, z (m) and quaternion x, y, z, w (w >= 0) at instant i ({none})",
+        ),
+    ]
+
+
 #: One row per simulated pick-and-place episode (the deploy stage, ``placeit deploy``).
 DEPLOYMENTS_SCHEMA = pa.schema(
     [
@@ -471,6 +503,7 @@ DEPLOYMENTS_SCHEMA = pa.schema(
             "(deploy.grasp_tries at most); grasp_id and the pick pose are the last one "
             "tried; ik_seconds and planning_seconds add up all of them",
         ),
+        *_keyframe_fields(),
     ]
 )
 

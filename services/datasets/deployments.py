@@ -3,7 +3,8 @@
 The deploy stage (and ``placeit deploy`` on a finished dataset) adds it (schema
 :data:`~placeit.schemas.datasets.DEPLOYMENTS_SCHEMA`): per episode, the world that
 executed it, the pair (``eval_index``, ``grasp_id``), the pick pose, the episode's seed,
-its outcome class, the object's final errors and pose, and what the episode cost.
+its outcome class, the object's final errors and pose, what the episode cost, and its
+keyframes (the arm's joints and the object's pose at the start and after each segment).
 
 :func:`deployments_table` builds it from the engine's rows; :func:`outcome_rates`
 summarises it per world (the figures of Table I); :func:`write_deployments` adds it to
@@ -74,6 +75,16 @@ def _maybe(values: np.ndarray) -> pa.Array:
     return pa.array(values, mask=np.isnan(values))
 
 
+def _keyframes(values: np.ndarray) -> pa.Array:
+    """(n, K, 7) keyframes as fixed-size lists of K·7 float64, null where all NaN."""
+    values = np.asarray(values, dtype=np.float64)
+    flat = values.reshape(len(values), int(np.prod(values.shape[1:])))
+    missing = np.isnan(flat).all(axis=1)
+    return pa.FixedSizeListArray.from_arrays(
+        pa.array(flat.ravel()), flat.shape[1], mask=pa.array(missing)
+    )
+
+
 def deployments_table(rows: DeploymentRows) -> pa.Table:
     """The episodes as ``deployments.parquet`` (``DEPLOYMENTS_SCHEMA``).
 
@@ -114,6 +125,8 @@ def deployments_table(rows: DeploymentRows) -> pa.Table:
     cols["planned_length"] = _maybe(res.planned_length)
     cols["trajectory_length"] = _maybe(res.trajectory_length)
     cols["grasps_tried"] = pa.array(np.asarray(res.grasps_tried, dtype=np.int32))
+    cols["keyframes_q"] = _keyframes(res.keyframes_q)
+    cols["keyframes_object"] = _keyframes(res.keyframes_object)
     return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
 
 

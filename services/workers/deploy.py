@@ -27,11 +27,13 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.contracts import (
+    OPEN_MARGIN,
     EpisodeTolerances,
     PickPlace,
     PlannedEpisode,
     World,
     WorldPhysics,
+    open_width_for,
 )
 from placeit.engine.deploy.episode import EpisodePlanner, EpisodeResults, run_episode
 from placeit.engine.records import RowRecords
@@ -40,12 +42,6 @@ from placeit.schemas.deploy import DEPLOY_WORLDS, DeployOptions, DeployWorld
 from placeit.workers.bench import Bench, writable
 
 __all__ = ["OPEN_MARGIN", "DeployBench", "DeployTask", "EpisodeInputs"]
-
-OPEN_MARGIN = 0.02
-"""m added to a grasp's finger width for the opening before grasping and at release
-(capped at the hand's 0.08 m)."""
-
-_MAX_OPENING = 0.08
 
 
 @dataclass(frozen=True)
@@ -169,7 +165,7 @@ class DeployBench(Bench):
             target_quat=target_quat,
             grasp_position=writable(episodes.grasp_position[i, k]),
             grasp_quat=writable(episodes.grasp_quat[i, k]),
-            open_width=float(min(_MAX_OPENING, float(episodes.finger_width[i, k]) + OPEN_MARGIN)),
+            open_width=open_width_for(float(episodes.finger_width[i, k])),
         )
         seed = int(episodes.seed[i])
         # Alternative 0 keeps the episode's plan seed; alternative k > 0 its child k.

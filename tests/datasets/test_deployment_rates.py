@@ -1,12 +1,14 @@
-"""The deployment outcome table's per-world rates and median costs."""
+"""The deployment outcome table: its keyframe columns, per-world rates and median costs."""
 
 from __future__ import annotations
 
+import numpy as np
 import pyarrow as pa
 import pytest
 
-from placeit.datasets.deployments import outcome_rates
-from placeit.schemas.datasets import DEPLOYMENTS_SCHEMA
+from placeit.datasets.deployments import DeploymentRows, deployments_table, outcome_rates
+from placeit.engine.deploy.episode import N_KEYFRAMES, EpisodeResults
+from placeit.schemas.datasets import DEPLOYMENTS_SCHEMA, KEYFRAMES
 
 
 def _table(rows: list[dict[str, object]]) -> pa.Table:
@@ -19,10 +21,58 @@ def _table(rows: list[dict[str, object]]) -> pa.Table:
             filler = True
         elif pa.types.is_integer(field.type):
             filler = 0
+        elif pa.types.is_fixed_size_list(field.type):
+            filler = None
         else:
             filler = 0.0
         cols[field.name] = [row.get(field.name, filler) for row in rows]
     return pa.Table.from_pydict(cols, schema=DEPLOYMENTS_SCHEMA)
+
+
+def _episode(outcome: str, keyframes: np.ndarray, tried: int = 1) -> dict[str, object]:
+    nan = float("nan")
+    return {
+        "outcome": outcome, "position_error": nan, "rotation_error": nan,
+        "final_position": np.zeros(3), "final_quat": np.array([0.0, 0.0, 0.0, 1.0]),
+        "ik_seconds": 0.1, "planning_seconds": 0.2, "execution_seconds": 0.3,
+        "planned_length": 1.0, "trajectory_length": 1.0, "grasps_tried": tried,
+        "keyframes_q": keyframes, "keyframes_object": keyframes + 100.0,
+    }  # fmt: skip
+
+
+def test_keyframes_are_fixed_size_lists_null_when_not_executed() -> None:
+    k = len(KEYFRAMES)
+    assert N_KEYFRAMES == k == 8
+    executed = np.arange(k * 7, dtype=float).reshape(k, 7)
+    executed[-1] = np.nan  # an instant the world did not report
+    results = EpisodeResults.one_of(
+        [
+            _episode("success", executed),
+            _episode("ik_failed", np.full((k, 7), np.nan), tried=3),
+        ]
+    )
+    n = len(results)
+    table = deployments_table(
+        DeploymentRows(
+            world=np.array(["mujoco", "mujoco"], dtype=object), episode=np.arange(n),
+            select="random", eval_index=np.arange(n), grasp_id=np.arange(n), robust=None,
+            pick_eval_index=np.arange(n), pick_position=np.zeros((n, 3)),
+            pick_quat=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), seed=np.arange(n),
+            results=results,
+        )
+    )  # fmt: skip
+    assert table.schema == DEPLOYMENTS_SCHEMA
+    for name, offset in (("keyframes_q", 0.0), ("keyframes_object", 100.0)):
+        assert table.schema.field(name).type == pa.list_(pa.float64(), k * 7)
+        assert "instant" in table.schema.field(name).metadata[b"doc"].decode()
+        first, second = table[name].to_pylist()
+        assert second is None  # not executed: null
+        values = np.asarray(first, dtype=float).reshape(k, 7)  # instant-major
+        np.testing.assert_array_equal(values[:-1], executed[:-1] + offset)
+        assert np.isnan(values[-1]).all()  # not reported: NaN, the row itself not null
+    # the empty table keeps its types
+    empty = EpisodeResults.empty()
+    assert empty.keyframes_q.shape == (0, k, 7)
 
 
 def test_median_costs_count_only_the_episodes_that_reached_each_step() -> None:

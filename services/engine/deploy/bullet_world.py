@@ -32,8 +32,9 @@ and fingers open, until the object's speed is below 1 mm/s and 0.01 rad/s, for a
 within 2 cm of where the grasp put it in the hand), a collision when a contact between
 the arm's links above the hand and the environment, or (while carrying: ``lift``,
 ``move``) between the hand or the object and the environment, pushes with more than
-:data:`COLLISION_FORCE` N, the executed joint-path length and a frame at each
-segment's end.
+:data:`COLLISION_FORCE` N, the executed joint-path length and a frame (the arm's
+configuration and the object's pose) at the start, after the start settling, and at
+each segment's end: ``len(segments) + 1`` rows, as the MuJoCo world reports them.
 """
 
 from __future__ import annotations
@@ -205,7 +206,8 @@ class BulletWorld:
         for _ in range(round(_START_SETTLE / self.dt)):
             self._step(q_ref, np.zeros(7), np.zeros(7), finger)
         held: list[bool] = []
-        frames, frame_objects = [], []
+        frames = [self.model.configuration()]
+        frame_objects = [np.concatenate(self._object_pose())]
         grasp_in_hand: np.ndarray | None = None
         for segment in script.segments:
             offset = rng.normal(0.0, physics.tracking_noise, 7) if physics.tracking_noise else 0.0

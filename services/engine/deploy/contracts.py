@@ -19,7 +19,15 @@ from typing import Literal, Protocol
 
 import numpy as np
 
+# The instants of an episode's keyframes: ``start``, then the end of each of the seven
+# segments of :func:`placeit.engine.deploy.script.plan_episode` (the dataset's schema
+# documents them, so they are defined there).
+from placeit.schemas.datasets import KEYFRAMES
+
 __all__ = [
+    "KEYFRAMES",
+    "MAX_OPENING",
+    "OPEN_MARGIN",
     "OUTCOMES",
     "CellLayout",
     "EpisodeScript",
@@ -33,6 +41,7 @@ __all__ = [
     "Segment",
     "World",
     "WorldPhysics",
+    "open_width_for",
 ]
 
 Outcome = Literal[
@@ -42,6 +51,25 @@ Outcome = Literal[
 OUTCOMES: tuple[Outcome, ...] = (
     "success", "ik_failed", "plan_failed", "grasp_slipped", "collision", "placement_failed",
 )  # fmt: skip
+
+OPEN_MARGIN = 0.02
+"""m added to a grasp's finger width for the opening before grasping and at release
+(capped at :data:`MAX_OPENING`)."""
+MAX_OPENING = 0.08
+"""m, the Panda hand's largest opening between the pads."""
+
+
+def open_width_for(finger_width: float) -> float:
+    """The opening between the pads before grasping and at release, m.
+
+    Args:
+        finger_width: m, the grasp's finger width (the pads on the object).
+
+    Returns:
+        ``finger_width`` + :data:`OPEN_MARGIN`, at most :data:`MAX_OPENING`.
+    """
+    return float(min(MAX_OPENING, float(finger_width) + OPEN_MARGIN))
+
 
 GripperCommand = Literal["open", "close", "hold"]
 """What the gripper does during a segment: ``open`` drives the fingers to the pre-grasp
@@ -214,8 +242,11 @@ class ExecutionTrace:
             table with more than the world's collision force threshold outside the
             moments the plan expects contact (grasping, placing).
         executed_length: rad, joint-space length of the path the arm really followed.
-        frames: (k, 7) rad, the arm's configuration at a few instants (for rendering).
-        frame_objects: (k, 7) the object's pose (xyz + quat xyzw) at those instants.
+        frames: (len(segments) + 1, 7) rad, the arm's configuration at the start (after
+            the world's settling, before the first segment) and at each segment's end
+            (for the episode's seven segments, the instants of :data:`KEYFRAMES`).
+        frame_objects: (len(segments) + 1, 7) the object mesh frame's pose in the world
+            at those instants (x, y, z m, then quaternion x, y, z, w).
     """
 
     object_position: np.ndarray

@@ -22,7 +22,9 @@ exactly one of :data:`~placeit.engine.deploy.contracts.OUTCOMES`, decided in thi
 6. ``placement_failed`` — anything else.
 
 :class:`EpisodeResults` holds episodes as rows (one per episode), so the deploy stage
-chunks, checkpoints and joins them like every other engine result.
+chunks, checkpoints and joins them like every other engine result. Each row keeps
+:data:`N_KEYFRAMES` keyframes of what the arm did (:func:`keyframes`), the same
+layout whichever world executed it, for the report's strip.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import canonical_quat
 from placeit.engine.deploy.contracts import (
+    KEYFRAMES,
     OUTCOMES,
     CellLayout,
     EpisodeScript,
@@ -53,14 +56,20 @@ from placeit.engine.records import RowRecords
 from placeit.engine.scene import ResolvedScenario
 
 __all__ = [
+    "N_KEYFRAMES",
     "EpisodePlanner",
     "EpisodeResults",
     "classify",
+    "keyframes",
     "pose_in_frame",
     "run_episode",
 ]
 
 logger = logging.getLogger(__name__)
+
+N_KEYFRAMES = len(KEYFRAMES)
+"""K = 8 keyframes per episode, at the instants of
+:data:`~placeit.engine.deploy.contracts.KEYFRAMES` (the start, then each segment's end)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +89,12 @@ class EpisodeResults(RowRecords):
         planned_length: (n,) rad, joint-space length of the plan (NaN: no plan).
         trajectory_length: (n,) rad, of the path the arm followed (NaN: not executed).
         grasps_tried: (n,) int64 alternatives tried (the executed one is the last).
+        keyframes_q: (n, K, 7) rad, the arm's joints at the K = :data:`N_KEYFRAMES`
+            instants of :data:`~placeit.engine.deploy.contracts.KEYFRAMES` (all NaN: not
+            executed; a NaN row: an instant the world did not report).
+        keyframes_object: (n, K, 7) the object mesh frame in the support frame at those
+            instants: x, y, z m, then quaternion x, y, z, w (w ≥ 0) (NaN as
+            ``keyframes_q``).
     """
 
     outcome: np.ndarray
@@ -93,6 +108,8 @@ class EpisodeResults(RowRecords):
     planned_length: np.ndarray
     trajectory_length: np.ndarray
     grasps_tried: np.ndarray
+    keyframes_q: np.ndarray
+    keyframes_object: np.ndarray
 
     @staticmethod
     def empty() -> EpisodeResults:
@@ -103,8 +120,8 @@ class EpisodeResults(RowRecords):
     def one_of(rows: list[dict[str, object]]) -> EpisodeResults:
         """Rows given as mappings of the field names (one per episode)."""
 
-        def col(name: str, width: int = 0) -> np.ndarray:
-            shape = (len(rows), width) if width else (len(rows),)
+        def col(name: str, *width: int) -> np.ndarray:
+            shape = (len(rows), *width)
             return np.asarray([r[name] for r in rows], dtype=np.float64).reshape(shape)
 
         return EpisodeResults(
@@ -119,6 +136,8 @@ class EpisodeResults(RowRecords):
             planned_length=col("planned_length"),
             trajectory_length=col("trajectory_length"),
             grasps_tried=np.asarray([int(r["grasps_tried"]) for r in rows], dtype=np.int64),
+            keyframes_q=col("keyframes_q", N_KEYFRAMES, 7),
+            keyframes_object=col("keyframes_object", N_KEYFRAMES, 7),
         )
 
     def counts(self) -> dict[str, int]:
@@ -144,6 +163,39 @@ def pose_in_frame(
     pos = inv.apply(np.asarray(position, dtype=np.float64) - frame_position)
     rot = inv * Rotation.from_quat(quat)
     return pos, canonical_quat(rot.as_quat())
+
+
+def keyframes(
+    trace: ExecutionTrace, support_position: np.ndarray, support_quat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """A trace's frames as the :data:`N_KEYFRAMES` keyframes of a row.
+
+    Args:
+        trace: what the world reported (its frames: the start, then each segment's end).
+        support_position: (3,) m, the support frame in the world.
+        support_quat: (4,) xyzw.
+
+    Returns:
+        (K, 7) rad, the arm's joints, and (K, 7) the object in the support frame (x, y,
+        z m, quaternion x, y, z, w with w ≥ 0); rows past the trace's frames are NaN.
+
+    Raises:
+        ValueError: the trace has more than K frames, or frames of another shape.
+    """
+    frames = np.asarray(trace.frames, dtype=np.float64).reshape(-1, 7)
+    objects = np.asarray(trace.frame_objects, dtype=np.float64)
+    if objects.shape != frames.shape or len(frames) > N_KEYFRAMES:
+        raise ValueError(
+            f"a trace needs at most {N_KEYFRAMES} frames of 7 values and as many object "
+            f"poses, got {frames.shape} and {objects.shape}"
+        )
+    q = np.full((N_KEYFRAMES, 7), np.nan)
+    obj = np.full((N_KEYFRAMES, 7), np.nan)
+    q[: len(frames)] = frames
+    for k, pose in enumerate(objects):
+        pos, quat = pose_in_frame(pose[:3], pose[3:], support_position, support_quat)
+        obj[k] = np.concatenate([pos, quat])
+    return q, obj
 
 
 def classify(
@@ -203,6 +255,8 @@ def _not_executed(outcome: Outcome, ik_s: float, plan_s: float, tried: int) -> d
         "final_position": nan3, "final_quat": nan4, "ik_seconds": ik_s,
         "planning_seconds": plan_s, "execution_seconds": 0.0, "planned_length": np.nan,
         "trajectory_length": np.nan, "grasps_tried": tried,
+        "keyframes_q": np.full((N_KEYFRAMES, 7), np.nan),
+        "keyframes_object": np.full((N_KEYFRAMES, 7), np.nan),
     }  # fmt: skip
 
 
@@ -233,10 +287,12 @@ def run_episode(
 
     Returns:
         The episode, one row: ``ik_seconds`` and ``planning_seconds`` add up every
-        alternative tried; ``grasps_tried`` counts them.
+        alternative tried; ``grasps_tried`` counts them; the keyframes are the trace's
+        frames (:func:`keyframes`).
 
     Raises:
-        ValueError: no alternative was given.
+        ValueError: no alternative was given, or the trace has more than
+            :data:`N_KEYFRAMES` frames.
     """
     if not plans:
         raise ValueError("an episode needs at least one (grasp, pick pose) alternative")
@@ -279,6 +335,7 @@ def run_episode(
         support_quat=support_quat,
         tolerances=tolerances,
     )
+    key_q, key_object = keyframes(trace, support_position, support_quat)
     logger.debug(
         "episode %s: %.4f m, %.2f deg",
         outcome,
@@ -300,6 +357,8 @@ def run_episode(
                 "planned_length": planned.script.length,
                 "trajectory_length": trace.executed_length,
                 "grasps_tried": tried,
+                "keyframes_q": key_q,
+                "keyframes_object": key_object,
             }
         ]
     )

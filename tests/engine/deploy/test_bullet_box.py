@@ -70,8 +70,8 @@ def test_the_cube_is_lifted_carried_and_placed(scene: PlanningScene, world: Bull
     assert trace.held == (False, True, True, True, True, False, False)
     assert not trace.collision
     # after the lift the cube is 10 cm above its pick pose, still where the grasp put it
-    assert trace.frame_objects[2, 2] - pick[2] == pytest.approx(0.10, abs=0.01)
-    assert np.linalg.norm(trace.frame_objects[2, :2] - pick[:2]) < 0.005
+    assert trace.frame_objects[3, 2] - pick[2] == pytest.approx(0.10, abs=0.01)
+    assert np.linalg.norm(trace.frame_objects[3, :2] - pick[:2]) < 0.005
     dp, dr = pose_error(trace.object_position, trace.object_quat, target, UPRIGHT)
     assert dp < 0.01 and dr < np.deg2rad(10.0)
 

@@ -98,8 +98,10 @@ def test_a_mug_episode_carries_the_mug_in_nominal_bullet(
     trace = world.execute(script, WorldPhysics(), np.random.default_rng(0))
     assert trace.held[1] and trace.held[4] and not trace.held[-1]
     assert not trace.collision
+    # a frame at the start and at each segment's end, as the MuJoCo world reports them
+    assert trace.frames.shape == trace.frame_objects.shape == (len(names) + 1, 7)
     # it was really carried: the frame after the lift is 10 cm above the pick pose
-    assert trace.frame_objects[2, 2] - script.object_position[2] > 0.08
+    assert trace.frame_objects[names.index("lift") + 1, 2] - script.object_position[2] > 0.08
     # the hand-made rim grasp pinches the convex parts of a curved wall, and closing
     # the fingers moves the mug by up to ~1.5 cm: it lands near the target (the 1 cm /
     # 10° success is checked on the cube, test_bullet_box.py, and on QDGP pairs by the

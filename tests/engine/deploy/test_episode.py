@@ -16,7 +16,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.deploy.cell import PICK_TABLE_IN_SUPPORT
 from placeit.engine.deploy.contracts import (
+    KEYFRAMES,
     EpisodeTolerances,
     ExecutionTrace,
     PickPlace,
@@ -24,9 +26,11 @@ from placeit.engine.deploy.contracts import (
     WorldPhysics,
 )
 from placeit.engine.deploy.episode import (
+    N_KEYFRAMES,
     EpisodePlanner,
     EpisodeResults,
     classify,
+    keyframes,
     run_episode,
 )
 from placeit.engine.scenarios import builtin_scenario
@@ -124,6 +128,12 @@ def test_a_known_good_mug_pair_succeeds(
     assert result.rotation_error[0] < math.radians(10.0)
     assert result.ik_seconds[0] > 0 and result.planning_seconds[0] > 0
     assert result.execution_seconds[0] > 0 and result.trajectory_length[0] > 0
+    # the keyframes: the start and each of the 7 segments' ends, the same in each world
+    q, obj = result.keyframes_q[0], result.keyframes_object[0]
+    assert q.shape == obj.shape == (N_KEYFRAMES, 7) and np.isfinite(q).all()
+    assert np.linalg.norm(obj[0, :3] - (PICK_TABLE_IN_SUPPORT + PICK)) < 0.01  # at the pick
+    assert obj[KEYFRAMES.index("lift"), 2] > obj[0, 2] + 0.08  # lifted 10 cm
+    np.testing.assert_allclose(obj[-1, :3], result.final_position[0], atol=0.01)
 
 
 def test_the_same_seed_gives_the_same_episode(
@@ -159,6 +169,8 @@ def test_a_place_pose_out_of_reach_is_ik_failed(
     assert result.grasps_tried.tolist() == [2]  # every alternative tried before giving up
     assert np.isnan(result.position_error[0]) and result.execution_seconds[0] == 0.0
     assert result.ik_seconds[0] > 0.0
+    assert result.keyframes_q.shape == result.keyframes_object.shape == (1, N_KEYFRAMES, 7)
+    assert np.isnan(result.keyframes_q).all() and np.isnan(result.keyframes_object).all()
 
 
 def test_an_episode_needs_an_alternative(planner: EpisodePlanner) -> None:
@@ -176,6 +188,30 @@ def _trace(position: np.ndarray, held: tuple[bool, ...], collision: bool) -> Exe
         collision=collision, executed_length=1.0, frames=np.zeros((0, 7)),
         frame_objects=np.zeros((0, 7)),
     )  # fmt: skip
+
+
+def test_keyframes_are_padded_and_in_the_support_frame() -> None:
+    turn = Rotation.from_euler("z", 90.0, degrees=True)
+    support_p, support_q = np.array([1.0, 0.0, 0.5]), turn.as_quat()
+    frames = np.arange(3 * 7, dtype=float).reshape(3, 7)
+    # the object 1 m along world +y from the support origin, turned like the support
+    at = support_p + np.array([0.0, 1.0, 0.0])
+    objects = np.tile(np.concatenate([at, turn.as_quat()]), (3, 1))
+    trace = _trace(np.zeros(3), (), False)
+    trace = ExecutionTrace(**{**trace.__dict__, "frames": frames, "frame_objects": objects})
+    q, obj = keyframes(trace, support_p, support_q)
+    assert q.shape == obj.shape == (N_KEYFRAMES, 7)
+    np.testing.assert_array_equal(q[:3], frames)
+    assert np.isnan(q[3:]).all() and np.isnan(obj[3:]).all()  # not reported: NaN rows
+    np.testing.assert_allclose(obj[:3, :3], [[1.0, 0.0, 0.0]] * 3, atol=1e-12)  # +x of it
+    np.testing.assert_allclose(obj[:3, 3:], [[0.0, 0.0, 0.0, 1.0]] * 3, atol=1e-12)
+    too_many = np.zeros((N_KEYFRAMES + 1, 7))
+    with pytest.raises(ValueError, match="at most"):
+        keyframes(
+            ExecutionTrace(**{**trace.__dict__, "frames": too_many, "frame_objects": too_many}),
+            support_p,
+            support_q,
+        )
 
 
 def test_classification_order_slip_then_collision_then_the_pose() -> None:
