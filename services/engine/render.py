@@ -47,8 +47,9 @@ from placeit.schemas.scenario import MeshRef
 
 logger = logging.getLogger(__name__)
 
-#: Segmentation labels of :attr:`Render.mask`.
-BACKGROUND, OBJECT, SUPPORT = 0, 1, 2
+#: Segmentation labels of :attr:`Render.mask` (``OTHER``: a body added with
+#: :meth:`SceneRenderer.add_bodies`, e.g. an arm).
+BACKGROUND, OBJECT, SUPPORT, OTHER = 0, 1, 2, 3
 
 OBJECT_RGBA = (0.80, 0.32, 0.25, 1.0)
 SUPPORT_RGBA = (0.72, 0.62, 0.50, 1.0)
@@ -436,7 +437,7 @@ class Render:
     Attributes:
         rgb: (H, W, 3) uint8.
         depth: (H, W) distance along the camera axis, m (inf on the background).
-        mask: (H, W) int8: ``BACKGROUND``, ``OBJECT`` or ``SUPPORT``.
+        mask: (H, W) int8: ``BACKGROUND``, ``OBJECT``, ``SUPPORT`` or ``OTHER``.
     """
 
     rgb: np.ndarray
@@ -446,6 +447,9 @@ class Render:
 
 class SceneRenderer:
     """A PyBullet DIRECT client with visual bodies of a support and an object.
+
+    Other bodies (an arm, a table) can be drawn too: create them in :attr:`client` and
+    declare them with :meth:`add_bodies` (or use :meth:`add_box`).
 
     Args:
         object_visual: the object's mesh (object frame).
@@ -467,6 +471,8 @@ class SceneRenderer:
         self.support_rotation = Rotation.from_quat(support_quat)
         self.object_visual = object_visual
         self.support_visual = support_visual
+        #: Bodies declared with :meth:`add_bodies`, drawn as they are posed.
+        self.other_ids: list[int] = []
         try:
             with tempfile.TemporaryDirectory(prefix="placeit-render-") as tmp:
                 self.object_id = self._body(object_visual, Path(tmp) / "object.png")
@@ -515,6 +521,57 @@ class SceneRenderer:
             pybullet.changeVisualShape(
                 body, -1, textureUniqueId=tex, rgbaColor=list(visual.rgba), physicsClientId=c
             )
+        return body
+
+    def add_bodies(self, bodies: Sequence[int], radius: float) -> None:
+        """Declare bodies created in :attr:`client` by the caller: they are drawn too.
+
+        Args:
+            bodies: their body ids.
+            radius: m, radius of a world sphere about the origin that holds them in
+                every pose they will be drawn in (the scene's extent grows to it, so
+                that the shadow-casting light stays outside the scene).
+        """
+        self.other_ids.extend(int(b) for b in bodies)
+        self.scene_radius = max(self.scene_radius, float(radius))
+        self.light_distance = 3.0 * self.scene_radius
+
+    def add_box(
+        self,
+        half_extents: Sequence[float],
+        position: Sequence[float],
+        quat: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        rgba: tuple[float, float, float, float] = SUPPORT_RGBA,
+    ) -> int:
+        """A static visual box (drawn, mask ``OTHER``).
+
+        Args:
+            half_extents: (3,) m.
+            position: (3,) m, its centre in the world.
+            quat: (4,) x, y, z, w.
+            rgba: its colour.
+
+        Returns:
+            Its body id.
+        """
+        c = self.client
+        shape = pybullet.createVisualShape(
+            pybullet.GEOM_BOX,
+            halfExtents=[float(v) for v in half_extents],
+            rgbaColor=list(rgba),
+            physicsClientId=c,
+        )
+        body = pybullet.createMultiBody(
+            baseMass=0.0,
+            baseVisualShapeIndex=shape,
+            basePosition=[float(v) for v in position],
+            baseOrientation=[float(v) for v in quat],
+            physicsClientId=c,
+        )
+        if body < 0:
+            raise RuntimeError("PyBullet rejected a visual box")
+        corner = float(np.linalg.norm(position) + np.linalg.norm(half_extents))
+        self.add_bodies([body], corner)
         return body
 
     # -- geometry --------------------------------------------------------------------
@@ -669,6 +726,8 @@ class SceneRenderer:
         mask[seg == self.object_id] = OBJECT
         if self.support_id >= 0:
             mask[seg == self.support_id] = SUPPORT
+        if self.other_ids:
+            mask[np.isin(seg, self.other_ids)] = OTHER
         rgb[mask == BACKGROUND] = background
         n, f = camera.near, camera.far
         depth = f * n / (f - (f - n) * zb)
