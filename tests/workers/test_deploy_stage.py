@@ -17,7 +17,8 @@ import pyarrow.parquet as pq
 import pytest
 
 from placeit.datasets.files import read_metadata
-from placeit.engine.deploy.contracts import OUTCOMES
+from placeit.engine.deploy.cell import PICK_TABLE_IN_SUPPORT
+from placeit.engine.deploy.contracts import KEYFRAMES, OUTCOMES
 from placeit.engine.scenarios import builtin_scenario
 from placeit.schemas.datasets import DEPLOYMENTS_FILE, DEPLOYMENTS_SCHEMA, PLACEMENTS_FILE
 from placeit.schemas.deploy import DeployOptions
@@ -84,6 +85,17 @@ def test_a_deploying_job_writes_one_row_per_episode(job: dict[str, Any]) -> None
     executed = [o not in ("ik_failed", "plan_failed") for o in table["outcome"].to_pylist()]
     errors = table["position_error"].to_pylist()
     assert [e is not None for e in errors] == executed  # errors exactly where executed
+    k = len(KEYFRAMES)
+    for name in ("keyframes_q", "keyframes_object"):
+        values = table[name].to_pylist()
+        assert [v is not None for v in values] == executed  # keyframes exactly there too
+        for v in (v for v in values if v is not None):
+            assert len(v) == k * 7 and np.isfinite(v).all()  # every instant reported
+    for row, done in enumerate(executed):
+        if done:  # the start keyframe: the object at its pick pose on the pick table
+            start = np.asarray(table["keyframes_object"][row].as_py()[:3])
+            pick = np.array([table[f"pick_pos_{a}"][row].as_py() for a in "xyz"])
+            assert np.linalg.norm(start - (PICK_TABLE_IN_SUPPORT + pick)) < 0.01
     outcomes = job["summary"].stages["deploy"]["outcomes"]["bullet-dr"]
     assert outcomes["episodes"] == len(table)
     card = (job["out"] / "README.md").read_text(encoding="utf-8")
@@ -178,19 +190,39 @@ def test_the_deploy_stage_resumes_from_its_checkpoint(job: dict[str, Any], tmp_p
     assert _episodes(tmp_path / "b").equals(_episodes(job["out"]))  # as if never stopped
 
 
-def test_the_report_section_has_the_rates_and_a_strip_per_outcome(job: dict[str, Any]) -> None:
-    from placeit.datasets.deployment_report import STRIP_TILE, deployment_sections
-
-    (section,) = deployment_sections(job["out"])
-    table = pq.read_table(job["out"] / DEPLOYMENTS_FILE)
-    classes = set(table["outcome"].to_pylist())
-    png = section.figures["deployment_outcomes"]
+def test_the_report_section_has_the_rates_and_a_strip_row_per_outcome(
+    job: dict[str, Any],
+) -> None:
     import io
 
     from PIL import Image
 
-    image = Image.open(io.BytesIO(png))
-    assert image.size == (STRIP_TILE * len(classes), STRIP_TILE)  # one tile per class
+    from placeit.datasets.deployment_report import (
+        STRIP_LABEL,
+        STRIP_TILE,
+        deployment_sections,
+        outcome_examples,
+    )
+
+    (section,) = deployment_sections(job["out"])
+    table = pq.read_table(job["out"] / DEPLOYMENTS_FILE)
+    classes = [o for o in OUTCOMES if o in set(table["outcome"].to_pylist())]
+    image = np.asarray(Image.open(io.BytesIO(section.figures["deployment_outcomes"])))
+    row_height = STRIP_LABEL + STRIP_TILE
+    # one row per class present (a label band above a row of keyframe tiles)
+    assert image.shape == (row_height * len(classes), len(KEYFRAMES) * STRIP_TILE, 3)
+    for i, row in enumerate(outcome_examples(table)):
+        top = i * row_height
+        band = image[top : top + STRIP_LABEL].reshape(-1, 3)
+        assert band.std(axis=0).sum() > 10  # the label's text on the band
+        tiles = image[top + STRIP_LABEL : top + row_height]
+        first, second = tiles[:, :STRIP_TILE], tiles[:, STRIP_TILE : 2 * STRIP_TILE]
+        assert first.std() > 10  # a rendered cell, not a blank tile
+        if table["outcome"][row].as_py() not in ("ik_failed", "plan_failed"):
+            # the arm moved between the start and the grasp: the tiles differ
+            assert np.mean(np.any(first != second, axis=-1)) > 0.01
+    for name in classes:
+        assert name in section.html
     rates = section.numbers["worlds"]["bullet-dr"]
     assert sum(rates["outcomes"].values()) == len(table)
     assert deployment_sections(job["out"] / "nothing-here") == []
