@@ -42,10 +42,12 @@ pick-pose noise 5 mm / 3°, a controller tracking error)."""
 DEPLOY_WORLDS: tuple[DeployWorld, ...] = ("mujoco", "bullet-dr")
 """Every world, in the order episodes are run and reported."""
 
-DeploySelect = Literal["robust", "random", "all"]
+DeploySelect = Literal["robust", "random", "non_robust", "all"]
 """Which target placements get episodes, among those with a usable pair: ``robust``
 (DR-robust ones, drawn at random), ``random`` (any, drawn at random, whatever their DR
-label: the paper's random placements), ``all`` (every one, in eval_index order)."""
+label: the paper's random placements), ``non_robust`` (those the DR test did not pass,
+drawn at random: the contrast that tests the label), ``all`` (every one, in eval_index
+order)."""
 
 
 class DeployOptions(BaseModel):
@@ -63,7 +65,8 @@ class DeployOptions(BaseModel):
     select: DeploySelect = Field(
         default="robust",
         description="Target placements: robust (DR-robust ones at random), random (any at "
-        "random, whatever their DR label) or all (every usable one, eval_index order).",
+        "random, whatever their DR label), non_robust (those DR did not pass, at random) or "
+        "all (every usable one, eval_index order).",
     )
     worlds: tuple[DeployWorld, ...] = Field(
         default=DEPLOY_WORLDS,

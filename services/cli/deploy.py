@@ -24,7 +24,11 @@ def deploy(
         typer.Option("--n", min=1, max=MAX_DEPLOY_EPISODES, help="Episodes per world."),
     ] = 20,
     select: Annotated[
-        str, typer.Option(help="Targets: robust, random (whatever their DR label) or all.")
+        str,
+        typer.Option(
+            help="Targets: robust, random (whatever their DR label), non_robust (DR did not "
+            "pass them) or all."
+        ),
     ] = "robust",
     world: Annotated[
         list[str] | None,

@@ -9,7 +9,7 @@ archive), and is put down at the target.
 * :class:`PairSource` — the placements and pairs of one dataset as plain arrays (from
   the job's own results, or read back from a dataset folder);
 * :func:`select_episodes` — the episodes, every choice drawn from one seeded
-  Generator: the targets by ``select`` (robust | random | all), then per episode up
+  Generator: the targets by ``select`` (robust | random | non_robust | all), then per episode up
   to ``grasp_tries`` grasps usable on both sides (ranked, tried in order until one is
   reachable), each with a pick placement where it is valid, then the episode's seed.
 """
@@ -242,15 +242,15 @@ def select_episodes(
     """The episodes of a deployment (every draw from ``rng``, in a fixed order).
 
     A target placement is *usable* when one of its valid pairs has a grasp that is also
-    valid at a robust pick placement. ``robust`` draws the targets among the usable
-    DR-robust placements, ``random`` among every usable placement whatever its label
-    (both: a random permutation, repeated when more episodes are asked than there are
-    targets), ``all`` takes every usable placement in eval_index order (at most
-    ``episodes``). Then, per episode: its usable grasps ranked (those that approach the
-    target from above about as well as the best one, :data:`DOWNWARD_SLACK`, in a
-    random order, then the others, most downward first), the first ``grasp_tries`` of
-    them each with a pick placement drawn uniformly among the robust ones where that
-    grasp is valid, and the episode's seed.
+    valid at a robust pick placement. ``robust`` (``non_robust``) draws the targets
+    among the usable DR-robust (not robust) placements, ``random`` among every usable
+    placement whatever its label (each: a random permutation, repeated when more
+    episodes are asked than there are targets), ``all`` takes every usable placement in
+    eval_index order (at most ``episodes``). Then, per episode: its usable grasps ranked
+    (those that approach the target from above about as well as the best one,
+    :data:`DOWNWARD_SLACK`, in a random order, then the others, most downward first),
+    the first ``grasp_tries`` of them each with a pick placement drawn uniformly among
+    the robust ones where that grasp is valid, and the episode's seed.
 
     Args:
         target: the dataset's placements and pairs (the support side).
@@ -267,9 +267,9 @@ def select_episodes(
         The episodes.
 
     Raises:
-        ValueError: ``episodes`` or ``grasp_tries`` < 1, or ``select: robust`` without
+        ValueError: ``episodes`` or ``grasp_tries`` < 1, or ``robust`` / ``non_robust`` without
             DR labels.
-        NoUsablePairsError: no target placement is usable (or none is robust for ``robust``).
+        NoUsablePairsError: no target placement is usable (or none with the label asked).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
@@ -285,14 +285,17 @@ def select_episodes(
         if len(both):
             usable.append(int(e))
             grasps_of[int(e)] = both
-    if select == "robust":
+    if select in ("robust", "non_robust"):
         if target.robust is None:
-            raise ValueError("select: robust needs the placements' DR labels (the job ran no DR)")
-        usable = [e for e in usable if target.is_robust(e)]
+            raise ValueError(
+                f"select: {select} needs the placements' DR labels (the job ran no DR)"
+            )
+        usable = [e for e in usable if target.is_robust(e) == (select == "robust")]
     if not usable:
+        kind = {"robust": "robust ", "non_robust": "non-robust "}.get(select, "")
         raise NoUsablePairsError(
-            f"no {'robust ' if select == 'robust' else ''}placement has a valid pair whose "
-            "grasp is also valid at a robust pick pose on the pick table"
+            f"no {kind}placement has a valid pair whose grasp is also valid at a robust pick "
+            "pose on the pick table"
         )
     pool = np.asarray(usable, dtype=np.int64)
     chosen = pool[:episodes] if select == "all" else np.resize(rng.permutation(pool), episodes)

@@ -120,6 +120,11 @@ def test_the_pick_side_is_cached_with_the_same_grasp_archive(job: dict[str, Any]
         np.testing.assert_array_equal(target.grasp_position[a], side.grasp_position[b])
 
 
+def robust_labels(source: PairSource) -> np.ndarray:
+    assert source.robust is not None
+    return source.robust
+
+
 def test_selection_is_seeded_and_follows_select(job: dict[str, Any]) -> None:
     (pick,) = list(job["grasps"].glob("pick-*/dataset"))
     target, side = PairSource.from_folder(job["out"]), PairSource.from_folder(pick)
@@ -139,6 +144,13 @@ def test_selection_is_seeded_and_follows_select(job: dict[str, Any]) -> None:
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     robust = draw("robust", 1)
     assert robust.robust is not None and robust.robust.all()
+    # non_robust draws among the others: with every label flipped, it draws robust's pool
+    flipped = PairSource(**{**target.__dict__, "robust": ~robust_labels(target)})
+    fragile = select_episodes(
+        flipped, side, select="non_robust", episodes=6, rng=np.random.default_rng(1)
+    )
+    assert fragile.robust is not None and not fragile.robust.any()
+    assert set(fragile.eval_index) <= set(target.eval_index[robust_labels(target)])
     everything = draw("all", 0, n=1000)
     assert np.all(np.diff(everything.eval_index) > 0)  # every usable target once, in order
     assert set(a.eval_index) <= set(everything.eval_index)
