@@ -7,8 +7,9 @@ The paper executed 120 placements on a real Franka Panda: success 0.62 for rando
 placements, 0.90 for DR-robust ones. Here, per scenario (``--scenarios``, default the
 seven below), one QDGP job (``--method``, ``--budget`` placement evaluations, DR,
 ``--grasp-budget`` grasp evaluations, ``--pair-placements`` placements paired; the
-pipeline itself, in this process), then for each of ``random`` (any placement with a
-usable pair, whatever its DR label) and ``robust`` (DR-robust ones) ``--episodes``
+pipeline itself, in this process), then for each of ``--selects`` — ``random`` (any
+placement with a usable pair, whatever its DR label), ``robust`` (DR-robust ones) and
+``non_robust`` (the others) — ``--episodes``
 episodes in each world of ``--worlds`` (``placeit deploy``'s code: the pick side from
 the grasp cache, the episodes from the deploy stage's seed). Each (scenario, select,
 world) cell is reported on its own: episodes, success rate, every outcome class,
@@ -52,7 +53,9 @@ SCENARIOS = (
 )
 """The seven scenarios of the paper's Table I, in its order (``--scenarios`` to change)."""
 
-SELECTS = ("random", "robust")
+SELECTS = ("random", "robust", "non_robust")
+"""The selections compared: the paper's two, and the placements DR did not pass (the
+contrast that tests the label where nearly every placement is robust)."""
 
 
 def _job(scenario: str, args: argparse.Namespace, work: Path) -> tuple[Path, float]:
@@ -138,6 +141,7 @@ def main() -> None:
     parser.add_argument(
         "--jobs-only", action="store_true", help="make the datasets (and their caches), then stop"
     )
+    parser.add_argument("--selects", nargs="+", default=list(SELECTS), choices=SELECTS)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--work", type=Path, default=Path("deploy-bench"))
     args = parser.parse_args()
@@ -152,7 +156,7 @@ def main() -> None:
             print(json.dumps({"scenario": scenario, **row}), flush=True)
             continue
         row["qdgp"] = _pair_shares(folder)
-        for select in SELECTS:
+        for select in args.selects:
             options = DeployOptions(
                 episodes=args.episodes, select=select, worlds=tuple(args.worlds),
                 pick_budget=args.pick_budget, grasp_tries=args.grasp_tries,

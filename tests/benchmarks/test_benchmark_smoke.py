@@ -283,11 +283,12 @@ def test_deploy(tmp_path: Path) -> None:
         *("--scenarios", "mug-on-table", "--worlds", "bullet-dr", "--episodes", "1"),
         *("--budget", "300", "--dr-trials", "3", "--grasp-budget", "400"),
         *("--pairs-per-placement", "3", "--pair-placements", "10", "--pick-budget", "300"),
+        *("--selects", "random", "robust"),
         cwd=tmp_path,
     )
     assert out["benchmark"] == "deploy"
     mug = out["scenarios"]["mug-on-table"]
-    for select in ("random", "robust"):
+    for select in ("random", "robust"):  # --selects random robust: the paper's two
         world = mug[select]["worlds"]["bullet-dr"]
         assert world["episodes"] == 1 and sum(world["outcomes"].values()) == 1
         assert world["executed"] in (0, 1) and world["success_interval"] is not None
