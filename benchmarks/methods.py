@@ -16,7 +16,10 @@ seconds and its curves (coverage, filled cells, QD-score, success rate every
 CURVE_STEP evaluations); since cache version 4 also the set of filled cells of the
 measurement archive (``cells``) and the DR test of the optimiser's successful elites
 (``dr``: DR parameters, elites, tested, robust, survival rate, seconds). Older runs
-are as valid as before; they only lack ``cells`` and ``dr``.
+are as valid as before; they only lack ``cells`` and ``dr``. With ``--store-measures``
+a run also records the 6-D measures of every successful evaluation and its evaluation
+index (``measures``, float64, compressed), so that ``benchmarks/resolution.py`` can
+re-bin it on another grid; without it the record is as before.
 
 Long runs checkpoint into ``<cache>/partial/`` (not committed) every
 ``--checkpoint-every`` evaluations and when ``--max-seconds`` is up, and resume from
@@ -70,6 +73,7 @@ CURVE_STEP = 500
 CACHE_VERSION = 4
 FIGURE_BUDGET = 20_000  # the budget drawn in coverage.png; others get coverage-<budget>.png
 CELLS_ENCODING = "bitset/packbits-little/zlib/base64"
+MEASURES_ENCODING = "float64-le+int64-le/zlib/base64"
 REACH_ROLE = "reach"
 CURVE_FRACTIONS = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0)  # where the ratio tables read the curves
 
@@ -322,6 +326,45 @@ def decode_cells(record: dict) -> np.ndarray:
     return cells
 
 
+def encode_measures(eval_index: np.ndarray, measures: np.ndarray) -> dict:
+    """The measures of a run's successes, losslessly compressed.
+
+    Args:
+        eval_index: (k,) int evaluation index (ask order, from 0) of each success.
+        measures: (k, m) float measures of those evaluations, each in [-1, 1].
+    """
+    index = np.ascontiguousarray(eval_index, dtype="<i8")
+    values = np.ascontiguousarray(measures, dtype="<f8")
+    if values.ndim != 2 or len(values) != len(index):
+        raise ValueError(f"measures {values.shape} do not match {len(index)} evaluation indices")
+
+    def pack(array: np.ndarray) -> str:
+        return base64.b64encode(zlib.compress(array.tobytes(), 6)).decode("ascii")
+
+    return {
+        "encoding": MEASURES_ENCODING,
+        "rows": len(index),
+        "dims": int(values.shape[1]),
+        "eval_index": pack(index),
+        "values": pack(values),
+    }
+
+
+def decode_measures(record: dict) -> tuple[np.ndarray, np.ndarray]:
+    """``(eval_index (k,) int64, measures (k, m) float64)`` of :func:`encode_measures`."""
+    if record.get("encoding") != MEASURES_ENCODING:
+        raise ValueError(f"unknown measures encoding {record.get('encoding')!r}")
+
+    def unpack(text: str, dtype: str) -> np.ndarray:
+        return np.frombuffer(zlib.decompress(base64.b64decode(text)), dtype=dtype)
+
+    index = unpack(record["eval_index"], "<i8").astype(np.int64)
+    values = unpack(record["values"], "<f8").reshape(-1, record["dims"]).astype(np.float64)
+    if len(index) != record["rows"] or len(values) != record["rows"]:
+        raise ValueError(f"measures record holds {len(index)} rows, says {record['rows']}")
+    return index, values
+
+
 # -- one run -----------------------------------------------------------------------------
 
 
@@ -340,6 +383,7 @@ def run_one(
     checkpoint_every: int = 10_000,
     dr_max: int | None = None,
     processes: int = 1,
+    store_measures: bool = False,
 ) -> dict:
     """One search and its DR test, resumable from ``checkpoint``.
 
@@ -352,6 +396,8 @@ def run_one(
         dr_max: DR-test at most this many elites (a random subset); None: all, 0: no DR.
         processes: evaluation processes (> 1: the engine's process pool, which splits
             each batch bit-exactly: the same run, on more cores).
+        store_measures: also record the measures of every successful evaluation
+            (``measures``, see :func:`encode_measures`).
 
     Returns:
         ``{"status": "done", "run": record}`` (the cache entry) or
@@ -442,6 +488,10 @@ def run_one(
     }
     if dr is not None:
         record["dr"] = dr
+    if store_measures:
+        drops = outcome.log.drops
+        success = np.flatnonzero(drops.success)
+        record["measures"] = encode_measures(success, drops.measures[success])
     if segments > 1:
         record["segments"] = segments
     if processes > 1:
@@ -1446,6 +1496,13 @@ def main() -> None:
     )
     parser.add_argument("--checkpoint-every", type=int, default=10_000)
     parser.add_argument(
+        "--store-measures",
+        action="store_true",
+        help="also record the measures of every successful evaluation (for "
+        "benchmarks/resolution.py; about 0.5 MB per 10 000 successes); a run already "
+        "cached without them is not made again: use another --cache",
+    )
+    parser.add_argument(
         "--dry-run", action="store_true", help="list the runs to make with their cost; run none"
     )
     parser.add_argument("--cache", type=Path, default=CACHE)
@@ -1506,6 +1563,7 @@ def main() -> None:
                     checkpoint_every=args.checkpoint_every,
                     dr_max=args.dr_max,
                     processes=args.processes,
+                    store_measures=args.store_measures,
                 )
                 pending[future] = (config, role, target, name)
             if not pending:

@@ -219,6 +219,30 @@ def test_methods_writes_its_cache_and_results_where_it_is_told(tmp_path: Path) -
 
 
 @pytest.mark.slow
+@smoke("resolution.py")
+def test_resolution_rebins_the_runs_that_stored_their_measures(tmp_path: Path) -> None:
+    cache = tmp_path / "cache"
+    run_benchmark(
+        "methods.py",
+        *("--scenarios", "mug-on-table", "--methods", "rand_sample", "--seeds", "0"),
+        *("--budget", "500", "--jobs", "1", "--dr-max", "0", "--store-measures"),
+        *("--cache", str(cache), "--results", str(tmp_path / "results")),
+        cwd=tmp_path,
+    )
+    (record,) = [json.loads(p.read_text()) for p in cache.glob("*.json")]
+    out = run_benchmark(
+        "resolution.py", *("--cache", str(cache), "--resolutions", "6", "4", "3"), cwd=tmp_path
+    )
+    row = out["scenarios"]["mug-on-table"]["500"]["rand_sample"]
+    # At the run's own resolution the re-binned cells are the run's own.
+    assert row["6"]["native_matches"] is True
+    assert row["6"]["filled"] == [record["filled"][-1]]
+    # A coarser grid never has more filled cells; every row is its own reference.
+    assert row["6"]["filled"][0] >= row["4"]["filled"][0] >= row["3"]["filled"][0] > 0
+    assert {row[r]["ratio_to_reference"] for r in ("6", "4", "3")} == {1.0}
+
+
+@pytest.mark.slow
 @smoke("engines.py")
 def test_engines(tmp_path: Path) -> None:
     out = run_benchmark(
