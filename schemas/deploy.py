@@ -7,9 +7,9 @@ data's (MuJoCo, or Bullet with randomised physics). A job asks for it with
 ``deploy: true`` (all defaults) or::
 
     deploy:
-      episodes: 20          # episodes per world
-      select: robust        # robust | random | all: which target placements
-      worlds: [mujoco, bullet-dr]
+      episodes: 20          # episodes per world (or n: 20)
+      select: robust        # robust | random | non_robust | all: which targets
+      worlds: [mujoco, bullet-dr]   # (or world: mujoco)
       pick_budget: 1000     # the pick-side table-top search (cached per object)
 
 Every quantity is SI; the outcome classes are fixed
@@ -121,14 +121,31 @@ class DeployOptions(BaseModel):
     )
 
 
+SHORT_NAMES: dict[str, str] = {"n": "episodes", "world": "worlds"}
+"""``deploy:`` keys accepted as the CLI names them (``--n``, ``--world``): each is read as
+its field (``world`` may be one name or a list)."""
+
+
 def _deploy_options(value: Any) -> Any:
-    """``false`` / null → no deployment; ``true`` → every default; a mapping → its options."""
+    """``false`` / null → no deployment; ``true`` → every default; a mapping → its options.
+
+    The short names of :data:`SHORT_NAMES` are accepted for their fields; giving both
+    names of one field is an error.
+    """
     if value is None or value is False:
         return None
     if value is True:
         return {}
     if isinstance(value, int | float | str):
         raise ValueError(f"deploy must be true, false or a mapping of options, got {value!r}")
+    if isinstance(value, dict):
+        value = dict(value)
+        for short, name in SHORT_NAMES.items():
+            if short in value:
+                if name in value:
+                    raise ValueError(f"deploy: give {short!r} or {name!r}, not both")
+                given = value.pop(short)
+                value[name] = [given] if short == "world" and isinstance(given, str) else given
     return value
 
 

@@ -299,3 +299,16 @@ def test_deploy_needs_qdgp_and_a_job_without_it_keeps_its_identity() -> None:
     assert job_identity(plain) == canonical_sha256(payload)  # as before the field existed
     assert job_identity(plain) != job_identity(deploy_spec())
     assert DeployOptions.model_validate({}).worlds == ("mujoco", "bullet-dr")
+
+
+def test_deploy_takes_the_cli_s_short_names() -> None:
+    short = deploy_spec(deploy={"n": 7, "select": "random", "world": "mujoco"}).deploy
+    assert short is not None and (short.episodes, short.worlds) == (7, ("mujoco",))
+    listed = deploy_spec(deploy={"world": ["bullet-dr", "mujoco"]}).deploy
+    assert listed is not None and listed.worlds == ("bullet-dr", "mujoco")
+    long = deploy_spec(deploy={"episodes": 7, "select": "random", "worlds": ["mujoco"]})
+    assert deploy_spec(deploy={"n": 7, "select": "random", "world": "mujoco"}) == long
+    with pytest.raises(ValueError, match="not both"):
+        deploy_spec(deploy={"n": 3, "episodes": 4})
+    with pytest.raises(ValueError, match="worlds"):
+        deploy_spec(deploy={"world": "moon"})
