@@ -30,29 +30,15 @@ to stdout; the last line printed is one JSON object with all of it.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
+import methods  # the sibling benchmark whose cache this reads (benchmarks/ on sys.path)
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
 
 
-def _load_methods() -> ModuleType:
-    """``benchmarks/methods.py`` as a module (``benchmarks/`` is not a package)."""
-    spec = importlib.util.spec_from_file_location("placeit_benchmark_methods", HERE / "methods.py")
-    if spec is None or spec.loader is None:
-        raise ImportError(f"cannot load {HERE / 'methods.py'}")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(spec.name, module)
-    spec.loader.exec_module(module)
-    return module
-
-
-methods = _load_methods()
 FRACTIONS = methods.CURVE_FRACTIONS  # where a re-binned curve is read, of the budget
 
 

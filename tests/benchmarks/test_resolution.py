@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
 import sys
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
@@ -15,20 +13,8 @@ from placeit.engine.qd.measurement import MeasureGrid
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _module(name: str) -> ModuleType:
-    """``benchmarks/<name>.py`` as a module (``benchmarks/`` is not a package)."""
-    spec = importlib.util.spec_from_file_location(
-        f"placeit_benchmark_{name}", ROOT / "benchmarks" / f"{name}.py"
-    )
-    if spec is None or spec.loader is None:
-        raise ImportError(f"cannot load benchmarks/{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault(spec.name, module)
-    spec.loader.exec_module(module)
-    return module
-
-
-resolution = _module("resolution")
+sys.path.insert(0, str(ROOT / "benchmarks"))  # the scripts import their siblings, as when run
+import resolution  # noqa: E402  (benchmarks/resolution.py)
 
 # Six successes in two measure dimensions, in shuffled evaluation order. On 4 × 4 cells
 # (boundaries at -0.5, 0, 0.5) they fill (0, 0) at evaluation 0, (1, 0) at 3, (3, 3) at
