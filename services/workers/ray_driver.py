@@ -171,6 +171,11 @@ class _Slot:
     ready: bool = False
 
 
+def _new_evaluator(index: int) -> ActorHandle:
+    """A new engine evaluator actor (for any slot)."""
+    return EvaluatorActor.remote()
+
+
 class EvaluatorPool:
     """N evaluator actors fed with bounded, guided chunks; dead actors are replaced.
 
@@ -185,9 +190,21 @@ class EvaluatorPool:
         size: number of actors (each reserves one CPU).
         max_in_flight: chunks queued per actor (≥ 1; 2 hides the call latency).
         max_failures: actor deaths tolerated per job before :class:`TooManyFailuresError`.
+        new_actor: the actor of a slot, from the slot's index (also for a replacement;
+            None: a new :class:`EvaluatorActor`). Anything with the actor's methods
+            (``load``, ``unload``, ``ping``, ``call``) will do: the ceiling benchmark
+            (``benchmarks/ray_ceiling.py``) puts evaluators there that cost nothing or
+            only sleep, to measure the driver and the archive actor alone.
     """
 
-    def __init__(self, size: int, *, max_in_flight: int = 2, max_failures: int = 8) -> None:
+    def __init__(
+        self,
+        size: int,
+        *,
+        max_in_flight: int = 2,
+        max_failures: int = 8,
+        new_actor: Callable[[int], ActorHandle] | None = None,
+    ) -> None:
         if size < 1:
             raise ValueError(f"an evaluator pool needs at least 1 actor, got {size}")
         if max_in_flight < 1:
@@ -207,8 +224,9 @@ class EvaluatorPool:
         self._pings: dict[ray.ObjectRef, int] = {}
         self._chunks: dict[ray.ObjectRef, tuple[int, int, int]] = {}
         self._slots: list[_Slot] = []
+        self._new_actor = new_actor or _new_evaluator
         for i in range(size):
-            slot = _Slot(index=i, actor=EvaluatorActor.remote())
+            slot = _Slot(index=i, actor=self._new_actor(i))
             self._slots.append(slot)
             self._pings[slot.actor.ping.remote()] = i
 
@@ -346,7 +364,7 @@ class EvaluatorPool:
                 "a crashing node?), or raise max_failures"
             ) from exc
         ray.kill(slot.actor, no_restart=True)
-        slot.actor = EvaluatorActor.remote()
+        slot.actor = self._new_actor(index)
         slot.ready = False
         ref = self._load(slot.actor) if self.scene is not None else slot.actor.ping.remote()
         self._pings[ref] = index

@@ -355,6 +355,41 @@ def test_scaling(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.ray
+@smoke("ray_ceiling.py")
+def test_ray_ceiling(tmp_path: Path) -> None:
+    out = run_benchmark(
+        "ray_ceiling.py",
+        *("--method", "rand_sample", "--evaluators", "2", "4", "--jobs", "2", "--batches", "2"),
+        *("--sleep-ms", "0.5", "--max-processes", "2", "--bank", "8"),
+        *("--alone-batch-sizes", "1", "10", "--alone-batches", "3", "--no-alone-cma-mae"),
+        *("--num-cpus", "2"),
+        cwd=tmp_path,
+    )
+    assert out["benchmark"] == "ray_ceiling" and out["bank"]["evaluations"] == 8
+    pool = out["pool"]
+    assert [(r["mode"], r["evaluators"], r["processes"]) for r in pool] == [
+        ("zero", 2, 2), ("sleep", 2, 2), ("zero", 4, 2), ("sleep", 4, 2)
+    ]  # fmt: skip
+    for row in pool:
+        # Every genome asked went to an evaluator once and its result to the archive.
+        assert row["evaluations"] == row["budget"] == row["evaluated_by_evaluators"] == 1000
+        assert row["evals_per_s"] > 0 and row["tells_per_s"] > 0
+        assert all(is_share(v) for v in row["busy"].values())
+    # A result depends on its genome only: the same archive whatever the evaluators.
+    assert len({json.dumps(r["archive"], sort_keys=True) for r in pool}) == 1
+    assert pool[0]["archive"]["successes"] > 0
+    assert all(r["efficiency"] > 0 for r in pool if r["mode"] == "sleep")
+    assert set(out["saturation"]) == {"saturates_at", "linear_up_to", "max_evals_per_s"}
+    (jobs,) = out["jobs"]  # two jobs at once on the 4 evaluators, 2 each
+    assert jobs["jobs"] == 2 and len(jobs["per_job_evals_per_s"]) == 2
+    assert jobs["evaluations"] == jobs["budget"] == jobs["evaluated_by_evaluators"] == 2000
+    assert jobs["same_archives"] is True
+    assert set(out["alone"]) == {"random@1", "random@10"}
+    assert all(row["tells_per_s"] > 0 for row in out["alone"].values())
+
+
+@pytest.mark.slow
+@pytest.mark.ray
 @smoke("warm_start.py")
 def test_warm_start(tmp_path: Path) -> None:
     out = run_benchmark(
