@@ -397,15 +397,19 @@ class EvaluatorPool:
             return start, cursor
 
         def fill() -> None:
+            # Breadth first: every ready actor gets a chunk before any gets a second, so
+            # that a batch of fewer chunks than 2 × actors (540 genomes of CMA-MAE in
+            # chunks of 4 are 135) keeps min(chunks, actors) of them busy, not half.
             queued = self._queued()
-            for slot in self._slots:
-                while slot.ready and queued[slot.index] < self.max_in_flight:
-                    if not retry and cursor >= n:
-                        return
-                    start, stop = next_range()
-                    ref = submit(slot.actor, start, stop)
-                    self._chunks[ref] = (slot.index, start, stop)
-                    queued[slot.index] += 1
+            for level in range(1, self.max_in_flight + 1):
+                for slot in self._slots:
+                    if slot.ready and queued[slot.index] < level:
+                        if not retry and cursor >= n:
+                            return
+                        start, stop = next_range()
+                        ref = submit(slot.actor, start, stop)
+                        self._chunks[ref] = (slot.index, start, stop)
+                        queued[slot.index] += 1
 
         fill()
         while cursor < n or retry or self._chunks:

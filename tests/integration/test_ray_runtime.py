@@ -9,30 +9,38 @@ job interrupted on one executor resumes on the other.
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 import ray
 
+from placeit.engine.drops import MEASURE_DIM, DropResults
+from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scenarios import builtin_scenario
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
+from placeit.engine.search import Search, drive
 from placeit.schemas.datasets import EVALUATIONS_FILE, METADATA_KEY, PLACEMENTS_FILE
+from placeit.schemas.enums import Status, status_code
 from placeit.schemas.jobs import JobSpec
-from placeit.schemas.search import SearchParams
+from placeit.schemas.search import OptimizerName, SearchParams, SearchSpaceName
 from placeit.workers import ray_actors
-from placeit.workers.checkpoints import checkpoint_evaluations
+from placeit.workers.checkpoints import SearchSetup, checkpoint_evaluations
 from placeit.workers.executors import LocalExecutor, RayExecutor
 from placeit.workers.pipeline import JobCancelled, JobContext, JobProgress
+from placeit.workers.ray_actors import ArchiveActor, SceneHandle
 from placeit.workers.ray_driver import (
     ActorStartError,
     BatchEvent,
     ChunkEvent,
     EvaluatorPool,
+    RaySearch,
     connect,
 )
 
@@ -451,3 +459,109 @@ def test_qdgp_on_the_evaluator_actors_equals_the_local_one(local_ray: None, tmp_
     for name in (GRASPS_FILE, GRASP_PLACE_PAIRS_FILE):
         ta, tb = pq.read_table(tmp_path / "local" / name), pq.read_table(tmp_path / "ray" / name)
         assert ta.equals(tb, check_metadata=True), name
+
+
+# ------------------------------------------------------------------ many evaluators
+
+
+def _answering(
+    count: int, threads: int
+) -> tuple[list[ray.actor.ActorHandle], Callable[[np.ndarray], DropResults]]:
+    """``count`` processes, each standing for ``threads`` evaluators that answer at once,
+    and their answer: outcomes of genomes (n, 6) that depend on the genomes only (~70 %
+    successes, measures = the genomes).
+
+    Both are defined in here so that Ray ships them by value (the workers cannot import
+    the test module).
+    """
+
+    def answer(genomes: np.ndarray) -> DropResults:
+        n = len(genomes)
+        success = genomes[:, 0] > -0.4
+        variance = np.where(success, 1e-6 * (1.0 + genomes[:, 1] ** 2), np.nan)
+        pos, quat = 0.1 * genomes[:, :3], np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))
+        codes = np.where(success, status_code(Status.SUCCESS), status_code(Status.FELL))
+        return DropResults(
+            init_pos=pos,
+            init_quat=quat,
+            final_pos=pos.copy(),
+            final_quat=quat.copy(),
+            status=codes.astype(np.int8),
+            variance=variance,
+            fitness=-variance,
+            measures=genomes[:, :6].copy(),
+            steps=np.full(n, 100, dtype=np.int32),
+        )
+
+    @ray.remote(num_cpus=0, max_restarts=0)
+    class Answering:
+        def load(self, scene: object, space: str, params: SearchParams) -> SimpleNamespace:
+            return self.ping()
+
+        def unload(self) -> None:
+            return None
+
+        def ping(self) -> SimpleNamespace:
+            return SimpleNamespace(pid=os.getpid(), scene_ref="answering", scene=None)
+
+        def call(self, method: str, genomes: np.ndarray) -> DropResults:
+            return answer(genomes)
+
+    return [Answering.options(max_concurrency=threads).remote() for _ in range(count)], answer
+
+
+def test_a_batch_keeps_as_many_evaluators_busy_as_it_has_chunks_and_the_archive_unchanged(
+    local_ray: None, tmp_path: Path
+) -> None:
+    """150 evaluators, 540 genomes a batch in guided chunks of 4 (135 of them): every chunk
+    goes to its own evaluator, where filling each evaluator's 2 places in turn kept 68 busy
+    and 82 idle; and the real archive actor, fed through the pool, ends exactly as a
+    search in this process that evaluated the same genomes."""
+    params = SearchParams(batch_size=540)
+    res, budget = (6,) * 6, 3 * 540
+    local = Search(  # (a SeedSequence each: spawning children changes one)
+        make_optimizer(
+            OptimizerName.RANDOM, 6, MEASURE_DIM, res, params, np.random.SeedSequence(7)
+        ),
+        MeasurementArchive(res, MEASURE_DIM),
+        budget,
+    )
+    hosts, answer = _answering(2, 75)
+    drive(local, answer)
+
+    busy: dict[int, set[int]] = {}
+    pool = EvaluatorPool(150, new_actor=lambda slot: hosts[slot % 2])
+    setup = SearchSetup(
+        stage="search",
+        identity="many-evaluators",
+        optimizer=OptimizerName.RANDOM,
+        genome_dim=6,
+        measure_resolution=res,
+        params=params,
+        budget=budget,
+        seed=np.random.SeedSequence(7),
+        checkpoint_path=tmp_path / "search.ckpt",
+    )
+    search = RaySearch(setup, host=ArchiveActor.remote())
+    try:
+        scene = SceneHandle(ref=ray.put("no scene"), name="answering", nbytes=0)
+        pool.load(
+            scene,
+            SearchSpaceName.NAIVE,
+            params,
+            on_chunk=lambda e: busy.setdefault(e.batch, set()).add(e.slot),
+        )
+        pool.wait_ready(timeout=120)
+        drive(search, lambda genomes: pool.map("evaluate", len(genomes), genomes))
+        remote = search.outcome()
+    finally:
+        pool.close()
+        ray.kill(search.actor, no_restart=True)
+    assert pool.calls == 3 and [len(busy[b]) for b in range(3)] == [135, 135, 135]
+    expected = local.outcome()
+    np.testing.assert_array_equal(remote.log.genomes, expected.log.genomes)
+    np.testing.assert_array_equal(remote.log.cells, expected.log.cells)
+    for key in ("cell", "fitness"):
+        np.testing.assert_array_equal(remote.archive.data()[key], expected.archive.data()[key])
+    assert remote.archive.qd_score == expected.archive.qd_score
+    assert remote.archive.successes == expected.archive.successes > 0
