@@ -42,9 +42,11 @@ Ray's own processes (raylet, GCS, idle workers) — CPU ms per 1000 evaluations 
 share of the wall time; for the driver's job thread and the archive actor's thread,
 the share of the wall time they ran, waited for a CPU (runnable, not scheduled: the
 neighbours' doing on a shared machine) and ``busy`` = the two together (the rest they
-had nothing to do), and their CPU ms per 1000 evaluations; the evaluator processes'
-memory. ``saturation`` names the first count whose sleep-bound rate grew less than
-half as fast as the evaluators from the previous count, and the largest count with an
+had nothing to do), and their CPU ms per 1000 evaluations; ``evaluators_used_per_call``
+(the evaluators that returned at least one chunk of a pool call, mean over calls; the
+pool's ``on_chunk`` hook counts them); the evaluator processes' memory.
+``saturation`` names the first count whose sleep-bound rate grew less than half as
+fast as the evaluators from the previous count, and the largest count with an
 efficiency ≥ 0.8.
 
 ``jobs``: on the largest count, ``--jobs`` J jobs at once (sleep), each on its own
