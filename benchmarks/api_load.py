@@ -65,7 +65,7 @@ from typing import Any
 import httpx
 import numpy as np
 import pyarrow as pa
-from proc_tree import process_tree
+from host import process_tree
 
 from placeit.api.keys_cli import create_key
 from placeit.catalog import DatasetFileRecord, DatasetRecord, JobQueue, make_engine, upgrade

@@ -78,6 +78,8 @@ from typing import Any
 
 import numpy as np
 import ray
+from host import machine as host_machine
+from host import process_tree
 from ray.actor import ActorHandle
 
 from placeit.engine.drops import MEASURE_DIM, DropResults
@@ -269,22 +271,7 @@ def memory_mb(pid: int) -> dict[str, float]:
 
 def descendants(root: int) -> list[int]:
     """Process ids of every descendant of ``root`` (Ray's processes for the driver)."""
-    children: dict[int, list[int]] = {}
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as fh:
-                ppid = int(fh.read().rsplit(")", 1)[1].split()[1])
-        except (OSError, ValueError, IndexError):
-            continue
-        children.setdefault(ppid, []).append(int(entry))
-    found, todo = [], [root]
-    while todo:
-        for child in children.get(todo.pop(), []):
-            found.append(child)
-            todo.append(child)
-    return found
+    return process_tree(root)[1:]
 
 
 class Meter:
@@ -816,19 +803,7 @@ def _pool_summary(row: dict[str, Any]) -> dict[str, Any]:
 
 def machine() -> dict[str, object]:
     """CPU model, cores, Python and Ray versions."""
-    import platform
-    import subprocess
-
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-    model = next(
-        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), ""
-    )
-    return {
-        "nproc": os.cpu_count(),
-        "cpu": model or platform.processor(),
-        "python": platform.python_version(),
-        "ray": ray.__version__,
-    }
+    return host_machine(ray=ray.__version__)
 
 
 if __name__ == "__main__":

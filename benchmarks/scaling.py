@@ -41,8 +41,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import tempfile
 import time
 from pathlib import Path
@@ -50,6 +48,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import ray
+from host import machine as host_machine
 
 from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
@@ -315,16 +314,8 @@ def _uncontended(run: dict) -> float:
 
 
 def machine() -> dict[str, object]:
-    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-    model = next(
-        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), ""
-    )
-    return {
-        "nproc": os.cpu_count(),
-        "cpu": model or platform.processor(),
-        "python": platform.python_version(),
-        "ray": ray.__version__,
-    }
+    """CPU model, cores, Python and Ray versions."""
+    return host_machine(ray=ray.__version__)
 
 
 def main() -> None:

@@ -34,7 +34,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from proc_tree import tree_cpu_seconds
+from host import tree_cpu_seconds
 
 from placeit.engine.scenarios import builtin_scenario
 from placeit.schemas.jobs import JobSpec

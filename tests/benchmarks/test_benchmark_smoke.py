@@ -25,7 +25,7 @@ BENCHMARKS = ROOT / "benchmarks"
 PLACEIT = Path(sys.executable).parent / "placeit"
 
 #: Scripts of ``benchmarks/`` that are not benchmarks (a viewer; a module the others import).
-HELPERS = frozenset({"show_dataset.py", "proc_tree.py"})
+HELPERS = frozenset({"show_dataset.py", "host.py"})
 
 #: The scripts a smoke test below runs (filled by :func:`smoke`).
 SMOKED: set[str] = set()
@@ -451,7 +451,7 @@ def test_api_load_reads_an_empty_or_absent_proc_file_as_no_word(
     """CI's kernel leaves ``/proc/<pid>/autogroup`` empty; the sampler must not fail on it."""
     import importlib.util
 
-    monkeypatch.syspath_prepend(str(BENCHMARKS))  # its sibling proc_tree, as when run
+    monkeypatch.syspath_prepend(str(BENCHMARKS))  # its sibling host.py, as when run
 
     spec = importlib.util.spec_from_file_location("api_load", ROOT / "benchmarks" / "api_load.py")
     assert spec is not None and spec.loader is not None

@@ -1,15 +1,33 @@
-"""The processes of a tree and their CPU time, from ``/proc`` (Linux; the benchmarks' own).
+"""The machine a benchmark runs on: its description, a process tree and its CPU time.
 
-Used by ``api_load.py`` (per-process CPU of ``placeit serve``'s tree) and
-``throughput.py`` (CPU seconds of a job's stages, its worker processes included).
+Read from ``lscpu`` and ``/proc`` (Linux). Imported by the benchmarks as a sibling
+module: ``api_load.py`` (per-process CPU of ``placeit serve``'s tree), ``throughput.py``
+(CPU seconds of a job's stages), ``scaling.py`` and ``ray_ceiling.py`` (the machine,
+Ray's processes).
 """
 
 from __future__ import annotations
 
 import os
+import platform
+import subprocess
 from pathlib import Path
 
-__all__ = ["process_tree", "tree_cpu_seconds"]
+__all__ = ["machine", "process_tree", "tree_cpu_seconds"]
+
+
+def machine(**extra: object) -> dict[str, object]:
+    """CPU model (``lscpu``), cores and Python version, plus ``extra`` (e.g. ``ray=…``)."""
+    lscpu = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
+    model = next(
+        (ln.split(":", 1)[1].strip() for ln in lscpu.splitlines() if "Model name" in ln), ""
+    )
+    return {
+        "nproc": os.cpu_count(),
+        "cpu": model or platform.processor(),
+        "python": platform.python_version(),
+        **extra,
+    }
 
 
 def _proc_children() -> dict[int, list[int]]:
