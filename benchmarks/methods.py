@@ -6,6 +6,8 @@ Usage:
         --variant alpha=0.01 --budget 20000 --seeds 0 1 2
     python benchmarks/methods.py --scenarios stack-bowl peg-in-hole mug-on-table \
         --methods rand_sample me_scs cma_mae face_alignment --budget 100000 --order cheap
+    python benchmarks/methods.py --scenarios banana-on-table --methods rand_sample cma_mae \
+        --budget 100000 --engine mujoco --dr-max 0   # search in MuJoCo, no DR test
     python benchmarks/methods.py --reach --seeds 0 --budget 20000   # reachable-set runs
     python benchmarks/methods.py --methods                          # rebuild outputs only
 
@@ -36,6 +38,9 @@ Each invocation rewrites, from everything cached: ``results/curves.csv``;
 ``results/summary.md`` (per budget: coverage, reachable coverage, QD-score, elite
 pose variance, DR survival, robust coverage, ratios along the curve; then the
 reachable-set estimate). The last line printed is one JSON object with all of it.
+Runs of another engine (``--engine mujoco``: search and DR test in MuJoCo) get panels
+and table columns of their own (``banana-on-table (MuJoCo)``); their labels in the CSVs
+end in ``@engine=mujoco``.
 """
 
 from __future__ import annotations
@@ -75,6 +80,12 @@ FIGURE_BUDGET = 20_000  # the budget drawn in coverage.png; others get coverage-
 CELLS_ENCODING = "bitset/packbits-little/zlib/base64"
 MEASURES_ENCODING = "float64-le+int64-le/zlib/base64"
 REACH_ROLE = "reach"
+#: Scenario fields that are a run's choice, not the scenario's definition: a run that
+#: differs from today's default there is current, and its label says so
+#: (``cma_mae@engine=mujoco``).
+RUN_CHOICES = {("sim", "engine")}
+ENGINES = ("bullet", "mujoco")
+ENGINE_NAMES = {"bullet": "Bullet", "mujoco": "MuJoCo"}
 CURVE_FRACTIONS = (0.1, 0.2, 0.4, 0.6, 0.8, 1.0)  # where the ratio tables read the curves
 
 #: Fields added to a config section after runs had been cached, with the value every
@@ -120,19 +131,29 @@ REACH_SET: dict[str, tuple[str, ...]] = {
 # -- run identity ----------------------------------------------------------------------
 
 
-def _config(scenario: str, method: str, seed: int, budget: int, variant: dict[str, str]) -> dict:
-    """A run's identity: only what changes its outcome (the optimiser's own parameters)."""
+def _config(
+    scenario: str,
+    method: str,
+    seed: int,
+    budget: int,
+    variant: dict[str, str],
+    engine: str = "bullet",
+) -> dict:
+    """A run's identity: only what changes its outcome (the optimiser's own parameters,
+    and the physics engine of the search and its DR test, ``sim.engine``)."""
     from placeit.schemas.search import DEFAULT_OMITTED, SearchParams, method_parts, params_for
 
     params = SearchParams(**variant) if variant else SearchParams()
     optimizer, space = method_parts(method)
+    identity = _scenario_identity(scenario)
     config = {
         "scenario": scenario,
         "method": method,
         "seed": seed,
         "budget": budget,
         "search": params_for(optimizer, params),
-        **_scenario_identity(scenario),
+        **identity,
+        "sim": {**identity["sim"], "engine": engine},
         "cache_version": CACHE_VERSION,
     }
     read = [f for f in SPACE_PARAMS.get(space.value, ()) if f in SearchParams.model_fields]
@@ -248,11 +269,18 @@ def _superseded_because(config: dict) -> list[str]:
         if isinstance(value, dict):
             ours = config.get(key, {})
             differ += [
-                f"{key}.{k}" for k in sorted(set(value) | set(ours)) if value.get(k) != ours.get(k)
+                f"{key}.{k}"
+                for k in sorted(set(value) | set(ours))
+                if value.get(k) != ours.get(k) and (key, k) not in RUN_CHOICES
             ]
         elif config.get(key) != value:
             differ.append(key)
     return differ
+
+
+def _engine(config: dict) -> str:
+    """The physics engine a run searched and DR-tested in (runs before it: Bullet)."""
+    return config.get("sim", {}).get("engine", "bullet")
 
 
 def _is_current(config: dict) -> bool:
@@ -283,7 +311,17 @@ def _label(config: dict) -> str:
     }
     ours = {**config["search"], **config.get("space", {})}
     changed = {k: v for k, v in ours.items() if k in defaults and defaults[k] != v}
-    return config["method"] + "".join(f"@{k}={_short(v)}" for k, v in sorted(changed.items()))
+    engine = _engine(config)
+    return (
+        config["method"]
+        + "".join(f"@{k}={_short(v)}" for k, v in sorted(changed.items()))
+        + ("" if engine == "bullet" else f"@engine={engine}")
+    )
+
+
+def _without_engine(label: str) -> str:
+    """A label without its engine part (the figures name the engine per panel)."""
+    return "@".join(part for part in label.split("@") if not part.startswith("engine="))
 
 
 def _short(value: object) -> str:
@@ -414,6 +452,9 @@ def run_one(
     from placeit.workers.local import PoolBackend
 
     spec = builtin_scenario(config["scenario"])
+    engine = _engine(config)
+    if engine != spec.sim.engine:
+        spec = spec.model_copy(update={"sim": spec.sim.model_copy(update={"engine": engine})})
     optimizer_name, space_name = method_parts(MethodName(config["method"]))
     t0 = time.perf_counter()
     before, segments, search = 0.0, 1, None
@@ -437,7 +478,12 @@ def run_one(
     params = SearchParams(**config["search"], **config.get("space", {}))
     resolved = resolve_scenario(spec)
     with contextlib.ExitStack() as stack:
-        ev = stack.enter_context(Evaluator(resolved))
+        if engine == "mujoco":
+            from placeit.engine.mujoco_eval import MujocoEvaluator
+
+            ev = stack.enter_context(MujocoEvaluator(resolved))
+        else:
+            ev = stack.enter_context(Evaluator(resolved))
         space = make_search_space(space_name, space_geometry(ev), params=params)
         evaluate = functools.partial(ev.evaluate, space=space)
         stability = ev.stability_test
@@ -683,7 +729,21 @@ def _select(runs: list[dict]) -> dict:
 
 
 def _run_key(config: dict) -> tuple[str, str, int, int]:
-    return (config["scenario"], _label(config), config["budget"], config["seed"])
+    """(column, label without the engine, budget, seed): one run of the tables."""
+    return (_column(config), _without_engine(_label(config)), config["budget"], config["seed"])
+
+
+def _column(config: dict) -> str:
+    """The tables' column of a run: its scenario, with the engine when not Bullet
+    (``banana-on-table (MuJoCo)``), so that runs of two engines are never averaged."""
+    engine = _engine(config)
+    scenario = config["scenario"]
+    return scenario if engine == "bullet" else f"{scenario} ({ENGINE_NAMES[engine]})"
+
+
+def _scenario_of(column: str) -> str:
+    """The scenario of a tables' column (``_column``)."""
+    return column.split(" (", maxsplit=1)[0]
 
 
 def _dr_is_current(run: dict) -> bool:
@@ -915,7 +975,10 @@ def _document(by_budget: dict, reach: dict, second: list[dict]) -> str:
         scenarios = sorted(summary)
         b = int(budget)
         union_row = " | ".join(
-            f"{reach[s]['cells']:,} ({reach[s]['runs']})" if s in reach else "—" for s in scenarios
+            f"{reach[_scenario_of(s)]['cells']:,} ({reach[_scenario_of(s)]['runs']})"
+            if _scenario_of(s) in reach
+            else "—"
+            for s in scenarios
         )
         parts += [
             f"## {b:,} evaluations\n",
@@ -933,7 +996,7 @@ def _document(by_budget: dict, reach: dict, second: list[dict]) -> str:
                 lambda v: f"{v:.3f}",
                 mark=lambda e, m: "†" if m in e["union_underestimated"] else "",
                 footer=[f"| \\|union\\| (runs with cells) | {union_row} |"]
-                if any(s in reach for s in scenarios)
+                if any(_scenario_of(s) in reach for s in scenarios)
                 else None,
             ),
             "QD-score at the budget in 10⁶, Σ over filled cells of (best fitness − f_min) "
@@ -1100,9 +1163,9 @@ def _add_measures(summary: dict, runs: list[dict], unions: dict, dr: dict) -> No
     from placeit.engine.qd.measurement import DEFAULT_F_MIN
 
     groups = _group_runs(runs)
-    for scenario, entry in summary.items():
-        union = unions.get(scenario, {}).get("cells")
-        total = _cell_count(scenario)
+    for scenario, entry in summary.items():  # a column: the scenario (and engine)
+        union = unions.get(_scenario_of(scenario), {}).get("cells")
+        total = _cell_count(_scenario_of(scenario))
         entry.update(
             reachable_coverage={},
             union_underestimated=[],
@@ -1205,11 +1268,23 @@ def _evaluations_to_reach(members: list[dict], coverage: float) -> int | None:
 
 
 def _group_runs(runs: list[dict]) -> dict[tuple[str, str], list[dict]]:
-    """The runs by (scenario, method label), one member per seed."""
+    """The runs by (column, method label without the engine), one member per seed;
+    the column is the scenario, with the engine when not Bullet (``_column``)."""
     groups: dict[tuple[str, str], list[dict]] = {}
     for run in runs:
         c = run["config"]
-        groups.setdefault((c["scenario"], _label(c)), []).append(run)
+        groups.setdefault((_column(c), _without_engine(_label(c))), []).append(run)
+    return groups
+
+
+def _figure_groups(runs: list[dict]) -> dict[tuple[tuple[str, str], str], list[dict]]:
+    """The runs of a figure by panel, (scenario, engine), and label without the engine
+    (the panel's title names it), one member per seed."""
+    groups: dict[tuple[tuple[str, str], str], list[dict]] = {}
+    for run in runs:
+        c = run["config"]
+        panel = (c["scenario"], _engine(c))
+        groups.setdefault((panel, _without_engine(_label(c))), []).append(run)
     return groups
 
 
@@ -1243,7 +1318,8 @@ def _figure(
     import matplotlib.pyplot as plt
     from matplotlib.ticker import FuncFormatter
 
-    scenarios = sorted({r["config"]["scenario"] for r in runs})
+    groups = _figure_groups(runs)
+    scenarios = sorted({panel for panel, _ in groups})  # (scenario, engine) each
     if not scenarios:
         return
     budget = max(r["config"]["budget"] for r in runs)
@@ -1260,20 +1336,20 @@ def _figure(
         )
     else:  # coverage.png's layout
         fig, axes = plt.subplots(rows, cols, figsize=(5 * cols, 3.6 * rows), squeeze=False)
-    groups = _group_runs(runs)
     labels = sorted({m for _, m in groups})
     colours = plt.get_cmap("tab20" if len(labels) > 10 else "tab10")
-    short = {
+    short = {  # a floor is drawn in a panel of its own scenario and engine
         key: members
-        for key, members in _group_runs(floors or []).items()
-        if key[1] in labels and key not in groups
+        for key, members in _figure_groups(floors or []).items()
+        if key[0] in scenarios and key[1] in labels and key not in groups
     }
-    for i, scenario in enumerate(scenarios):
+    for i, panel in enumerate(scenarios):
+        scenario, engine = panel
         ax = axes[i // cols, i % cols]
         for k, label in enumerate(labels):
-            members = groups.get((scenario, label))
-            if (scenario, label) in short:  # never also in groups
-                x, y = _coverage_curves(short[(scenario, label)])
+            members = groups.get((panel, label))
+            if (panel, label) in short:  # never also in groups
+                x, y = _coverage_curves(short[(panel, label)])
                 level = y.mean(axis=0)
                 ax.plot(x, level, "-", color=colours(k), lw=0.8, alpha=0.6, label="_floor")
                 ax.plot([x[-1], budget], [level[-1]] * 2, ":", color=colours(k), label="_floor")
@@ -1283,9 +1359,11 @@ def _figure(
             style = "-" if label.split("@")[0] in QD else "--"
             ax.plot(x, y.mean(axis=0), style, color=colours(k), label=label)
             ax.fill_between(x, y.min(axis=0), y.max(axis=0), color=colours(k), alpha=0.15)
-        seeds = {len(m) for (sc, _), m in groups.items() if sc == scenario}
+        seeds = {len(m) for (p, _), m in groups.items() if p == panel}
         noun = "seed" if seeds == {1} else "seeds"
-        if any(sc == scenario for sc, _ in short):
+        if engine != "bullet":
+            noun += f", {ENGINE_NAMES[engine]}"
+        if any(p == panel for p, _ in short):
             noun += "; thin + dotted: 20k runs only"
         ax.set_title(f"{scenario} ({'/'.join(map(str, sorted(seeds)))} {noun})")
         ax.set_xlabel("evaluations")
@@ -1301,7 +1379,7 @@ def _figure(
         panels = [ax]
         if ratio_row:
             panels.append(axes[rows + i // cols, i % cols])
-            _ratio_panel(panels[-1], groups, scenario, labels, colours, short)
+            _ratio_panel(panels[-1], groups, panel, labels, colours, short)
         for a in panels:  # 5k, 10k, …: full numbers run into each other
             a.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
             if budget > FIGURE_BUDGET:  # where the 20k comparison stops
@@ -1328,25 +1406,26 @@ def _figure(
 
 
 def _ratio_panel(
-    ax, groups: dict, scenario: str, labels: list[str], colours, short: dict | None = None
+    ax, groups: dict, panel: tuple[str, str], labels: list[str], colours, short: dict | None = None
 ) -> None:
     """Every method's seed-mean coverage over rand_sample's, against evaluations.
 
-    ``short``: runs that stop before rand_sample's (keyed like ``groups``): their ratio
+    ``panel``: (scenario, engine), as ``groups`` is keyed. ``short``: runs that stop
+    before rand_sample's (keyed like ``groups``): their ratio
     along their curve, then their final level over rand_sample's dotted (a floor).
     """
     from matplotlib.ticker import FuncFormatter
 
     short = short or {}
-    rand = groups.get((scenario, "rand_sample"))
+    rand = groups.get((panel, "rand_sample"))
     ax.axhline(1.0, color="0.3", lw=0.8)
     others = [
         lab
         for lab in labels
-        if lab != "rand_sample" and ((scenario, lab) in groups or (scenario, lab) in short)
+        if lab != "rand_sample" and ((panel, lab) in groups or (panel, lab) in short)
     ]
     if not rand or not others:
-        ax.set_title(f"{scenario}: against rand_sample", fontsize=9)
+        ax.set_title(f"{panel[0]}: against rand_sample", fontsize=9)
         ax.text(
             0.5, 0.5, "no run to compare yet", transform=ax.transAxes,
             ha="center", va="center", color="0.4", fontsize=9,
@@ -1357,7 +1436,7 @@ def _ratio_panel(
     if rand:
         xr, yr = _coverage_curves(rand)
         for k, label in enumerate(labels):
-            members = groups.get((scenario, label)) or short.get((scenario, label))
+            members = groups.get((panel, label)) or short.get((panel, label))
             if not members or label == "rand_sample":
                 continue
             x, y = _coverage_curves(members)
@@ -1365,7 +1444,7 @@ def _ratio_panel(
             base = yr[:, :n].mean(axis=0)
             mean = y[:, :n].mean(axis=0)
             ok = (base > 0) & (mean > 0)
-            floor = (scenario, label) in short
+            floor = (panel, label) in short
             style = "-" if label.split("@")[0] in QD else "--"
             ax.plot(
                 x[:n][ok], mean[ok] / base[ok], style, color=colours(k), label="_ratio",
@@ -1378,7 +1457,7 @@ def _ratio_panel(
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
     ax.set_xlabel("evaluations")
     ax.set_ylabel("coverage / rand_sample's (log)")
-    ax.set_title(f"{scenario}: against rand_sample", fontsize=9)
+    ax.set_title(f"{panel[0]}: against rand_sample", fontsize=9)
     ax.grid(alpha=0.3, which="both")
 
 
@@ -1416,7 +1495,7 @@ def _todo(args, cache: Path, runs: list[dict], variant: dict[str, str]) -> list[
     todo = []
     for seed in args.seeds:  # seed-major: a first full picture comes early
         for method, scenario in pairs:
-            config = _config(scenario, method, seed, args.budget, variant)
+            config = _config(scenario, method, seed, args.budget, variant, args.engine)
             if not _cache_file(cache, config).exists():
                 todo.append((config, "run"))
             elif (
@@ -1450,6 +1529,13 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="*", type=int, default=[0, 1, 2])
     parser.add_argument("--budget", type=int, default=20_000)
     parser.add_argument("--variant", nargs="*", default=[], help="search overrides, k=v")
+    parser.add_argument(
+        "--engine",
+        choices=ENGINES,
+        default="bullet",
+        help="the physics engine of the searches and their DR tests (a run's choice: "
+        "its label says @engine=mujoco; the figures name the engine per panel)",
+    )
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument(
         "--max-seconds",

@@ -217,6 +217,23 @@ def test_methods_writes_its_cache_and_results_where_it_is_told(tmp_path: Path) -
     assert len(list(cache.glob("*.json"))) == 1
     assert {"curves.csv", "runs.csv", "summary.md"} <= {p.name for p in results.iterdir()}
 
+    # The same run in MuJoCo is a run of its own: its own record, column and label.
+    out = run_benchmark(
+        "methods.py",
+        *("--scenarios", "mug-on-table", "--methods", "rand_sample", "--seeds", "0"),
+        *("--budget", "500", "--jobs", "1", "--dr-max", "0", "--engine", "mujoco"),
+        *("--cache", str(cache), "--results", str(results)),
+        cwd=tmp_path,
+    )
+    records = [json.loads(p.read_text()) for p in cache.glob("*.json")]
+    assert sorted(r["config"]["sim"]["engine"] for r in records) == ["bullet", "mujoco"]
+    summary = out["budgets"]["500"]
+    assert set(summary) == {"mug-on-table", "mug-on-table (MuJoCo)"}
+    assert summary["mug-on-table"]["coverage_at_budget"]["rand_sample"] == coverage
+    assert summary["mug-on-table (MuJoCo)"]["coverage_at_budget"]["rand_sample"] > 0
+    runs_csv = (results / "runs.csv").read_text()
+    assert "rand_sample@engine=mujoco" in runs_csv
+
 
 @pytest.mark.slow
 @smoke("resolution.py")
