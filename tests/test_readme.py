@@ -7,6 +7,7 @@
   installed Ray's own click command line.
 - Every repository path the README names (a markdown link, or a path whose first part
   is a top-level entry of the repository) exists.
+- The dataset schema version the README states is the one the code writes.
 - The own-object example with given convex hulls (``hulls:``) loads and simulates: the
   given parts, not a decomposition, are what the engine drops on the table.
 
@@ -185,6 +186,13 @@ def test_readme_ray_commands_exist_with_their_options() -> None:
     ray_lines = invocations(text, "ray")
     assert any(words[:1] == ["start"] and "--port" in words for words in ray_lines)
     assert ray_command_problems(text) == []
+
+
+def test_readme_states_the_current_dataset_schema_version() -> None:
+    from placeit.schemas.datasets import SCHEMA_VERSION
+
+    stated = re.findall(r"Schema version (\d+\.\d+)", README.read_text(encoding="utf-8"))
+    assert stated == [SCHEMA_VERSION]
 
 
 def test_readme_repository_paths_exist() -> None:
