@@ -44,7 +44,6 @@ from placeit.datasets.analysis import (
     analyse_dataset,
     colormap,
     dataset_labels,
-    edge_mask,
     load_placements,
     scenario_of,
     scene_geometry,
@@ -901,7 +900,7 @@ def gather_report(
         ("pose", analysis.pose_modes.modes),
         ("variance", analysis.histogram.modes),
     ):
-        hist_set = p if kind == "pose" else _histogram_placements(analysis)
+        hist_set = p if kind == "pose" else analysis.histogram_placements
         for m in modes:
             rows = [int(r) for r in m.samples[:samples_per_mode]]
             if not rows:
@@ -1175,18 +1174,6 @@ def write_report(
         extra={"action": "report", "path": str(paths.html), "figures": len(paths.figures)},
     )
     return paths
-
-
-def _histogram_placements(analysis: DatasetAnalysis) -> PlacementSet:
-    """The placements the histogram's sample rows refer to (pooled, edge-filtered)."""
-    p = (
-        load_placements([analysis.dataset_dir, *analysis.pooled])
-        if analysis.pooled
-        else analysis.placements
-    )
-    if analysis.params["exclude_edges"]:
-        p = p.subset(~edge_mask(p, analysis.scene, detect=analysis.params["detect_edges"]))
-    return p
 
 
 def _pad_rows(

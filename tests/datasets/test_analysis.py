@@ -490,6 +490,39 @@ def test_mug_edge_poses_are_their_own_mode_and_can_be_excluded(
 
 
 @pytest.mark.slow
+def test_pooled_histogram_samples_are_rows_of_the_pooled_placements(
+    mug_dataset: Path, tmp_path: Path
+) -> None:
+    # A second seed's dataset stands in as a copy: pooled, the histogram counts both.
+    copy = tmp_path / "seed-copy"
+    copy.mkdir()
+    for f in mug_dataset.iterdir():
+        if f.is_file():
+            (copy / f.name).write_bytes(f.read_bytes())
+    own = analysis.load_placements(mug_dataset)
+    for exclude_edges in (False, True):
+        a = analysis.analyse_dataset(mug_dataset, pooled=[copy], exclude_edges=exclude_edges)
+        hist = a.histogram_placements
+        edges = analysis.edge_mask(own, a.scene)
+        assert len(hist) == 2 * (len(own) - edges.sum() if exclude_edges else len(own))
+        assert a.histogram.placements == int(hist.dr_ran.sum())
+        assert not exclude_edges or not analysis.edge_mask(hist, a.scene).any()
+        modes = a.to_dict()["variance_histogram"]["modes"]
+        samples = [s for m in modes for s in m["samples"]]
+        assert samples and {s["dataset"] for s in samples} <= set(hist.sources)
+        for s in samples:  # each sample is the row of the pooled set it names
+            assert s["position"] == pytest.approx(hist.position[s["row"]].tolist())
+            assert s["dr_variance_mean"] == pytest.approx(hist.dr_variance_mean[s["row"]])
+    # Without pooling, the edge-free histogram's rows are those of the edge-free set too.
+    a = analysis.analyse_dataset(mug_dataset, exclude_edges=True)
+    assert len(a.histogram_placements) == len(own) - edges.sum()
+    for m in a.to_dict()["variance_histogram"]["modes"]:
+        for s in m["samples"]:
+            row = a.histogram_placements.position[s["row"]]
+            assert s["position"] == pytest.approx(row.tolist())
+
+
+@pytest.mark.slow
 def test_mug_coverage_curve_matches_the_search(
     mug: analysis.DatasetAnalysis, mug_dataset: Path
 ) -> None:

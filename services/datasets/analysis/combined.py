@@ -46,6 +46,9 @@ class DatasetAnalysis:
         heatmap: contact heatmap (of the non-edge placements when ``exclude_edges``).
         pose_modes: placement modes.
         histogram: DR-variance histogram and its modes.
+        histogram_placements: the placements the histogram counts, which its modes'
+            sample rows index: ``placements`` pooled with the ``pooled`` datasets', less
+            the edge poses when ``exclude_edges``.
         coverage: coverage curve of the dataset.
         references: coverage curves of reference datasets (random sampling).
         params: the options used.
@@ -62,6 +65,7 @@ class DatasetAnalysis:
     heatmap: Heatmap
     pose_modes: PoseModes
     histogram: VarianceHistogram
+    histogram_placements: PlacementSet
     coverage: CoverageCurve
     references: tuple[CoverageCurve, ...]
     params: dict[str, Any]
@@ -98,7 +102,7 @@ class DatasetAnalysis:
             "coverage_references": [c.to_dict() for c in self.references],
             "heatmap": self.heatmap.to_dict(),
             "pose_modes": self.pose_modes.to_dict(self.placements),
-            "variance_histogram": self.histogram.to_dict(self.placements),
+            "variance_histogram": self.histogram.to_dict(self.histogram_placements),
         }
 
 
@@ -189,6 +193,7 @@ def analyse_dataset(
         heatmap=heatmap,
         pose_modes=modes,
         histogram=histogram,
+        histogram_placements=hist_set,
         coverage=coverage_curve(dataset_dir),
         references=tuple(coverage_curve(r) for r in references),
         params={
