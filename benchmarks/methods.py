@@ -736,8 +736,10 @@ def _run_key(config: dict) -> tuple[str, str, int, int]:
 def _column(config: dict) -> str:
     """The tables' column of a run: its scenario, with the engine when not Bullet
     (``banana-on-table (MuJoCo)``), so that runs of two engines are never averaged."""
-    engine = _engine(config)
-    scenario = config["scenario"]
+    return _column_of(config["scenario"], _engine(config))
+
+
+def _column_of(scenario: str, engine: str) -> str:
     return scenario if engine == "bullet" else f"{scenario} ({ENGINE_NAMES[engine]})"
 
 
@@ -757,16 +759,18 @@ def _dr_is_current(run: dict) -> bool:
 
 
 def _unions(cell_runs: list[dict]) -> dict[str, dict]:
-    """Per scenario: the union of the cells any run filled (the reachable-set estimate)."""
-    by_scenario: dict[str, list[dict]] = {}
+    """Per column (scenario, and engine when not Bullet: ``_column``): the union of the
+    cells any run filled (the reachable-set estimate). One per engine: a pose one engine
+    rests in, the other may not."""
+    by_column: dict[str, list[dict]] = {}
     for run in cell_runs:
-        by_scenario.setdefault(run["config"]["scenario"], []).append(run)
+        by_column.setdefault(_column(run["config"]), []).append(run)
     out = {}
-    for scenario, members in sorted(by_scenario.items()):
+    for column, members in sorted(by_column.items()):
         union = np.unique(np.concatenate([decode_cells(r["cells"]) for r in members]))
-        out[scenario] = {
+        out[column] = {
             "cells": len(union),
-            "of_total": round(len(union) / _cell_count(scenario), 5),
+            "of_total": round(len(union) / _cell_count(_scenario_of(column)), 5),
             "runs": len(members),
             "runs_by_budget": {
                 str(b): sum(r["config"]["budget"] == b for r in members)
@@ -861,7 +865,7 @@ def _write_runs_csv(selection: dict, unions: dict, path: Path) -> None:
     rows = []
     for run in selection["cells"] + [r for r in selection["curves"] if "cells" not in r]:
         c = run["config"]
-        union = unions.get(c["scenario"], {}).get("cells")
+        union = unions.get(_column(c), {}).get("cells")
         dr = run.get("dr", {})
         rows.append(
             {
@@ -975,10 +979,7 @@ def _document(by_budget: dict, reach: dict, second: list[dict]) -> str:
         scenarios = sorted(summary)
         b = int(budget)
         union_row = " | ".join(
-            f"{reach[_scenario_of(s)]['cells']:,} ({reach[_scenario_of(s)]['runs']})"
-            if _scenario_of(s) in reach
-            else "—"
-            for s in scenarios
+            f"{reach[s]['cells']:,} ({reach[s]['runs']})" if s in reach else "—" for s in scenarios
         )
         parts += [
             f"## {b:,} evaluations\n",
@@ -996,7 +997,7 @@ def _document(by_budget: dict, reach: dict, second: list[dict]) -> str:
                 lambda v: f"{v:.3f}",
                 mark=lambda e, m: "†" if m in e["union_underestimated"] else "",
                 footer=[f"| \\|union\\| (runs with cells) | {union_row} |"]
-                if any(_scenario_of(s) in reach for s in scenarios)
+                if any(s in reach for s in scenarios)
                 else None,
             ),
             "QD-score at the budget in 10⁶, Σ over filled cells of (best fitness − f_min) "
@@ -1164,7 +1165,7 @@ def _add_measures(summary: dict, runs: list[dict], unions: dict, dr: dict) -> No
 
     groups = _group_runs(runs)
     for scenario, entry in summary.items():  # a column: the scenario (and engine)
-        union = unions.get(_scenario_of(scenario), {}).get("cells")
+        union = unions.get(scenario, {}).get("cells")
         total = _cell_count(_scenario_of(scenario))
         entry.update(
             reachable_coverage={},
@@ -1369,7 +1370,7 @@ def _figure(
         ax.set_xlabel("evaluations")
         ax.set_ylabel("coverage cvg(Φˢ)")
         ax.grid(alpha=0.3)
-        union = unions.get(scenario, {}).get("cells")
+        union = unions.get(_column_of(scenario, engine), {}).get("cells")
         if union:
             scale = _cell_count(scenario) / union
             right = ax.secondary_yaxis(

@@ -101,7 +101,8 @@ def _current_runs(cache: Path) -> list[dict]:
 
 
 def _pick(runs: list[dict]) -> dict[tuple[str, str, int, int], dict]:
-    """Per (scenario, label, budget, seed) one run: one with measures, else with cells."""
+    """Per (column, label, budget, seed) one run (``methods._run_key``; the column is the
+    scenario, with the engine when not Bullet): one with measures, else with cells."""
     best: dict[tuple[str, str, int, int], dict] = {}
     rank = {"measures": 0, "cells": 1}
     for run in runs:

@@ -229,6 +229,9 @@ def test_methods_writes_its_cache_and_results_where_it_is_told(tmp_path: Path) -
     assert sorted(r["config"]["sim"]["engine"] for r in records) == ["bullet", "mujoco"]
     summary = out["budgets"]["500"]
     assert set(summary) == {"mug-on-table", "mug-on-table (MuJoCo)"}
+    # One reachable-set estimate per engine: the Bullet one is still the Bullet run's.
+    assert set(out["reachable_set"]) == set(summary)
+    assert out["reachable_set"]["mug-on-table"]["of_total"] == coverage
     assert summary["mug-on-table"]["coverage_at_budget"]["rand_sample"] == coverage
     assert summary["mug-on-table (MuJoCo)"]["coverage_at_budget"]["rand_sample"] > 0
     runs_csv = (results / "runs.csv").read_text()
