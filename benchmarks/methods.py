@@ -442,7 +442,7 @@ def run_one(
         ``{"status": "paused", "evaluations": n, "seconds": s}``.
     """
     from placeit.engine.drops import MEASURE_DIM
-    from placeit.engine.evaluator import Evaluator
+    from placeit.engine.evaluator import open_evaluator
     from placeit.engine.qd import MeasurementArchive, make_optimizer
     from placeit.engine.scenarios import builtin_scenario
     from placeit.engine.scene import resolve_scenario
@@ -478,12 +478,7 @@ def run_one(
     params = SearchParams(**config["search"], **config.get("space", {}))
     resolved = resolve_scenario(spec)
     with contextlib.ExitStack() as stack:
-        if engine == "mujoco":
-            from placeit.engine.mujoco_eval import MujocoEvaluator
-
-            ev = stack.enter_context(MujocoEvaluator(resolved))
-        else:
-            ev = stack.enter_context(Evaluator(resolved))
+        ev = stack.enter_context(open_evaluator(resolved))
         space = make_search_space(space_name, space_geometry(ev), params=params)
         evaluate = functools.partial(ev.evaluate, space=space)
         stability = ev.stability_test

@@ -10,6 +10,7 @@ Example:
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from placeit.engine.drops import DropSimulator
 from placeit.engine.evaluator_base import EvaluatorBase
@@ -17,6 +18,9 @@ from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.engine.simulation import Simulation
 from placeit.engine.stability import StabilityTester
 from placeit.schemas.scenario import ScenarioSpec
+
+if TYPE_CHECKING:
+    from placeit.engine.mujoco_eval import MujocoEvaluator
 
 
 class Evaluator(EvaluatorBase):
@@ -48,3 +52,15 @@ class Evaluator(EvaluatorBase):
     def close(self) -> None:
         """Release the PyBullet client."""
         self.simulation.close()
+
+
+def open_evaluator(resolved: ResolvedScenario) -> Evaluator | MujocoEvaluator:
+    """The evaluator of the scenario's engine (``sim.engine``): Bullet's or MuJoCo's.
+
+    The caller closes it (both are context managers).
+    """
+    if resolved.spec.sim.engine == "mujoco":
+        from placeit.engine.mujoco_eval import MujocoEvaluator
+
+        return MujocoEvaluator(resolved)
+    return Evaluator(resolved)

@@ -47,7 +47,7 @@ import numpy as np
 
 from placeit.datasets.publish import SceneFacts
 from placeit.engine.drops import DropResults
-from placeit.engine.evaluator import Evaluator
+from placeit.engine.evaluator import Evaluator, open_evaluator
 from placeit.engine.grasping import GraspResults
 from placeit.engine.scene import ResolvedScenario
 from placeit.engine.search_spaces import SearchSpace, make_search_space, space_geometry
@@ -144,13 +144,7 @@ class InProcessBackend:
     def __init__(
         self, resolved: ResolvedScenario, space: SearchSpaceName, params: SearchParams
     ) -> None:
-        self.evaluator: Evaluator | MujocoEvaluator
-        if resolved.spec.sim.engine == "mujoco":
-            from placeit.engine.mujoco_eval import MujocoEvaluator
-
-            self.evaluator = MujocoEvaluator(resolved)
-        else:
-            self.evaluator = Evaluator(resolved)
+        self.evaluator: Evaluator | MujocoEvaluator = open_evaluator(resolved)
         self.space = _space(self.evaluator, SearchSpaceName(space), params)
         self._mujoco: MujocoEvaluator | None = None
         self._qdgp = QdgpBench(resolved)
