@@ -1401,12 +1401,6 @@ def _figure(
     plt.close(fig)
 
 
-def _panel_name(panel: tuple[str, str]) -> str:
-    """A figure panel's name: its scenario, with the engine when not Bullet."""
-    scenario, engine = panel
-    return scenario if engine == "bullet" else f"{scenario}, {ENGINE_NAMES[engine]}"
-
-
 def _ratio_panel(
     ax, groups: dict, panel: tuple[str, str], labels: list[str], colours, short: dict | None = None
 ) -> None:
@@ -1427,7 +1421,7 @@ def _ratio_panel(
         if lab != "rand_sample" and ((panel, lab) in groups or (panel, lab) in short)
     ]
     if not rand or not others:
-        ax.set_title(f"{_panel_name(panel)}: against rand_sample", fontsize=9)
+        ax.set_title(f"{_column_of(*panel)}: against rand_sample", fontsize=9)
         ax.text(
             0.5, 0.5, "no run to compare yet", transform=ax.transAxes,
             ha="center", va="center", color="0.4", fontsize=9,
@@ -1459,7 +1453,7 @@ def _ratio_panel(
     ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
     ax.set_xlabel("evaluations")
     ax.set_ylabel("coverage / rand_sample's (log)")
-    ax.set_title(f"{_panel_name(panel)}: against rand_sample", fontsize=9)
+    ax.set_title(f"{_column_of(*panel)}: against rand_sample", fontsize=9)
     ax.grid(alpha=0.3, which="both")
 
 
