@@ -5,6 +5,7 @@ Usage:
     python benchmarks/engines.py --study              # the MuJoCo settings study only
     python benchmarks/engines.py --n 2000 --budget 20000 --quick-budget 3000 --seed 0
     python benchmarks/engines.py --parts 1             # part 1 only
+    python benchmarks/engines.py --parts 4             # Bullet checking MuJoCo's placements
 
 1. **Evaluators on the same genomes** (``--scenario``, default mug-on-table): ``--n``
    random genomes of the naive space, evaluated by the Bullet ``Evaluator`` in this
@@ -23,6 +24,11 @@ Usage:
    ``mj_robust``), the same for non-robust ones, the disagreements grouped by kind
    with one described example each, and for mug-on-table the robust rate per
    resting mode (upright, side, flipped: the paper's Fig. 7 artefact).
+4. **Bullet checking MuJoCo** (``--parts 4``, the cross-check of a MuJoCo job): a
+   quick MuJoCo search per scenario, MuJoCo DR labels, then Bullet's cross-check with
+   its early exits and at full length on the same placements and draws: the share of
+   MuJoCo-robust placements Bullet confirms (``bt_stays``, ``bt_robust``), whether the
+   early exits change any decision, and the CPU seconds per placement of each.
 
 ``--optimizer`` replaces CMA-MAE in parts 2 and 3 and in the warm-up search
 (``--warm-up-budget`` evaluations before anything is timed; 0 skips it): small runs
@@ -56,8 +62,10 @@ import pybullet
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.crosscheck import CrossCheckParams
 from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
+from placeit.engine.evaluator_base import EvaluatorBase
 from placeit.engine.mujoco_eval import MujocoEvaluator
 from placeit.engine.mujoco_scene import MujocoSettings
 from placeit.engine.qd import MeasurementArchive, make_optimizer
@@ -389,6 +397,28 @@ def _describe(
     )
 
 
+def _quick_placements(
+    engine: str,
+    evaluator: EvaluatorBase,
+    spec: ScenarioSpec,
+    budget: int,
+    seed: int,
+    optimizer_name: str,
+) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A quick search in one engine, its placements (optimiser elites) and DR draws.
+
+    Returns:
+        The search's info, the elites' (k,) indices into the evaluation log, their
+        (k, 3) positions (m) and (k, 4) quaternions in the support frame, and
+        (k, trials) perturbation draws from ``seed``.
+    """
+    info, outcome = searches({engine: evaluator}, budget, seed, optimizer_name)[engine]
+    idx = outcome.optimizer_elites
+    pos, quat = outcome.log.drops.final_pos[idx], outcome.log.drops.final_quat[idx]
+    perturbations = draw_perturbations(np.random.default_rng(seed), len(idx), spec.dr.trials)
+    return info, idx, pos, quat, perturbations
+
+
 def crosscheck_scenarios(
     names: list[str], budget: int, seed: int, optimizer_name: str = "cma_mae"
 ) -> dict:
@@ -397,11 +427,8 @@ def crosscheck_scenarios(
         spec = load_scenario(name)
         resolved = resolve_scenario(spec)
         with Evaluator(resolved) as bullet, MujocoEvaluator(resolved) as mj:
-            info, outcome = searches({"bullet": bullet}, budget, seed, optimizer_name)["bullet"]
-            idx = outcome.optimizer_elites
-            pos, quat = outcome.log.drops.final_pos[idx], outcome.log.drops.final_quat[idx]
-            perturbations = draw_perturbations(
-                np.random.default_rng(seed), len(idx), spec.dr.trials
+            info, idx, pos, quat, perturbations = _quick_placements(
+                "bullet", bullet, spec, budget, seed, optimizer_name
             )
             t0 = time.perf_counter()
             labels = bullet.stability_test(pos, quat, perturbations)
@@ -449,6 +476,67 @@ def crosscheck_scenarios(
             for (s, k), c in sorted(kinds.items())
         ],
         "modes": modes,
+    }
+
+
+def bullet_checks_mujoco(
+    names: list[str], budget: int, seed: int, optimizer_name: str = "cma_mae"
+) -> dict:
+    """Part 4: MuJoCo-searched placements cross-checked in Bullet, fast and full length.
+
+    Per scenario: a quick MuJoCo search, MuJoCo DR labels, then Bullet's cross-check
+    twice on the same placements and draws: with its early exits (the job's stage) and
+    without (every step of the 1 s at rest and of every DR trial). Reports how many
+    MuJoCo-robust placements Bullet confirms, whether the early exits change any bit,
+    and what each costs per placement.
+    """
+    rows = []
+    full_params = CrossCheckParams(early_exit=False)
+    for name in names:
+        spec = load_scenario(name)
+        resolved = resolve_scenario(spec)
+        with Evaluator(resolved) as bullet, MujocoEvaluator(resolved) as mj:
+            info, idx, pos, quat, perturbations = _quick_placements(
+                "mujoco", mj, spec, budget, seed, optimizer_name
+            )
+            labels = mj.stability_test(pos, quat, perturbations)
+            t0 = time.process_time()
+            fast = bullet.crosscheck(pos, quat, perturbations)
+            fast_s = time.process_time() - t0
+            t0 = time.process_time()
+            full = bullet.crosscheck(pos, quat, perturbations, full_params, early_exit=False)
+            full_s = time.process_time() - t0
+        robust, n = labels.robust, max(len(idx), 1)
+
+        def share(mask: np.ndarray, of: np.ndarray) -> float | None:
+            return round(float(mask[of].mean()), 4) if of.any() else None
+
+        row = {
+            "scenario": name,
+            "kind": scenario_kind(name),
+            "placements": len(idx),
+            "mujoco_robust": int(robust.sum()),
+            "robust_bt_stays": share(fast.stays, robust),
+            "robust_bt_robust": share(fast.robust, robust),
+            "nonrobust_bt_robust": share(fast.robust, ~robust),
+            "early_exit_equal_stays": share(fast.stays == full.stays, np.ones(len(idx), bool)),
+            "early_exit_equal_robust": share(fast.robust == full.robust, np.ones(len(idx), bool)),
+            "max_drift_difference_mm": round(
+                float(np.max(np.abs(fast.pos_drift - full.pos_drift), initial=0.0)) * 1e3, 4
+            ),
+            "crosscheck_cpu_s_per_placement": round(fast_s / n, 4),
+            "full_length_cpu_s_per_placement": round(full_s / n, 4),
+            "search_s_per_eval": round(info["seconds"] / budget, 5),
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    robust_total = sum(r["mujoco_robust"] for r in rows)
+    confirmed = sum(round((r["robust_bt_stays"] or 0.0) * r["mujoco_robust"]) for r in rows)
+    return {
+        "budget": budget,
+        "rows": rows,
+        "mujoco_robust": robust_total,
+        "robust_bt_stays_overall": round(confirmed / robust_total, 4) if robust_total else None,
     }
 
 
@@ -616,7 +704,7 @@ def main() -> None:
         help="evaluations of the JIT warm-up search before timing (0: none)",
     )
     parser.add_argument(
-        "--parts", type=int, nargs="*", default=[1, 2, 3], help="which parts to run (1 2 3)"
+        "--parts", type=int, nargs="*", default=[1, 2, 3], help="which parts to run (1 2 3 4)"
     )
     args = parser.parse_args()
 
@@ -654,17 +742,20 @@ def main() -> None:
             },
             "crosscheck_share_of_20k_job": part2["job"]["crosscheck_share_of_job"],
         }
+    quick = (args.scenarios or builtin_scenario_names(), args.quick_budget, args.seed)
     if 3 in args.parts:
-        part3 = crosscheck_scenarios(
-            args.scenarios or builtin_scenario_names(),
-            args.quick_budget,
-            args.seed,
-            args.optimizer,
-        )
+        part3 = crosscheck_scenarios(*quick, args.optimizer)
         print(json.dumps({"part3": part3}), flush=True)
         keys = ("placements", "robust", "robust_mj_stays", "robust_mj_robust")
         keys += ("nonrobust_mj_stays", "nonrobust_mj_robust")
         result["crosscheck"] = {r["scenario"]: {k: r[k] for k in keys} for r in part3["rows"]}
+    if 4 in args.parts:
+        part4 = bullet_checks_mujoco(*quick, args.optimizer)
+        print(json.dumps({"part4": part4}), flush=True)
+        result["bullet_checks_mujoco"] = {
+            "robust_bt_stays_overall": part4["robust_bt_stays_overall"],
+            "rows": {r["scenario"]: r for r in part4["rows"]},
+        }
     result |= {"seconds": round(time.perf_counter() - t0, 1), **machine()}
     print(json.dumps(result))
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.4"
+SCHEMA_VERSION = "1.5"
 """1.1 (2026-12-16): placements gain dr_trials_run, dr_steps_run, mj_* and engines_agree
 (additive). 1.2 (2026-12-16): QDGP — grasps.parquet, grasp_place_pairs.parquet and
 placements' valid_grasps (additive). 1.3 (2026-12-24): placements gain the labels
@@ -16,7 +16,9 @@ edge, mode and com_height (:data:`LABEL_FIELDS`) and the metadata ``resting_pose
 deployments.parquet, simulated pick-and-place episodes (additive). 1.4 (2026-12-24):
 deployments.parquet gains grasps_tried (an episode tries up to deploy.grasp_tries
 (grasp, pick pose) alternatives) and the keyframes keyframes_q and keyframes_object
-(the arm and the object at the :data:`KEYFRAMES` instants; additive)."""
+(the arm and the object at the :data:`KEYFRAMES` instants; additive). 1.5 (2026-12-25):
+placements gain bt_*, the Bullet cross-check of a job searched in MuJoCo (the columns
+of mj_*, which stay the MuJoCo cross-check of a Bullet job; additive)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
@@ -149,6 +151,47 @@ _STATUS_DOC = (
     "initial pose penetrates the support; not simulated), error (non-finite state)"
 )
 
+CROSSCHECK_PREFIX: dict[str, str] = {"mujoco": "mj", "bullet": "bt"}
+"""The prefix of the cross-check's placement columns, by the engine that checked."""
+
+CROSSCHECK_SUFFIXES: tuple[str, ...] = (
+    "stays", "pos_drift", "rot_drift", "robust",
+    "dr_variance_mean", "dr_variance_max", "dr_returned",
+)  # fmt: skip
+"""The cross-check's placement columns without their engine prefix, in order."""
+
+_ENGINE_NAME = {"mujoco": "MuJoCo", "bullet": "Bullet"}
+
+
+def _crosscheck_fields(engine: str) -> list[pa.Field]:
+    """The placement columns of a cross-check in ``engine`` (``mj_*`` or ``bt_*``).
+
+    A job searched in Bullet is cross-checked in MuJoCo, one searched in MuJoCo in
+    Bullet: one of the two sets is filled, the other null.
+    """
+    p, name = CROSSCHECK_PREFIX[engine], _ENGINE_NAME[engine]
+    searched = _ENGINE_NAME["bullet" if engine == "mujoco" else "mujoco"]
+    docs = (
+        (pa.bool_(), f"cross-check in {name} (of a job searched in {searched}): the object, "
+         "put at rest at this pose, moved at most 5 mm and 5 degrees in 1 s; null when "
+         "the cross-check did not run in this engine"),
+        (pa.float64(), f"{name}: displacement of the object frame's origin after 1 s at "
+         "rest, m"),
+        (pa.float64(), f"{name}: rotation of the object after 1 s at rest, rad"),
+        (pa.bool_(), f"{name}'s DR label with the same perturbation draws as robust; null "
+         "without DR"),
+        (pa.float64(), f"{name}: mean pose variance over the DR trials, m^2 + rad^2 (as "
+         "dr_variance_mean)"),
+        (pa.float64(), f"{name}: largest pose variance over the DR trials, m^2 + rad^2"),
+        (pa.float64(), f"{name}: fraction of DR trials after which the object came back "
+         "to its pose"),
+    )  # fmt: skip
+    return [
+        _doc(pa.field(f"{p}_{suffix}", type_), doc)
+        for suffix, (type_, doc) in zip(CROSSCHECK_SUFFIXES, docs, strict=True)
+    ]
+
+
 _PLACEMENT_ONLY: list[pa.Field] = [
     _doc(
         pa.field("dr_trials_run", pa.int32()),
@@ -161,38 +204,12 @@ _PLACEMENT_ONLY: list[pa.Field] = [
         "simulation steps the DR test of this placement cost (trials stop early at rest "
         "or after a fall; repeated trials run once); null when DR did not run",
     ),
-    _doc(
-        pa.field("mj_stays", pa.bool_()),
-        "second engine (MuJoCo): the object, put at rest at this pose, moved at most 5 mm "
-        "and 5 degrees in 1 s; null when the cross-check did not run",
-    ),
-    _doc(
-        pa.field("mj_pos_drift", pa.float64()),
-        "MuJoCo: displacement of the object frame's origin after 1 s at rest, m",
-    ),
-    _doc(
-        pa.field("mj_rot_drift", pa.float64()),
-        "MuJoCo: rotation of the object after 1 s at rest, rad",
-    ),
-    _doc(
-        pa.field("mj_robust", pa.bool_()),
-        "MuJoCo's DR label with the same perturbation draws as robust; null without DR",
-    ),
-    _doc(
-        pa.field("mj_dr_variance_mean", pa.float64()),
-        "MuJoCo: mean pose variance over the DR trials, m^2 + rad^2 (as dr_variance_mean)",
-    ),
-    _doc(
-        pa.field("mj_dr_variance_max", pa.float64()),
-        "MuJoCo: largest pose variance over the DR trials, m^2 + rad^2",
-    ),
-    _doc(
-        pa.field("mj_dr_returned", pa.float64()),
-        "MuJoCo: fraction of DR trials after which the object came back to its pose",
-    ),
+    *_crosscheck_fields("mujoco"),
     _doc(
         pa.field("engines_agree", pa.bool_()),
-        "robust in both engines (robust and mj_robust); null when either did not run",
+        "robust in both engines: robust and the cross-check's label (mj_robust for a "
+        "job searched in Bullet, bt_robust for one searched in MuJoCo); null when either "
+        "did not run",
     ),
     _doc(
         pa.field("valid_grasps", pa.int64()),
@@ -200,6 +217,7 @@ _PLACEMENT_ONLY: list[pa.Field] = [
         "grasp_place_pairs.parquet with valid true); null when QDGP did not run or did "
         "not pair this placement (qdgp.max_placements)",
     ),
+    *_crosscheck_fields("bullet"),
 ]
 
 #: The placements' labels (the ``labels`` stage; docs/design.md §6e), appended after

@@ -13,7 +13,7 @@ into (the API's ``JobCreate`` shares :class:`JobOptions` with it)::
     deploy: false                # optional (needs qdgp); true or a DeployOptions mapping
     search: {batch_size: 50}     # optional SearchParams overrides
     placements: elites           # optional: elites (one per archive cell) or successes
-    crosscheck: true             # optional: every placement checked in MuJoCo too
+    crosscheck: true             # optional: every placement checked in the other engine
     report: true                 # optional: the analysis stage (report/ beside the data)
     max_attempts: 3              # optional
 
@@ -172,8 +172,9 @@ class JobSettings(_Strict):
     )
     crosscheck: JsonBool = Field(
         default=True,
-        description="Check every placement in a second engine (MuJoCo): at rest for 1 s, "
-        "then the same DR perturbations; columns mj_* and engines_agree.",
+        description="Check every placement in the other engine (MuJoCo for a Bullet "
+        "search, Bullet for a MuJoCo one): at rest for 1 s, then the same DR "
+        "perturbations; columns mj_* (or bt_*) and engines_agree.",
     )
     report: JsonBool = Field(
         default=True,

@@ -341,8 +341,9 @@ class SimParams(_Frozen):
         default="bullet",
         description="The physics engine of the search and the DR filter: 'bullet' "
         "(PyBullet, what the calibration and the method comparison used) or 'mujoco' "
-        "(MuJoCo, the same convex parts and rules; RESULTS.md, issue 19). With 'mujoco' "
-        "the cross-check stage (a MuJoCo check of Bullet's placements) is skipped.",
+        "(MuJoCo, the same convex parts and rules; RESULTS.md, issue 19). The cross-check "
+        "stage checks the placements in the other one (columns mj_* for 'bullet', bt_* "
+        "for 'mujoco').",
     )
     gravity: JsonFloat = Field(default=9.81, gt=0.0, le=100.0, description="m/s², along -z.")
     overlap_tolerance: JsonFloat = Field(

@@ -157,7 +157,9 @@ def verify(
 
     --physics puts a sample of placements back at their stored poses in a scene rebuilt
     from the dataset's own files and meshes, 1 s at rest, then the dataset's own DR
-    perturbations, and compares stays / robust (Bullet) or mj_stays / mj_robust (MuJoCo).
+    perturbations, and compares them with the labels of the engine that made it (stays,
+    robust) or, in the other engine, with the dataset's cross-check there (mj_stays /
+    mj_robust of a Bullet dataset, bt_stays / bt_robust of a MuJoCo one).
     Every disagreeing placement is listed (eval_index, labels, how far it moved).
 
     Example: placeit verify out/mug-cma --physics --engine mujoco --sample 200 --json

@@ -10,10 +10,13 @@ import pyarrow as pa
 
 from placeit.engine.drops import DropResults
 from placeit.engine.stability import StabilityResults
-from placeit.schemas.datasets import EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
+from placeit.schemas.datasets import CROSSCHECK_PREFIX, EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
 
 CrossCheckColumns = Mapping[str, "np.ndarray | None"]
-"""The ``mj_*`` columns of the placements, by name (e.g. ``CrossCheckResults.columns()``)."""
+"""The cross-check columns of the placements (``mj_*`` or ``bt_*``), by name (e.g.
+``CrossCheckResults.columns()``)."""
+
+_CROSSCHECK_PREFIXES = tuple(f"{p}_" for p in CROSSCHECK_PREFIX.values())
 
 
 def _nullable(values: np.ndarray, valid: np.ndarray) -> pa.Array:
@@ -111,7 +114,8 @@ def placements_table(
     Args:
         rows: the k placements' evaluations.
         stability: their DR results (None: DR did not run).
-        crosscheck: their second-engine columns (``mj_*``; None: not run).
+        crosscheck: their other-engine columns (``mj_*`` of a Bullet job, ``bt_*`` of
+            a MuJoCo one; the absent ones are null; None: not run).
         valid_grasps: (k,) int64 valid grasp–place pairs per placement, null where not
             paired (None: QDGP did not run; all null).
     """
@@ -127,10 +131,13 @@ def placements_table(
         if stability is None
         else pa.array(np.asarray(stability.steps_run, dtype=np.int64))
     )
-    mj = dict(crosscheck or {})
+    checked = dict(crosscheck or {})
+    unknown = set(checked) - set(PLACEMENTS_SCHEMA.names)
+    if unknown:
+        raise ValueError(f"cross-check columns not in the placements schema: {sorted(unknown)}")
     for field in PLACEMENTS_SCHEMA:
-        if field.name.startswith("mj_"):
-            values = mj.get(field.name)
+        if field.name.startswith(_CROSSCHECK_PREFIXES):
+            values = checked.get(field.name)
             if values is None:
                 cols[field.name] = pa.nulls(k, field.type)
             elif pa.types.is_floating(field.type):
@@ -140,8 +147,16 @@ def placements_table(
             else:
                 cols[field.name] = pa.array(np.asarray(values), field.type)
     agree = None
-    if stability is not None and mj.get("mj_robust") is not None:
-        agree = pa.array(np.asarray(stability.robust) & np.asarray(mj["mj_robust"]))
+    other = next(
+        (
+            checked[f"{p}_robust"]
+            for p in CROSSCHECK_PREFIX.values()
+            if checked.get(f"{p}_robust") is not None
+        ),
+        None,
+    )
+    if stability is not None and other is not None:
+        agree = pa.array(np.asarray(stability.robust) & np.asarray(other))
     cols["engines_agree"] = agree if agree is not None else pa.nulls(k, pa.bool_())
     if valid_grasps is not None and len(valid_grasps) != k:
         raise ValueError(f"{k} placements but valid_grasps for {len(valid_grasps)}")

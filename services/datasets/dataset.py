@@ -102,7 +102,7 @@ def write_dataset(
         placements: (k,) eval indices of the placements (elites), sorted.
         stability: DR results of the k placements, or None when DR did not run.
         meta: from :func:`dataset_metadata`.
-        crosscheck: the placements' second-engine columns (``mj_*``), or None.
+        crosscheck: the placements' other-engine columns (``mj_*`` or ``bt_*``), or None.
         qdgp: the QDGP stages' outcome (``grasps.parquet``,
             ``grasp_place_pairs.parquet``, ``valid_grasps``), or None.
         grasp_method: the grasp search's optimiser (the ``method`` of grasps.parquet).

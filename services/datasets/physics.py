@@ -7,10 +7,16 @@ scene rebuilt from the dataset's own scenario (a bundle's ``scenario.yaml``, or 
 own perturbation draws (regenerated from its seed: the same axis and sign per trial).
 The result is compared with what the dataset says:
 
-* ``--engine bullet`` (the engine that made the data): every placement must stay
-  (≤ 5 mm, ≤ 5°) and get the stored ``robust`` label again;
-* ``--engine mujoco``: the stored ``mj_stays`` / ``mj_robust`` when the dataset has a
-  cross-check, else Bullet's labels (then the figure is how far the two engines agree).
+* in the engine that made the data (the scenario's ``sim.engine``): every placement
+  must stay (≤ 5 mm, ≤ 5°) and get the stored ``robust`` label again;
+* in the other engine: the stored cross-check (``mj_stays`` / ``mj_robust`` of a
+  Bullet dataset checked in MuJoCo, ``bt_stays`` / ``bt_robust`` of a MuJoCo one
+  checked in Bullet) when the dataset has one, else the labels of the engine that
+  made it (then the figure is how far the two engines agree).
+
+Both engines re-simulate with the cross-check's own rule
+(:meth:`~placeit.engine.evaluator_base.EvaluatorBase.crosscheck`,
+:class:`~placeit.engine.crosscheck.CrossCheckParams`).
 
 The verdict has two parts. The share of sampled placements whose re-simulated labels
 all equal the stored ones (``agreement``) must reach ``min_agreement``
@@ -29,12 +35,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
 
 from placeit.datasets.analysis import data_file, read_metadata, scenario_of
+from placeit.engine.crosscheck import COLUMN_PREFIX, Engine
+from placeit.engine.evaluator import open_evaluator
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.stability import draw_perturbations
 from placeit.schemas.datasets import PLACEMENTS_FILE
@@ -58,12 +66,6 @@ DEFAULT_MAX_DISAGREEMENTS = 0
 """Disagreeing placements that moved beyond the "stays" tolerance that
 ``placeit verify --physics`` accepts (our choice: none; such a placement is not a
 resting pose, whatever the share of the others)."""
-
-STAY_SECONDS = 1.0
-STAY_DISTANCE = 0.005  # m
-STAY_ANGLE = np.radians(5.0)  # rad
-
-Engine = Literal["bullet", "mujoco"]
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,8 @@ class PhysicsReport:
 
     Attributes:
         engine: the engine re-simulated in.
-        compared_with: which stored labels (``bullet`` or ``mujoco`` columns).
+        compared_with: whose stored labels: ``bullet`` or ``mujoco`` (the main labels
+            of the engine that made the dataset, or its cross-check in the other).
         sampled: placements re-simulated.
         of: placements in the dataset.
         stays: share of the sample that stayed where stored.
@@ -221,14 +224,15 @@ def verify_physics(
     perturbations = _dr_draws(meta, n, resolved.spec.dr.trials).rows(rows) if has_dr else None
     stays, robust, moved_m, turned = _resimulate(resolved, engine, pos, quat, perturbations)
 
-    compared_with = "bullet"
+    compared_with = resolved.spec.sim.engine  # the engine that made the dataset
     expected_stays = np.ones(len(rows), dtype=bool)  # every placement is a resting success
     expected_robust = stored_robust.to_numpy(zero_copy_only=False)[rows] if has_dr else None
-    if engine == "mujoco" and "mj_stays" in columns and table.column("mj_stays").null_count == 0:
-        compared_with = "mujoco"
-        expected_stays = np.asarray(columns["mj_stays"], dtype=bool)[rows]
-        if has_dr and table.column("mj_robust").null_count == 0:
-            expected_robust = np.asarray(columns["mj_robust"], dtype=bool)[rows]
+    stays_col, robust_col = (f"{COLUMN_PREFIX[engine]}_{s}" for s in ("stays", "robust"))
+    if engine != compared_with and _filled(table, stays_col):
+        compared_with = engine  # the dataset's own cross-check in this engine
+        expected_stays = np.asarray(columns[stays_col], dtype=bool)[rows]
+        if has_dr and _filled(table, robust_col):
+            expected_robust = np.asarray(columns[robust_col], dtype=bool)[rows]
     same = stays == expected_stays
     robust_same = None if robust is None or expected_robust is None else robust == expected_robust
     every = same if robust_same is None else same & robust_same
@@ -273,28 +277,20 @@ def _label(labels: np.ndarray | None, i: int) -> bool | None:
     return None if labels is None else bool(labels[i])
 
 
+def _filled(table: Any, name: str) -> bool:
+    """The table has column ``name`` and it holds no null."""
+    return name in table.column_names and table.column(name).null_count == 0
+
+
 def _resimulate(
     resolved: Any, engine: Engine, pos: np.ndarray, quat: np.ndarray, perturbations: Any
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]:
-    """Poses (n, 3), (n, 4) re-simulated at rest for 1 s, then DR-tested.
+    """Poses (n, 3), (n, 4) re-simulated at rest for 1 s, then DR-tested, in ``engine``.
 
     Returns:
         (n,) stays, (n,) robust (None without perturbations), (n,) distance moved in
         the second at rest (m) and (n,) angle turned in it (rad).
     """
-    if engine == "mujoco":
-        from placeit.engine.mujoco_eval import MujocoEvaluator
-
-        with MujocoEvaluator(resolved) as mj:
-            checked = mj.crosscheck(pos, quat, perturbations)
-        return checked.stays, checked.robust, checked.pos_drift, checked.rot_drift
-    from placeit.engine.evaluator import Evaluator
-    from placeit.engine.validation import resimulate_drift
-
-    with Evaluator(resolved) as ev:
-        steps = max(1, round(STAY_SECONDS / resolved.spec.sim.dt))
-        drift = resimulate_drift(ev.simulation, pos, quat, steps=steps)
-        robust = None
-        if perturbations is not None:
-            robust = ev.stability_test(pos, quat, perturbations).robust
-    return drift.within(STAY_DISTANCE, STAY_ANGLE), robust, drift.distance, drift.angle
+    with open_evaluator(resolved, engine=engine) as evaluator:
+        checked = evaluator.crosscheck(pos, quat, perturbations)
+    return checked.stays, checked.robust, checked.pos_drift, checked.rot_drift

@@ -27,35 +27,42 @@ from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import method_parts
 
 if TYPE_CHECKING:
-    from placeit.engine.mujoco_eval import CrossCheckResults
+    from placeit.engine.crosscheck import CrossCheckResults
 
-__all__ = ["CROSSCHECK_METADATA", "SceneFacts", "write_job_dataset"]
-
-CROSSCHECK_METADATA = {
-    "engine": "mujoco",
-    "what": "each placement put at rest at its stored pose in MuJoCo (the same convex "
-    "parts, mass and friction), simulated 1 s, then DR-tested with the same "
-    "perturbation draws as the Bullet DR stage",
-    "stays": "moved at most 0.005 m and 5 degrees in 1 s",
-    "columns": ["mj_stays", "mj_pos_drift", "mj_rot_drift", "mj_robust",
-                "mj_dr_variance_mean", "mj_dr_variance_max", "mj_dr_returned",
-                "engines_agree"],
-}  # fmt: skip
-"""What the dataset metadata says about the cross-check (key ``crosscheck``), with the
-MuJoCo settings used (:func:`_crosscheck_metadata`)."""
+__all__ = ["SceneFacts", "crosscheck_metadata", "write_job_dataset"]
 
 
-def _crosscheck_metadata() -> dict[str, object]:
+def crosscheck_metadata(engine: str) -> dict[str, object]:
+    """What the dataset metadata says about a cross-check in ``engine`` (key ``crosscheck``).
+
+    Args:
+        engine: the engine that checked: ``mujoco`` (a Bullet job; its scene settings
+            are recorded) or ``bullet`` (a MuJoCo job).
+
+    Raises:
+        ValueError: neither engine.
+    """
     import dataclasses
 
-    from placeit.engine.mujoco_eval import CrossCheckParams
-    from placeit.engine.mujoco_scene import MujocoSettings
+    from placeit.engine.crosscheck import CrossCheckParams, crosscheck_columns, other_engine
 
-    return {
-        **CROSSCHECK_METADATA,
-        "settings": dataclasses.asdict(MujocoSettings()),
+    searched = other_engine(engine)
+    names = {"mujoco": "MuJoCo", "bullet": "Bullet"}
+    meta: dict[str, object] = {
+        "engine": engine,
+        "searched_in": searched,
+        "what": f"each placement put at rest at its stored pose in {names[engine]} (the "
+        "same convex parts, mass and friction), simulated 1 s, then DR-tested with the "
+        f"same perturbation draws as the {names[searched]} DR stage",
+        "stays": "moved at most 0.005 m and 5 degrees in 1 s",
+        "columns": [*crosscheck_columns(engine), "engines_agree"],
         "params": dataclasses.asdict(CrossCheckParams()),
     }
+    if engine == "mujoco":
+        from placeit.engine.mujoco_scene import MujocoSettings
+
+        meta["settings"] = dataclasses.asdict(MujocoSettings())
+    return meta
 
 
 @dataclass(frozen=True)
@@ -102,7 +109,7 @@ def write_job_dataset(
         placements: (k,) eval indices of the placements.
         stability: their DR results, or None when DR did not run.
         scene: measure box and object COM of the scene.
-        crosscheck: the placements' second-engine check (MuJoCo), or None.
+        crosscheck: the placements' check in the other engine, or None.
         qdgp: the QDGP stages' outcome, or None when QDGP did not run.
         columns: more ``placements.parquet`` columns from other stages: (field with
             its ``doc``, (k,) array) pairs, appended in this order.
@@ -138,7 +145,7 @@ def write_job_dataset(
             "coverage": outcome.archive.coverage,
             "placements_are": spec.placements,
             "dr_applied": stability is not None,
-            "crosscheck": None if crosscheck is None else _crosscheck_metadata(),
+            "crosscheck": None if crosscheck is None else crosscheck_metadata(crosscheck.engine),
             "qdgp": None if qdgp is None else qdgp.metadata,
             "scenario_spec": scenario.model_dump(mode="json"),
             **(extra or {}),

@@ -511,15 +511,33 @@ def _counts_dict(values: np.ndarray) -> dict[str, int]:
     return {str(int(k)): int(c) for k, c in zip(keys, counts, strict=True)}
 
 
+_CHECKERS = (("mj", "MuJoCo", "Bullet"), ("bt", "Bullet", "MuJoCo"))
+"""The cross-check columns' prefix, the engine that checked, the engine searched in."""
+
+
+def _known_any(placements: PlacementSet, name: str) -> bool:
+    return name in placements.extra and any(v is not None for v in placements.extra[name])
+
+
 def _cross_check_section(placements: PlacementSet) -> dict[str, Any]:
-    cols = {
-        k: placements.extra[k]
-        for k in ("mj_stays", "mj_robust", "engines_agree")
-        if k in placements.extra and any(v is not None for v in placements.extra[k])
-    }
-    if not cols:  # no column, or only nulls: the cross-check did not run
+    """The cross-check's shares and the two engines' DR confusion (``present`` false without).
+
+    A Bullet job is checked in MuJoCo (``mj_*``), a MuJoCo job in Bullet (``bt_*``);
+    the confusion's keys name the engines, whichever searched.
+    """
+    checker = next((c for c in _CHECKERS if _known_any(placements, f"{c[0]}_stays")), None)
+    if checker is None:  # no column, or only nulls: the cross-check did not run
         return {"present": False}
-    out: dict[str, Any] = {"present": True, "placements": len(placements)}
+    prefix, engine, searched = checker
+    names = (f"{prefix}_stays", f"{prefix}_robust", "engines_agree")
+    cols = {k: placements.extra[k] for k in names if _known_any(placements, k)}
+    out: dict[str, Any] = {
+        "present": True,
+        "engine": engine,
+        "searched_in": searched,
+        "columns": list(cols),
+        "placements": len(placements),
+    }
     for name, values in cols.items():
         arr = np.asarray(values, dtype=object)
         known = np.array([v is not None for v in arr], dtype=bool)
@@ -529,11 +547,12 @@ def _cross_check_section(placements: PlacementSet) -> dict[str, Any]:
             "true": int(truth.sum()),
             "share": float(truth.mean()) if len(truth) else None,
         }
-    if "mj_robust" in cols:
-        arr = np.asarray(cols["mj_robust"], dtype=object)
+    if f"{prefix}_robust" in cols:
+        arr = np.asarray(cols[f"{prefix}_robust"], dtype=object)
         known = np.array([v is not None for v in arr], dtype=bool) & placements.dr_ran
-        bullet = np.asarray(placements.robust[known], dtype=bool)
-        mujoco = np.array([bool(v) for v in arr[known]], dtype=bool)
+        own = np.asarray(placements.robust[known], dtype=bool)
+        check = np.array([bool(v) for v in arr[known]], dtype=bool)
+        bullet, mujoco = (own, check) if prefix == "mj" else (check, own)
         out["robust_confusion"] = {
             "bullet_robust_mujoco_robust": int((bullet & mujoco).sum()),
             "bullet_robust_mujoco_not": int((bullet & ~mujoco).sum()),
@@ -546,14 +565,17 @@ def _cross_check_section(placements: PlacementSet) -> dict[str, Any]:
 def _cross_check_figure(section: dict[str, Any]) -> Figure:
     fig = _figure(5.5, 3.0)
     ax = fig.add_subplot(1, 1, 1)
-    names = [k for k in ("mj_stays", "mj_robust", "engines_agree") if k in section]
+    names = section["columns"]
     shares = [section[k]["share"] or 0.0 for k in names]
     ax.bar(names, shares, color=["#4575b4", _ROBUST, "#fdae61"][: len(names)])
     for k, s in enumerate(shares):
         ax.annotate(f"{s:.1%}", (k, s), ha="center", va="bottom", fontsize=8)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("share of placements")
-    ax.set_title("Second-engine cross-check (MuJoCo)", fontsize=10)
+    ax.set_title(
+        f"Cross-check in {section['engine']} (searched in {section['searched_in']})",
+        fontsize=10,
+    )
     fig.tight_layout()
     return fig
 
@@ -631,7 +653,7 @@ _BUILTIN_SECTIONS = (
     ("modes", "Placement modes", "Pose modes"),
     ("examples", "Example solutions", "Examples"),
     ("qdgp", "Grasp and place (QDGP)", "QDGP"),
-    ("crosscheck", "Second-engine cross-check", "Cross-check"),
+    ("crosscheck", "Cross-check in the other engine", "Cross-check"),
 )
 """The report's own sections, in page order: anchor (and template
 ``templates/report_<anchor>.html.j2``), title, navigation text."""

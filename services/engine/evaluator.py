@@ -12,11 +12,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
+from placeit.engine.crosscheck import CrossCheckParams
 from placeit.engine.drops import DropSimulator
 from placeit.engine.evaluator_base import EvaluatorBase
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.engine.simulation import Simulation
 from placeit.engine.stability import StabilityTester
+from placeit.engine.validation import resimulate_drift
 from placeit.schemas.scenario import ScenarioSpec
 
 if TYPE_CHECKING:
@@ -29,11 +33,14 @@ class Evaluator(EvaluatorBase):
     Evaluation is pure given the genome: the same genome gives the same outcome
     alone, in any batch and in any order (the object's contact state is cleared
     between evaluations). The batch interface (``evaluate``, ``evaluate_poses``,
-    ``measures``, ``stability_test``) is :class:`~placeit.engine.evaluator_base.EvaluatorBase`'s.
+    ``measures``, ``stability_test``, ``crosscheck``) is
+    :class:`~placeit.engine.evaluator_base.EvaluatorBase`'s.
 
     Args:
         scenario: a resolved scenario (see :func:`resolve_scenario`).
     """
+
+    engine = "bullet"
 
     def __init__(self, scenario: ResolvedScenario) -> None:
         self.scenario = scenario
@@ -49,18 +56,43 @@ class Evaluator(EvaluatorBase):
         """Resolve the scenario's meshes and build the scene."""
         return cls(resolve_scenario(spec, mesh_dir=mesh_dir, cache_dir=cache_dir))
 
+    def resimulate_drift(
+        self,
+        position: np.ndarray,
+        quat: np.ndarray,
+        *,
+        steps: int,
+        params: CrossCheckParams | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Put the object at rest at each pose and simulate ``steps`` steps (see the base)."""
+        drift = resimulate_drift(self.simulation, position, quat, steps=steps, params=params)
+        return drift.distance, drift.angle
+
     def close(self) -> None:
         """Release the PyBullet client."""
         self.simulation.close()
 
 
-def open_evaluator(resolved: ResolvedScenario) -> Evaluator | MujocoEvaluator:
-    """The evaluator of the scenario's engine (``sim.engine``): Bullet's or MuJoCo's.
+def open_evaluator(
+    resolved: ResolvedScenario, *, engine: str | None = None
+) -> Evaluator | MujocoEvaluator:
+    """The evaluator of an engine for the scenario: Bullet's or MuJoCo's.
+
+    Args:
+        resolved: the scenario.
+        engine: ``bullet`` or ``mujoco``; default the scenario's own (``sim.engine``).
+            The cross-check opens the other one.
 
     The caller closes it (both are context managers).
+
+    Raises:
+        ValueError: ``engine`` is neither ``bullet`` nor ``mujoco``.
     """
-    if resolved.spec.sim.engine == "mujoco":
+    engine = resolved.spec.sim.engine if engine is None else engine
+    if engine == "mujoco":
         from placeit.engine.mujoco_eval import MujocoEvaluator
 
         return MujocoEvaluator(resolved)
-    return Evaluator(resolved)
+    if engine == "bullet":
+        return Evaluator(resolved)
+    raise ValueError(f"engine must be 'bullet' or 'mujoco', got {engine!r}")

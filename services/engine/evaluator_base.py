@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from placeit.engine.body import SceneGeometry
+from placeit.engine.crosscheck import CrossCheckParams, CrossCheckResults, Engine
 from placeit.engine.labels import drop_measures
 from placeit.engine.records import Closing
 from placeit.engine.search_spaces import NaiveSpace, SearchSpace
@@ -21,6 +22,7 @@ if TYPE_CHECKING:
     from placeit.engine.drops import DropResults, DropSimulator
     from placeit.engine.mujoco_drops import MujocoDrops
     from placeit.engine.mujoco_stability import MujocoStability
+    from placeit.engine.scene import ResolvedScenario
     from placeit.engine.stability import Perturbations, StabilityResults, StabilityTester
 
 __all__ = ["EvaluatorBase"]
@@ -29,10 +31,13 @@ __all__ = ["EvaluatorBase"]
 class EvaluatorBase(Closing):
     """The evaluator's interface over an engine's scene, drop loop and DR test.
 
-    A subclass builds ``simulation``, then calls :meth:`_set_boxes`, and sets
-    ``drops`` and ``stability``.
+    A subclass names its ``engine``, builds ``simulation``, then calls
+    :meth:`_set_boxes`, sets ``drops`` and ``stability``, and implements
+    :meth:`resimulate_drift`.
 
     Attributes:
+        engine: ``bullet`` or ``mujoco`` (the cross-check's column prefix).
+        scenario: the resolved scenario.
         simulation: the scene (its body frame and support).
         box: (2, 3) the support's box grown by the object's radius (support frame, m).
         release_box: (2, 3) where the naive space puts the centre of mass: ``box``
@@ -42,6 +47,8 @@ class EvaluatorBase(Closing):
         stability: the DR test.
     """
 
+    engine: Engine
+    scenario: ResolvedScenario
     simulation: SceneGeometry
     box: np.ndarray
     release_box: np.ndarray
@@ -110,3 +117,69 @@ class EvaluatorBase(Closing):
 
         fast = self.stability.params.early_exit if early_exit is None else early_exit
         return self.stability.test(dr_batch(position, quat, perturbations, fast=fast))
+
+    def resimulate_drift(
+        self,
+        position: np.ndarray,
+        quat: np.ndarray,
+        *,
+        steps: int,
+        params: CrossCheckParams | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Put the object at rest at each pose and simulate ``steps`` steps.
+
+        Args:
+            position: (n, 3) object-frame positions in the support frame, m.
+            quat: (n, 4) orientations ``x, y, z, w``.
+            steps: steps of ``SimParams.dt``.
+            params: with ``params.early_exit``, a run ends once the object is still
+                (see :class:`~placeit.engine.crosscheck.CrossCheckParams`); None
+                simulates every step.
+
+        Returns:
+            (n,) displacement of the object frame's origin, m, and (n,) rotation
+            angle, rad (inf where the state became non-finite).
+        """
+        raise NotImplementedError
+
+    def crosscheck(
+        self,
+        position: np.ndarray,
+        quat: np.ndarray,
+        perturbations: Perturbations | None,
+        params: CrossCheckParams | None = None,
+        *,
+        early_exit: bool | None = None,
+    ) -> CrossCheckResults:
+        """Cross-check stored poses (n, 3), (n, 4) in this engine: at rest, then DR.
+
+        The poses are put at rest and simulated for ``params.seconds``
+        (:meth:`resimulate_drift`), then DR-tested with the search engine's draws.
+
+        Args:
+            position: (n, 3) object-frame positions in the support frame, m.
+            quat: (n, 4) orientations ``x, y, z, w``.
+            perturbations: the DR draws of these n poses (the ones the search
+                engine's DR stage used); None: no DR test (only whether they stay).
+            params: what "stays" means (default: 1 s, 5 mm, 5°).
+            early_exit: override ``DRParams.early_exit`` for the DR test.
+
+        Returns:
+            The columns ``mj_*`` (MuJoCo) or ``bt_*`` (Bullet) of the n poses, in
+            input order; the same bits for any split of the batch.
+        """
+        params = params or CrossCheckParams()
+        steps = max(1, round(params.seconds / self.scenario.spec.sim.dt))
+        distance, angle = self.resimulate_drift(position, quat, steps=steps, params=params)
+        stability = (
+            None
+            if perturbations is None
+            else self.stability_test(position, quat, perturbations, early_exit=early_exit)
+        )
+        return CrossCheckResults(
+            stays=(distance <= params.distance) & (angle <= params.angle),
+            pos_drift=distance,
+            rot_drift=angle,
+            stability=stability,
+            engine=self.engine,
+        )

@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 import numpy as np
 
 from placeit.datasets.publish import SceneFacts
+from placeit.engine.crosscheck import other_engine
 from placeit.engine.drops import DropResults
 from placeit.engine.evaluator import Evaluator, open_evaluator
 from placeit.engine.grasping import GraspResults
@@ -58,8 +59,9 @@ from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs, QdgpBench
 from placeit.workers.signals import die_with_parent
 
 if TYPE_CHECKING:  # MuJoCo is imported only where a cross-check runs
+    from placeit.engine.crosscheck import CrossCheckResults
     from placeit.engine.deploy.episode import EpisodeResults
-    from placeit.engine.mujoco_eval import CrossCheckResults, MujocoEvaluator
+    from placeit.engine.mujoco_eval import MujocoEvaluator
 
 __all__ = [
     "EvaluationProcessError",
@@ -146,7 +148,8 @@ class InProcessBackend:
     ) -> None:
         self.evaluator: Evaluator | MujocoEvaluator = open_evaluator(resolved)
         self.space = _space(self.evaluator, SearchSpaceName(space), params)
-        self._mujoco: MujocoEvaluator | None = None
+        self._check_engine = other_engine(self.evaluator.engine)
+        self._checker: Evaluator | MujocoEvaluator | None = None
         self._qdgp = QdgpBench(resolved)
         self._deploy = DeployBench(resolved)
 
@@ -167,15 +170,13 @@ class InProcessBackend:
     def crosscheck(
         self, position: np.ndarray, quat: np.ndarray, perturbations: Perturbations | None
     ) -> CrossCheckResults:
-        """The second engine's check of poses (n, 3), (n, 4) (MuJoCo, built on first use)."""
-        if self._mujoco is None:
-            from placeit.engine.mujoco_eval import MujocoEvaluator
+        """The other engine's check of poses (n, 3), (n, 4) (its evaluator built on first use).
 
-            mujoco = self.evaluator
-            if not isinstance(mujoco, MujocoEvaluator):
-                mujoco = MujocoEvaluator(self.evaluator.scenario)
-            self._mujoco = mujoco
-        return self._mujoco.crosscheck(position, quat, perturbations)
+        MuJoCo checks a Bullet scenario, Bullet a MuJoCo one.
+        """
+        if self._checker is None:
+            self._checker = open_evaluator(self.evaluator.scenario, engine=self._check_engine)
+        return self._checker.crosscheck(position, quat, perturbations)
 
     def evaluate_grasps(self, task: GraspTask, genomes: np.ndarray) -> GraspResults:
         """Grasp evaluations of genomes (n, d) of the task's grasp space."""
@@ -199,6 +200,8 @@ class InProcessBackend:
         """Release the engine's scenes (the PyBullet clients, the deployment's worlds)."""
         self._deploy.close()
         self._qdgp.close()
+        if self._checker is not None:
+            self._checker.close()
         self.evaluator.close()
 
 

@@ -55,8 +55,8 @@ from placeit.workers.ray_actors import (
 from placeit.workers.signals import signal_handlers_kept
 
 if TYPE_CHECKING:
+    from placeit.engine.crosscheck import CrossCheckResults
     from placeit.engine.deploy.episode import EpisodeResults
-    from placeit.engine.mujoco_eval import CrossCheckResults
 
 __all__ = [
     "ActorStartError",

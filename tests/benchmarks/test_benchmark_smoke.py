@@ -268,13 +268,16 @@ def test_engines(tmp_path: Path) -> None:
     out = run_benchmark(
         "engines.py",
         *("--n", "10", "--budget", "100", "--quick-budget", "100", "--scenarios", "mug-on-table"),
-        *("--optimizer", "random", "--warm-up-budget", "0"),
+        *("--optimizer", "random", "--warm-up-budget", "0", "--parts", "1", "2", "3", "4"),
         cwd=tmp_path,
     )
     assert is_share(out["agreement"])
     assert {"bullet_evals_per_s", "mujoco_evals_per_s", "coverage_20k"} <= set(out)
     row = out["crosscheck"]["mug-on-table"]
     assert 0 <= row["robust"] <= row["placements"]
+    reverse = out["bullet_checks_mujoco"]["rows"]["mug-on-table"]
+    assert 0 <= reverse["mujoco_robust"] <= reverse["placements"]
+    assert reverse["early_exit_equal_stays"] is None or is_share(reverse["early_exit_equal_stays"])
 
 
 @pytest.mark.slow
@@ -352,10 +355,10 @@ def test_throughput_runs_a_whole_job_in_each_engine(tmp_path: Path) -> None:
     assert (bullet["engine"], mujoco["engine"]) == ("bullet", "mujoco")
     for run in (bullet, mujoco):
         assert run["evaluations"] == 200 and run["cpu_s"] > 0
-        assert {"search", "dr", "labels", "dataset"} <= set(run["stage_cpu_s"])
+        # Each engine's job is cross-checked in the other (MuJoCo's in Bullet).
+        assert {"search", "dr", "crosscheck", "labels", "dataset"} <= set(run["stage_cpu_s"])
         assert set(run["stage_wall_s"]) <= set(run["stage_cpu_s"])
         assert sum(run["stage_cpu_s"].values()) <= run["cpu_s"] + 0.05
-    assert "crosscheck" in bullet["stage_wall_s"]  # MuJoCo jobs have no cross-check yet
     assert set(out["mujoco_over_bullet"]) >= {"cpu_s", "robust_per_cpu_minute"}
 
 

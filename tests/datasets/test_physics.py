@@ -19,7 +19,7 @@ from placeit.schemas.jobs import JobSpec
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.jobs import resolve_job_spec
 from placeit.workers.pipeline import JobContext
-from tests.workers.jobs_testing import job_spec
+from tests.workers.jobs_testing import job_spec, run_mujoco_job
 
 runner = CliRunner()
 
@@ -39,6 +39,23 @@ def test_an_honest_dataset_re_simulates_to_its_own_labels(dataset: Path, engine:
     assert report.compared_with == engine and report.sampled == 20
     assert report.agreement == report.stays_agreement == report.robust_agreement == 1.0
     assert report.ok and report.disagreements == []
+
+
+@pytest.fixture(scope="module")
+def mujoco_dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A small job searched and DR-tested in MuJoCo, cross-checked in Bullet."""
+    return run_mujoco_job(tmp_path_factory.mktemp("physics-mujoco") / "dataset", dr={"trials": 3})
+
+
+@pytest.mark.parametrize("engine", ["bullet", "mujoco"])
+def test_a_mujoco_dataset_re_simulates_to_its_labels_and_its_bullet_check(
+    mujoco_dataset: Path, engine: str
+) -> None:
+    # In MuJoCo: its own labels; in Bullet: its cross-check there (bt_*).
+    report = verify_physics(mujoco_dataset, engine=engine, sample=20)  # type: ignore[arg-type]
+    assert report.compared_with == engine
+    assert report.agreement == report.stays_agreement == report.robust_agreement == 1.0
+    assert report.ok
 
 
 def test_a_tampered_label_is_caught_and_the_command_exits_1(dataset: Path, tmp_path: Path) -> None:

@@ -151,7 +151,7 @@ def test_report_json_holds_the_numbers(report, datasets: dict[str, Path]) -> Non
     assert numbers["qdgp"] == {"present": False}
     assert numbers["cross_check"] == {"present": False}
     page = paths.html.read_text(encoding="utf-8")
-    assert "QDGP did not run" in page and "No second-engine cross-check" in page
+    assert "QDGP did not run" in page and "No cross-check in the other engine" in page
 
 
 def test_report_shows_qdgp_and_cross_check_when_present(
@@ -224,6 +224,45 @@ def test_the_qdgp_histogram_says_its_pile_at_the_cap_is_the_cap() -> None:
     fig = _qdgp_figure({**section, "pairs_per_placement_cap": 20})
     (note,) = [t for t in _texts(fig) if "cap" in t]
     assert "pairs_per_placement = 20" in note and "at most 20 grasps" in note
+
+
+def test_a_mujoco_jobs_bullet_cross_check_is_reported_with_the_engines_named() -> None:
+    from placeit.datasets.analysis.placements import PlacementSet
+    from placeit.datasets.report import _cross_check_figure, _cross_check_section
+
+    robust = np.array([1, 1, 1, 0, 0, 1], dtype=bool)  # MuJoCo's label (the search engine)
+    bt_robust = np.array([1, 0, 1, 0, 1, 1], dtype=bool)
+    n = len(robust)
+    placements = PlacementSet(
+        position=np.zeros((n, 3)),
+        quat=np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)),
+        fitness=np.zeros(n),
+        variance=np.zeros(n),
+        robust=robust,
+        dr_ran=np.ones(n, dtype=bool),
+        dr_variance_mean=np.zeros(n),
+        eval_index=np.arange(n),
+        seed=np.zeros(n, dtype=int),
+        dataset=np.zeros(n, dtype=int),
+        sources=("d",),
+        extra={
+            "mj_stays": np.full(n, None, dtype=object),
+            "mj_robust": np.full(n, None, dtype=object),
+            "bt_stays": np.ones(n, dtype=bool).astype(object),
+            "bt_robust": bt_robust.astype(object),
+            "engines_agree": (robust & bt_robust).astype(object),
+        },
+    )
+    section = _cross_check_section(placements)
+    assert (section["engine"], section["searched_in"]) == ("Bullet", "MuJoCo")
+    assert section["columns"] == ["bt_stays", "bt_robust", "engines_agree"]
+    assert section["bt_robust"]["true"] == int(bt_robust.sum())
+    confusion = section["robust_confusion"]
+    assert confusion["bullet_robust_mujoco_robust"] == int((bt_robust & robust).sum())
+    assert confusion["bullet_robust_mujoco_not"] == int((bt_robust & ~robust).sum())
+    assert confusion["bullet_not_mujoco_robust"] == int((~bt_robust & robust).sum())
+    fig = _cross_check_figure(section)
+    assert fig.axes[0].get_title() == "Cross-check in Bullet (searched in MuJoCo)"
 
 
 def test_every_bar_colour_of_the_modes_figure_is_in_its_legend() -> None:

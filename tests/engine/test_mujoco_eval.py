@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.crosscheck import CrossCheckParams, crosscheck_columns
 from placeit.engine.drops import MEASURE_DIM, DropResults
 from placeit.engine.evaluator import Evaluator
-from placeit.engine.mujoco_eval import CrossCheckParams, MujocoEvaluator
+from placeit.engine.mujoco_eval import MujocoEvaluator
 from placeit.engine.qd import MeasurementArchive, make_optimizer
 from placeit.engine.scene import ResolvedScenario, resolve_scenario
 from placeit.engine.search import run_search
@@ -105,6 +106,28 @@ def test_the_stays_early_exit_gives_the_full_runs_decision(
     early = mujoco.resimulate_drift(position, quat, steps=240, params=CrossCheckParams())
     np.testing.assert_allclose(early[0], full[0], atol=1e-5)
     np.testing.assert_allclose(early[1], full[1], atol=1e-4)
+
+
+def test_bullet_cross_checks_a_mujoco_search_with_the_same_rule(
+    engines: tuple[Evaluator, MujocoEvaluator],
+) -> None:
+    # A MuJoCo job is cross-checked in Bullet: the resting cube stays and is robust,
+    # the lifted one falls 2 cm, the one on its edge tips over under the kicks.
+    bullet, _ = engines
+    position = np.concatenate([ON_FACE[0], ON_FACE[0] + np.array([0.0, 0.0, 0.02]), ON_EDGE[0]])
+    quat = np.concatenate([ON_FACE[1], ON_FACE[1], ON_EDGE[1]])
+    perturbations = draw_perturbations(np.random.default_rng(0), 3, 10)
+    check = bullet.crosscheck(position, quat, perturbations)
+    assert check.engine == "bullet" and tuple(check.columns()) == crosscheck_columns("bullet")
+    assert check.stays[:2].tolist() == [True, False]
+    assert check.pos_drift[1] == pytest.approx(0.02, abs=1e-3)
+    assert check.robust[0] and not check.robust[2]
+    # The early exit (the default) gives the full second's drift, as in MuJoCo.
+    full = bullet.resimulate_drift(position, quat, steps=240)
+    early = bullet.resimulate_drift(position, quat, steps=240, params=CrossCheckParams())
+    np.testing.assert_allclose(early[0], full[0], atol=1e-5)
+    np.testing.assert_allclose(early[1], full[1], atol=1e-4)
+    np.testing.assert_allclose(full[0], check.pos_drift, atol=1e-5)
 
 
 def test_the_paper_perturbation_tells_a_face_from_an_edge(primitive_dir: Path) -> None:

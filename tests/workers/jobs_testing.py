@@ -49,6 +49,25 @@ def job_spec(**overrides: Any) -> dict[str, Any]:
     return spec
 
 
+def run_mujoco_job(out: Path, **overrides: Any) -> Path:
+    """Run :func:`job_spec` on the mug searched and DR-tested in MuJoCo, in process.
+
+    Its cross-check is in Bullet (columns ``bt_*``). Returns ``out``, the dataset folder.
+    """
+    from placeit.engine.scenarios import builtin_scenario
+    from placeit.schemas.jobs import JobSpec
+    from placeit.workers.executors import LocalExecutor
+    from placeit.workers.jobs import resolve_job_spec
+    from placeit.workers.pipeline import JobContext
+
+    scenario = builtin_scenario(SCENARIO)
+    sim = scenario.sim.model_copy(update={"engine": "mujoco"})
+    embedded = scenario.model_copy(update={"sim": sim}).model_dump(mode="json")
+    spec = resolve_job_spec(JobSpec.model_validate(job_spec(scenario=embedded, **overrides)))
+    LocalExecutor().run(JobContext(spec, out))
+    return out
+
+
 def write_yaml(path: Path, data: dict[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")

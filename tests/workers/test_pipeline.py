@@ -15,6 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from placeit.schemas.datasets import CROSSCHECK_SUFFIXES
 from placeit.schemas.jobs import JobSpec
 from placeit.schemas.layout import stage_seed
 from placeit.workers.checkpoints import StageCheckpoint, job_identity
@@ -26,7 +27,7 @@ from placeit.workers.pipeline import (
     JobProgress,
     default_registry,
 )
-from tests.workers.jobs_testing import job_spec, visible_files
+from tests.workers.jobs_testing import job_spec, run_mujoco_job, visible_files
 
 
 @pytest.fixture(scope="module")
@@ -231,6 +232,36 @@ def test_every_placement_is_checked_in_the_second_engine(reference: Path) -> Non
     assert (table["mj_pos_drift"] >= 0).all() and (table["dr_trials_run"] >= 1).all()
     meta = json.loads(pq.read_table(reference / "placements.parquet").schema.metadata[b"placeit"])
     assert meta["crosscheck"]["engine"] == "mujoco" and "settings" in meta["crosscheck"]
+    assert meta["crosscheck"]["searched_in"] == "bullet"
+    assert table[[f"bt_{s}" for s in CROSSCHECK_SUFFIXES]].isna().all().all()
+
+
+@pytest.fixture(scope="module")
+def mujoco_job(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The reference job searched and DR-tested in MuJoCo: its cross-check is in Bullet."""
+    return run_mujoco_job(tmp_path_factory.mktemp("mujoco-job"), dr={"trials": 2})
+
+
+def test_a_mujoco_job_is_checked_in_bullet(mujoco_job: Path) -> None:
+    placements = pq.read_table(mujoco_job / "placements.parquet")
+    table = placements.to_pandas()
+    assert len(table) > 0
+    # Filled: the Bullet columns; null: the MuJoCo cross-check of a Bullet search.
+    for suffix in CROSSCHECK_SUFFIXES:
+        assert placements.column(f"bt_{suffix}").null_count == 0, suffix
+        assert placements.column(f"mj_{suffix}").null_count == len(table), suffix
+    np.testing.assert_array_equal(
+        table["engines_agree"].to_numpy(bool),
+        table["robust"].to_numpy(bool) & table["bt_robust"].to_numpy(bool),
+    )
+    # MuJoCo's resting mugs rest in Bullet too; the drifts are real measurements.
+    assert table["bt_stays"].mean() > 0.9
+    stays = (table["bt_pos_drift"] <= 0.005) & (table["bt_rot_drift"] <= np.radians(5.0))
+    np.testing.assert_array_equal(stays.to_numpy(), table["bt_stays"].to_numpy(bool))
+    meta = json.loads(placements.schema.metadata[b"placeit"])
+    check = meta["crosscheck"]
+    assert (check["engine"], check["searched_in"]) == ("bullet", "mujoco")
+    assert check["columns"][0] == "bt_stays" and "settings" not in check
 
 
 def test_unknown_executor_is_refused() -> None:

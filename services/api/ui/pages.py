@@ -86,7 +86,9 @@ FIGURE_CAPTIONS = {
     "modes": "Placement modes in pose space.",
     "examples": "Example solutions: random (top) and robust (bottom) placements.",
     "qdgp": "Grasp–place pairs (QDGP).",
-    "cross_check": "Cross-check in the second simulator.",
+    "cross_check": (
+        "Cross-check in the other simulator (MuJoCo for a Bullet job, Bullet for a MuJoCo one)."
+    ),
 }
 
 JobId = Annotated[str, PathParam(max_length=64, description="The job id.")]

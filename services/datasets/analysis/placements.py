@@ -17,8 +17,11 @@ from placeit.schemas.datasets import (
     PLACEMENTS_FILE,
 )
 
-#: Columns the cross-check and grasp stages add to placements (docs/design.md §9).
-OPTIONAL_COLUMNS = ("valid_grasps", "mj_stays", "mj_robust", "engines_agree")
+#: Columns the cross-check (``mj_*`` of a Bullet job, ``bt_*`` of a MuJoCo one) and
+#: grasp stages add to placements (docs/design.md §9).
+OPTIONAL_COLUMNS = (
+    "valid_grasps", "mj_stays", "mj_robust", "bt_stays", "bt_robust", "engines_agree",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)

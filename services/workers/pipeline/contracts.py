@@ -31,9 +31,9 @@ from placeit.schemas.jobs import JobSpec
 from placeit.schemas.search import SearchParams, SearchSpaceName
 
 if TYPE_CHECKING:
+    from placeit.engine.crosscheck import CrossCheckResults
     from placeit.engine.deploy.episode import EpisodeResults
     from placeit.engine.grasping import GraspResults
-    from placeit.engine.mujoco_eval import CrossCheckResults
     from placeit.workers.checkpoints import SearchSetup
     from placeit.workers.deploy import DeployTask, EpisodeInputs
     from placeit.workers.qdgp import GraspTask, PairTask, PlacementPairs

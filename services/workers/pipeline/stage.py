@@ -45,7 +45,7 @@ if TYPE_CHECKING:
     import pyarrow as pa
 
     from placeit.datasets.qdgp import QdgpTables
-    from placeit.engine.mujoco_eval import CrossCheckResults
+    from placeit.engine.crosscheck import CrossCheckResults
     from placeit.engine.stability import StabilityResults
     from placeit.workers.pipeline.registry import StageRegistry
 
@@ -72,7 +72,8 @@ class DatasetPart:
 
     Attributes:
         stability: the placements' DR results (the ``robust`` / ``dr_*`` columns).
-        crosscheck: the placements' second-engine check (``mj_*``, ``engines_agree``).
+        crosscheck: the placements' check in the other engine (``mj_*`` or ``bt_*``,
+            ``engines_agree``).
         qdgp: the QDGP tables (``grasps.parquet``, ``grasp_place_pairs.parquet``,
             ``valid_grasps``).
         columns: more columns of ``placements.parquet``: (field, (k,) array) pairs, in

@@ -1,31 +1,24 @@
-"""The ``crosscheck`` stage: every placement at rest and DR-tested in the second engine.
+"""The ``crosscheck`` stage: every placement at rest and DR-tested in the other engine.
 
-The DR part uses the DR stage's own draws (same axis and sign per trial), so the two
-engines' labels are comparable trial by trial; without DR it checks only that each
-pose stays. A job searched in MuJoCo has no second engine to check in, so the stage
-does not run there.
+A job searched in Bullet is checked in MuJoCo (columns ``mj_*``), one searched in
+MuJoCo in Bullet (``bt_*``). The DR part uses the DR stage's own draws (same axis and
+sign per trial), so the two engines' labels are comparable trial by trial; without
+DR it checks only that each pose stays.
 """
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from placeit.schemas.jobs import JobSpec
+from placeit.engine.crosscheck import crosscheck_columns
 from placeit.workers.pipeline.loops import run_chunked
 from placeit.workers.pipeline.stage import DatasetPart, Stage, StageContext
 from placeit.workers.pipeline.stages.dr import dr_perturbations
 
 if TYPE_CHECKING:
-    from placeit.engine.mujoco_eval import CrossCheckResults
+    from placeit.engine.crosscheck import CrossCheckResults
 
 __all__ = ["STAGE"]
-
-
-def _enabled(spec: JobSpec) -> bool:
-    """Asked for, and the search ran in Bullet (a MuJoCo search is not checked again)."""
-    if not spec.crosscheck:
-        return False
-    return not spec.is_resolved or spec.scenario_spec.sim.engine != "mujoco"
 
 
 def _run(ctx: StageContext, options: bool) -> CrossCheckResults:
@@ -45,10 +38,9 @@ def _run(ctx: StageContext, options: bool) -> CrossCheckResults:
 
 
 STAGE = Stage(
-    name="crosscheck", label="cross-check in MuJoCo", run=_run, order=4, seed_key=4,
-    options=lambda spec: spec.crosscheck, reads=("crosscheck", "dr"), enabled=_enabled,
-    checkpoint="crosscheck", dataset=lambda result, ctx: DatasetPart(crosscheck=result),
-    adds_columns=("mj_stays", "mj_pos_drift", "mj_rot_drift", "mj_robust",
-                  "mj_dr_variance_mean", "mj_dr_variance_max", "mj_dr_returned",
-                  "engines_agree"),
+    name="crosscheck", label="cross-check in the other engine", run=_run, order=4,
+    seed_key=4, options=lambda spec: spec.crosscheck, reads=("crosscheck", "dr"),
+    enabled=lambda spec: spec.crosscheck, checkpoint="crosscheck",
+    dataset=lambda result, ctx: DatasetPart(crosscheck=result),
+    adds_columns=(*crosscheck_columns("mujoco"), *crosscheck_columns("bullet"), "engines_agree"),
 )  # fmt: skip
