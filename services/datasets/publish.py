@@ -56,7 +56,7 @@ def crosscheck_metadata(engine: str) -> dict[str, object]:
         f"same perturbation draws as the {names[searched]} DR stage",
         "stays": "moved at most 0.005 m and 5 degrees in 1 s",
         "columns": [*crosscheck_columns(engine), "engines_agree"],
-        "params": dataclasses.asdict(CrossCheckParams()),
+        "params": dataclasses.asdict(CrossCheckParams.for_engine(engine)),
     }
     if engine == "mujoco":
         from placeit.engine.mujoco_scene import MujocoSettings

@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from placeit.engine.stability import StabilityResults
 from placeit.schemas.datasets import CROSSCHECK_PREFIX, CROSSCHECK_SUFFIXES
+
+if TYPE_CHECKING:  # placeit.engine.stability loads PyBullet; this module loads no engine
+    from placeit.engine.stability import StabilityResults
 
 __all__ = [
     "COLUMN_PREFIX",
@@ -71,10 +73,11 @@ class CrossCheckParams:
     ``rest_linear_speed`` and ``rest_angular_speed`` and σ over the last
     ``rest_window`` steps below ``rest_variance`` — and the drift is taken there:
     at those speeds the rest of the second adds at most ~10 µm and 0.01°, three
-    orders of magnitude below the thresholds (agreement with the full run, MuJoCo:
-    RESULTS.md, issue 19 §3; Bullet: issue 31). A pose balanced on an unstable
-    equilibrium never gets that still: it drifts away at a growing speed. Both
-    engines use the same parameters.
+    orders of magnitude below the thresholds (agreement with the full run: RESULTS.md
+    §8c for MuJoCo, §8g for Bullet). A pose balanced on an unstable equilibrium never
+    gets that still: it drifts away at a growing speed. "Stays" means the same in
+    both engines; the stillness thresholds are each engine's
+    (:meth:`for_engine`).
 
     Attributes:
         seconds: simulated time from rest at the stored pose, s.
@@ -99,6 +102,26 @@ class CrossCheckParams:
     rest_linear_speed: float = 1e-5
     rest_angular_speed: float = 1e-4
     rest_variance: float = 1e-14
+
+    @classmethod
+    def for_engine(cls, engine: str) -> CrossCheckParams:
+        """The defaults of a cross-check in ``engine``.
+
+        MuJoCo's are the class defaults. A Bullet body at rest keeps jittering at
+        ~1e-5 m/s and 1e-4 rad/s with σ ≈ 1e-11 over 20 steps and does not move on
+        average, so MuJoCo's thresholds almost never end a Bullet run. Bullet's are
+        10× the speeds and 10⁴× the variance. On 1 787 MuJoCo-searched placements of
+        four scenarios every ``stays`` equals the full second's, the drifts differ by at
+        most 22 µm, and the whole check is 4–13× cheaper than at full length
+        (RESULTS.md §8g).
+
+        Raises:
+            ValueError: not ``bullet`` or ``mujoco``.
+        """
+        if engine == "bullet":
+            return cls(rest_linear_speed=1e-4, rest_angular_speed=1e-3, rest_variance=1e-10)
+        other_engine(engine)  # raises on an unknown engine
+        return cls()
 
     def __post_init__(self) -> None:
         if self.seconds <= 0.0 or self.distance <= 0.0 or self.angle <= 0.0:
@@ -175,10 +198,16 @@ class CrossCheckResults:
         if len(engines) != 1:
             raise ValueError(f"cross-check batches from different engines: {sorted(engines)}")
         dr = [p.stability for p in parts]
+        if any(d is None for d in dr):
+            stability = None
+        else:
+            from placeit.engine.stability import StabilityResults
+
+            stability = StabilityResults.concatenate(dr)
         return CrossCheckResults(
             stays=np.concatenate([p.stays for p in parts]),
             pos_drift=np.concatenate([p.pos_drift for p in parts]),
             rot_drift=np.concatenate([p.rot_drift for p in parts]),
-            stability=None if any(d is None for d in dr) else StabilityResults.concatenate(dr),
+            stability=stability,
             engine=parts[0].engine,
         )

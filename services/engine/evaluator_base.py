@@ -161,14 +161,15 @@ class EvaluatorBase(Closing):
             quat: (n, 4) orientations ``x, y, z, w``.
             perturbations: the DR draws of these n poses (the ones the search
                 engine's DR stage used); None: no DR test (only whether they stay).
-            params: what "stays" means (default: 1 s, 5 mm, 5°).
+            params: what "stays" means and when a run is still (default: 1 s, 5 mm,
+                5°; this engine's stillness, :meth:`CrossCheckParams.for_engine`).
             early_exit: override ``DRParams.early_exit`` for the DR test.
 
         Returns:
             The columns ``mj_*`` (MuJoCo) or ``bt_*`` (Bullet) of the n poses, in
             input order; the same bits for any split of the batch.
         """
-        params = params or CrossCheckParams()
+        params = params or CrossCheckParams.for_engine(self.engine)
         steps = max(1, round(params.seconds / self.scenario.spec.sim.dt))
         distance, angle = self.resimulate_drift(position, quat, steps=steps, params=params)
         stability = (

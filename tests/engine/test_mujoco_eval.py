@@ -122,12 +122,15 @@ def test_bullet_cross_checks_a_mujoco_search_with_the_same_rule(
     assert check.stays[:2].tolist() == [True, False]
     assert check.pos_drift[1] == pytest.approx(0.02, abs=1e-3)
     assert check.robust[0] and not check.robust[2]
-    # The early exit (the default) gives the full second's drift, as in MuJoCo.
+    # Bullet's early exit (its own stillness thresholds, the default) gives the full
+    # second's drift to well within the 5 mm / 5° of "stays", as in MuJoCo.
+    params = CrossCheckParams.for_engine("bullet")
+    assert params.rest_variance > CrossCheckParams.for_engine("mujoco").rest_variance
     full = bullet.resimulate_drift(position, quat, steps=240)
-    early = bullet.resimulate_drift(position, quat, steps=240, params=CrossCheckParams())
-    np.testing.assert_allclose(early[0], full[0], atol=1e-5)
-    np.testing.assert_allclose(early[1], full[1], atol=1e-4)
-    np.testing.assert_allclose(full[0], check.pos_drift, atol=1e-5)
+    early = bullet.resimulate_drift(position, quat, steps=240, params=params)
+    np.testing.assert_allclose(early[0], full[0], atol=1e-4)
+    np.testing.assert_allclose(early[1], full[1], atol=1e-3)
+    np.testing.assert_array_equal(early[0], check.pos_drift)
 
 
 def test_the_paper_perturbation_tells_a_face_from_an_edge(primitive_dir: Path) -> None:
