@@ -1,6 +1,6 @@
 """A full disk while serving answers 507 ``storage_full``, never a false alarm (issue 32 §6).
 
-The data folder is a real 4 MiB tmpfs, filled to the last byte by a filler file after the
+The data folder is a real 8 MiB tmpfs, filled to the last byte by a filler file after the
 dataset is published, so every write the server attempts meets a real ``ENOSPC`` (no
 mock). The catalogue lives outside it: this is the data disk filling, not the
 database's. A filtered download used to answer 409 ``dataset_corrupt`` (the dataset is
@@ -24,7 +24,9 @@ from placeit.catalog import Dataset
 from placeit.schemas.datasets import EVALUATIONS_FILE, PLACEMENTS_FILE
 from tests.api.api_testing import Harness, cube_obj, error_of, make_settings, running_app
 
-TMPFS_SIZE = "4m"
+TMPFS_SIZE = "8m"
+"""Room for the dataset (≈ 1.4 MB) and a bundle of it: the bundle stages a copy of the
+files and then zips them, ≈ 2× the dataset."""
 FILLER = "filler.bin"
 
 
