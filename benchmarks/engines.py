@@ -685,9 +685,11 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=2000, help="genomes of part 1")
     parser.add_argument("--budget", type=int, default=20000, help="evaluations of part 2")
     parser.add_argument(
-        "--quick-budget", type=int, default=3000, help="evaluations per scenario, part 3"
+        "--quick-budget", type=int, default=3000, help="evaluations per scenario, parts 3 and 4"
     )
-    parser.add_argument("--scenarios", nargs="*", default=None, help="part 3 (default: all nine)")
+    parser.add_argument(
+        "--scenarios", nargs="*", default=None, help="parts 3 and 4 (default: all nine)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--study", action="store_true", help="run the MuJoCo settings study only")
     parser.add_argument("--study-poses", type=int, default=150)
