@@ -8,7 +8,7 @@ Usage:
 For each engine of ``--engines`` (``sim.engine`` of the scenario; ``--rounds`` times,
 interleaved, so that both see the same machine), one job as ``placeit run SCENARIO
 --method M --budget B --seed S`` runs it: every default stage (search, DR, the
-cross-check where the engine has one, labels, the dataset, the report), in this process
+cross-check in the other engine, labels, the dataset, the report), in this process
 with ``--processes`` evaluation processes (the CLI's executor), its dataset written to a
 temporary folder and removed. Per stage: wall seconds (the job's own stage clock) and
 CPU seconds of the whole process tree (this process and its evaluation processes, read
