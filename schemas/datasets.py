@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pyarrow as pa
 
-SCHEMA_VERSION = "1.5"
+SCHEMA_VERSION = "1.6"
 """1.1 (2026-12-16): placements gain dr_trials_run, dr_steps_run, mj_* and engines_agree
 (additive). 1.2 (2026-12-16): QDGP — grasps.parquet, grasp_place_pairs.parquet and
 placements' valid_grasps (additive). 1.3 (2026-12-24): placements gain the labels
@@ -18,7 +18,10 @@ deployments.parquet gains grasps_tried (an episode tries up to deploy.grasp_trie
 (grasp, pick pose) alternatives) and the keyframes keyframes_q and keyframes_object
 (the arm and the object at the :data:`KEYFRAMES` instants; additive). 1.5 (2026-12-25):
 placements gain bt_*, the Bullet cross-check of a job searched in MuJoCo (the columns
-of mj_*, which stay the MuJoCo cross-check of a Bullet job; additive)."""
+of mj_*, which stay the MuJoCo cross-check of a Bullet job; additive). 1.6 (2026-12-25):
+placements gain robust_search_engine, the DR label in the search's engine alone (what
+robust held before); robust is, by default, robust in both engines (robust_search_engine
+and the cross-check's mj_robust / bt_robust; the metadata's robust_in says which)."""
 METADATA_KEY = b"placeit"
 
 PLACEMENTS_FILE = "placements.parquet"
@@ -127,7 +130,11 @@ _COMMON: list[pa.Field] = [
     ),
     _doc(
         pa.field("robust", pa.bool_()),
-        "DR label: mean DR variance < dr.sigma_robust; null when DR did not run",
+        "DR label: mean DR variance < dr.sigma_robust. With the job's robust_in "
+        "both_engines (metadata; the default when the cross-check runs) in both engines: "
+        "robust_search_engine and the cross-check's mj_robust / bt_robust; with "
+        "search_engine, robust_search_engine alone; null when DR did not run (and always "
+        "null in evaluations.parquet)",
     ),
     _doc(
         pa.field("dr_variance_mean", pa.float64()),
@@ -218,6 +225,12 @@ _PLACEMENT_ONLY: list[pa.Field] = [
         "not pair this placement (qdgp.max_placements)",
     ),
     *_crosscheck_fields("bullet"),
+    _doc(
+        pa.field("robust_search_engine", pa.bool_()),
+        "the DR label in the engine the job searched in (metadata searched_in) alone, "
+        "whatever the cross-check says: mean DR variance < dr.sigma_robust; robust is "
+        "this label when robust_in is search_engine; null when DR did not run",
+    ),
 ]
 
 #: The placements' labels (the ``labels`` stage; docs/design.md §6e), appended after

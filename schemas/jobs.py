@@ -14,6 +14,7 @@ into (the API's ``JobCreate`` shares :class:`JobOptions` with it)::
     search: {batch_size: 50}     # optional SearchParams overrides
     placements: elites           # optional: elites (one per archive cell) or successes
     crosscheck: true             # optional: every placement checked in the other engine
+    robust_in: both_engines      # optional: `robust` needs both engines (search_engine: one)
     report: true                 # optional: the analysis stage (report/ beside the data)
     max_attempts: 3              # optional
 
@@ -69,6 +70,7 @@ __all__ = [
     "PlacementChoice",
     "QdgpChoice",
     "QdgpRequestChoice",
+    "RobustIn",
 ]
 
 _QDGP_DESCRIPTION = (
@@ -103,6 +105,11 @@ QdgpRequestChoice = Annotated[
     QdgpRequest | None, BeforeValidator(_qdgp_options), PlainSerializer(_qdgp_dump)
 ]
 """The API's ``qdgp`` field: as :data:`QdgpChoice`, with no hand mesh a file path."""
+
+RobustIn = Literal["both_engines", "search_engine"]
+"""What the dataset's ``robust`` label asks of a placement: robust by the DR test in both
+engines (the search's and the cross-check's; the default when the cross-check runs) or
+in the search's engine alone (the only choice without the cross-check)."""
 
 PlacementChoice = Literal["elites", "successes"]
 """Which evaluations become the dataset's placements: the optimiser's final archive
@@ -176,6 +183,15 @@ class JobSettings(_Strict):
         "search, Bullet for a MuJoCo one): at rest for 1 s, then the same DR "
         "perturbations; columns mj_* (or bt_*) and engines_agree.",
     )
+    robust_in: RobustIn | None = Field(
+        default=None,
+        description="What `robust` asks of a placement: 'both_engines' (robust by the DR "
+        "test in the search's engine and in the cross-check's; the default when the "
+        "cross-check runs) or 'search_engine' (the search engine's DR test alone; the "
+        "default and the only choice without the cross-check). Either way the search "
+        "engine's own label is in robust_search_engine and the other's in mj_robust / "
+        "bt_robust.",
+    )
     report: JsonBool = Field(
         default=True,
         description="End with the analysis stage: report/report.html (heatmap, "
@@ -193,6 +209,22 @@ class JobSettings(_Strict):
         if self.deploy is not None and self.qdgp is None:
             raise ValueError("deploy executes QDGP pairs: give qdgp too (qdgp: true)")
         return self
+
+    @model_validator(mode="after")
+    def _both_engines_needs_crosscheck(self) -> Self:
+        if self.robust_in == "both_engines" and not self.crosscheck:
+            raise ValueError(
+                "robust_in: both_engines needs the other engine's check: set crosscheck: "
+                "true, or robust_in: search_engine (robust by the search's engine alone)"
+            )
+        return self
+
+    @property
+    def robust_rule(self) -> RobustIn:
+        """``robust_in`` resolved: both engines when the cross-check runs, else the search's."""
+        if self.robust_in is not None:
+            return self.robust_in
+        return "both_engines" if self.crosscheck else "search_engine"
 
 
 class JobOptions(JobSettings):

@@ -11,6 +11,7 @@ import pyarrow as pa
 from placeit.engine.drops import DropResults
 from placeit.engine.stability import StabilityResults
 from placeit.schemas.datasets import CROSSCHECK_PREFIX, EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
+from placeit.schemas.jobs import RobustIn
 
 CrossCheckColumns = Mapping[str, "np.ndarray | None"]
 """The cross-check columns of the placements (``mj_*`` or ``bt_*``), by name (e.g.
@@ -108,6 +109,8 @@ def placements_table(
     stability: StabilityResults | None,
     crosscheck: CrossCheckColumns | None = None,
     valid_grasps: pa.Array | None = None,
+    *,
+    robust_in: RobustIn = "search_engine",
 ) -> pa.Table:
     """One row per placement with its DR and cross-check statistics (``PLACEMENTS_SCHEMA``).
 
@@ -118,6 +121,14 @@ def placements_table(
             a MuJoCo one; the absent ones are null; None: not run).
         valid_grasps: (k,) int64 valid grasp–place pairs per placement, null where not
             paired (None: QDGP did not run; all null).
+        robust_in: what ``robust`` asks (:data:`~placeit.schemas.jobs.RobustIn`):
+            ``both_engines``, the DR label in both engines (``stability``'s and the
+            cross-check's); ``search_engine``, ``stability``'s alone. The search
+            engine's own label is ``robust_search_engine`` either way.
+
+    Raises:
+        ValueError: a cross-check column the schema lacks, ``valid_grasps`` of another
+            length, or ``both_engines`` with DR results but no DR label of the other engine.
     """
     cols = _columns(rows, stability)
     k = len(rows.drops)
@@ -158,6 +169,14 @@ def placements_table(
     if stability is not None and other is not None:
         agree = pa.array(np.asarray(stability.robust) & np.asarray(other))
     cols["engines_agree"] = agree if agree is not None else pa.nulls(k, pa.bool_())
+    cols["robust_search_engine"] = cols["robust"]
+    if robust_in == "both_engines" and stability is not None:
+        if agree is None:
+            raise ValueError(
+                "robust_in both_engines needs the other engine's DR label (the cross-check "
+                "with DR); use robust_in search_engine without it"
+            )
+        cols["robust"] = agree
     if valid_grasps is not None and len(valid_grasps) != k:
         raise ValueError(f"{k} placements but valid_grasps for {len(valid_grasps)}")
     cols["valid_grasps"] = pa.nulls(k, pa.int64()) if valid_grasps is None else valid_grasps

@@ -28,6 +28,7 @@ from placeit.schemas.datasets import (
     PLACEMENTS_FILE,
     SCHEMA_VERSION,
 )
+from placeit.schemas.jobs import RobustIn
 from placeit.schemas.layout import DATASET_FILES
 
 _PACKAGES = ("placeit", "pybullet", "mujoco", "numpy", "scipy", "trimesh", "ribs", "pyarrow")
@@ -90,6 +91,7 @@ def write_dataset(
     grasp_method: str | None = None,
     columns: Sequence[tuple[pa.Field, pa.Array]] = (),
     tables: Mapping[str, pa.Table] | None = None,
+    robust_in: RobustIn = "search_engine",
 ) -> list[WrittenFile]:
     """Write ``placements.parquet`` and ``evaluations.parquet`` (and QDGP's) atomically.
 
@@ -108,6 +110,8 @@ def write_dataset(
         grasp_method: the grasp search's optimiser (the ``method`` of grasps.parquet).
         columns: more placements columns (field with its ``doc``, (k,) array), appended.
         tables: more files: name (``*.parquet``, not one of the engine's) → table.
+        robust_in: what the placements' ``robust`` asks (see
+            :func:`~placeit.datasets.build.placements_table`).
 
     Returns:
         The files, complete on disk (evaluations first, then the QDGP files and the
@@ -131,6 +135,7 @@ def write_dataset(
         stability,
         crosscheck,
         None if qdgp is None else valid_grasps_counts(qdgp, idx),
+        robust_in=robust_in,
     )
     for column_field, values in columns:
         if len(values) != len(idx) or column_field.name in placements_tab.column_names:

@@ -8,7 +8,10 @@ own perturbation draws (regenerated from its seed: the same axis and sign per tr
 The result is compared with what the dataset says:
 
 * in the engine that made the data (the scenario's ``sim.engine``): every placement
-  must stay (≤ 5 mm, ≤ 5°) and get the stored ``robust`` label again;
+  must stay (≤ 5 mm, ≤ 5°) and get its stored DR label again (``robust_search_engine``;
+  ``robust`` in datasets before schema 1.6), and the stored ``robust`` must follow
+  from the stored labels by the dataset's ``robust_in`` (both engines: its own and the
+  cross-check's);
 * in the other engine: the stored cross-check (``mj_stays`` / ``mj_robust`` of a
   Bullet dataset checked in MuJoCo, ``bt_stays`` / ``bt_robust`` of a MuJoCo one
   checked in Bullet) when the dataset has one, else the labels of the engine that
@@ -219,7 +222,10 @@ def verify_physics(
     pos = np.column_stack([columns[f"pos_{a}"] for a in "xyz"])[rows]
     quat = np.column_stack([columns[f"quat_{a}"] for a in "xyzw"])[rows]
     resolved = resolve_scenario(scenario_of(dataset_dir, mesh_dir), mesh_dir=mesh_dir)
-    stored_robust = table.column("robust")
+    # The engine that made the data gave robust_search_engine (robust before schema 1.6;
+    # robust may now also need the other engine's label: robust_in both_engines).
+    own = "robust_search_engine" if "robust_search_engine" in table.column_names else "robust"
+    stored_robust = table.column(own)
     has_dr = stored_robust.null_count == 0 and n > 0
     perturbations = _dr_draws(meta, n, resolved.spec.dr.trials).rows(rows) if has_dr else None
     stays, robust, moved_m, turned = _resimulate(resolved, engine, pos, quat, perturbations)
@@ -235,6 +241,8 @@ def verify_physics(
             expected_robust = np.asarray(columns[robust_col], dtype=bool)[rows]
     same = stays == expected_stays
     robust_same = None if robust is None or expected_robust is None else robust == expected_robust
+    if robust_same is not None:  # and robust follows from the labels by the dataset's rule
+        robust_same &= _robust_rule_holds(table, columns, meta, resolved.spec.sim.engine)[rows]
     every = same if robust_same is None else same & robust_same
     eval_index = columns["eval_index"][rows]
     disagreements = [
@@ -275,6 +283,27 @@ def verify_physics(
 def _label(labels: np.ndarray | None, i: int) -> bool | None:
     """Label ``i`` of (n,) ``labels`` (None: no labels)."""
     return None if labels is None else bool(labels[i])
+
+
+def _robust_rule_holds(
+    table: Any, columns: dict[str, np.ndarray], meta: dict[str, Any], made_in: str
+) -> np.ndarray:
+    """(n,) bool: the stored ``robust`` is what the metadata's ``robust_in`` makes of the labels.
+
+    ``both_engines``: ``robust_search_engine`` and the other engine's stored DR label;
+    ``search_engine`` (and datasets before schema 1.6, which have no
+    ``robust_search_engine``): nothing to derive, always true.
+    """
+    n = table.num_rows
+    if "robust_search_engine" not in table.column_names or meta.get("robust_in") != "both_engines":
+        return np.ones(n, dtype=bool)
+    other = f"{COLUMN_PREFIX['bullet' if made_in == 'mujoco' else 'mujoco']}_robust"
+    if not _filled(table, other):
+        return np.zeros(n, dtype=bool)  # both engines asked for, the other's label missing
+    derived = np.asarray(columns["robust_search_engine"], dtype=bool) & np.asarray(
+        columns[other], dtype=bool
+    )
+    return np.asarray(columns["robust"], dtype=bool) == derived
 
 
 def _filled(table: Any, name: str) -> bool:

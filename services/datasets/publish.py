@@ -145,6 +145,7 @@ def write_job_dataset(
             "coverage": outcome.archive.coverage,
             "placements_are": spec.placements,
             "dr_applied": stability is not None,
+            "robust_in": spec.robust_rule,
             "crosscheck": None if crosscheck is None else crosscheck_metadata(crosscheck.engine),
             "qdgp": None if qdgp is None else qdgp.metadata,
             "scenario_spec": scenario.model_dump(mode="json"),
@@ -165,6 +166,7 @@ def write_job_dataset(
         grasp_method=None if spec.qdgp is None else spec.qdgp.grasp_method.value,
         columns=columns,
         tables=tables or {},
+        robust_in=spec.robust_rule,
     )
     write_card(out_dir, dataset_id=dataset_id)  # the card describes the files just written
     return files

@@ -58,13 +58,18 @@ def test_a_mujoco_dataset_re_simulates_to_its_labels_and_its_bullet_check(
     assert report.ok
 
 
-def test_a_tampered_label_is_caught_and_the_command_exits_1(dataset: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("column", ["robust", "robust_search_engine"])
+def test_a_tampered_label_is_caught_and_the_command_exits_1(
+    dataset: Path, tmp_path: Path, column: str
+) -> None:
+    # robust_search_engine is re-simulated; robust (robust_in both_engines) must follow
+    # from it and mj_robust.
     tampered = tmp_path / "tampered"
     shutil.copytree(dataset, tampered)
     path = tampered / "placements.parquet"
     table = pq.read_table(path)
-    flipped = pc.invert(table.column("robust"))  # every DR label wrong
-    table = table.set_column(table.schema.get_field_index("robust"), "robust", flipped)
+    flipped = pc.invert(table.column(column))  # every DR label wrong
+    table = table.set_column(table.schema.get_field_index(column), column, flipped)
     pq.write_table(table, path)
     report = verify_physics(tampered, engine="bullet", sample=10)
     assert report.robust_agreement == 0.0 and not report.ok and len(report.disagreements) == 10

@@ -223,17 +223,47 @@ def test_placements_are_the_elites_or_every_success(spec: JobSpec, tmp_path: Pat
 def test_every_placement_is_checked_in_the_second_engine(reference: Path) -> None:
     table = pq.read_table(reference / "placements.parquet").to_pandas()
     assert table["mj_stays"].notna().all() and table["mj_robust"].notna().all()
-    np.testing.assert_array_equal(
-        table["engines_agree"].to_numpy(bool),
-        table["robust"].to_numpy(bool) & table["mj_robust"].to_numpy(bool),
-    )
+    own, other = table["robust_search_engine"].to_numpy(bool), table["mj_robust"].to_numpy(bool)
+    np.testing.assert_array_equal(table["engines_agree"].to_numpy(bool), own & other)
+    # robust_in both_engines (the default with the cross-check): robust in both engines.
+    np.testing.assert_array_equal(table["robust"].to_numpy(bool), own & other)
     # Bullet's resting mugs rest in MuJoCo too (RESULTS: 98.8 % on the nine scenarios).
     assert table["mj_stays"].mean() > 0.9
     assert (table["mj_pos_drift"] >= 0).all() and (table["dr_trials_run"] >= 1).all()
     meta = json.loads(pq.read_table(reference / "placements.parquet").schema.metadata[b"placeit"])
     assert meta["crosscheck"]["engine"] == "mujoco" and "settings" in meta["crosscheck"]
     assert meta["crosscheck"]["searched_in"] == "bullet"
+    assert meta["robust_in"] == "both_engines"
     assert table[[f"bt_{s}" for s in CROSSCHECK_SUFFIXES]].isna().all().all()
+
+
+def test_robust_in_the_search_engine_alone_is_one_switch_away(
+    spec: JobSpec, reference: Path, tmp_path: Path
+) -> None:
+    one = spec.model_copy(update={"robust_in": "search_engine"})
+    summary = LocalExecutor().run(JobContext(one, tmp_path / "one"))
+    table = pq.read_table(tmp_path / "one" / "placements.parquet").to_pandas()
+    both = pq.read_table(reference / "placements.parquet").to_pandas()
+    # The same search, DR and cross-check; only what robust asks differs.
+    for name in ("eval_index", "robust_search_engine", "mj_robust", "engines_agree"):
+        np.testing.assert_array_equal(table[name].to_numpy(), both[name].to_numpy(), name)
+    np.testing.assert_array_equal(table["robust"], table["robust_search_engine"])
+    assert summary.robust == int(table["robust"].sum())
+    assert summary.stages["crosscheck"]["robust_in"] == "search_engine"
+    assert summary.stages["crosscheck"]["robust_both_engines"] == int(both["robust"].sum())
+    meta = json.loads(
+        pq.read_table(tmp_path / "one" / "placements.parquet").schema.metadata[b"placeit"]
+    )
+    assert meta["robust_in"] == "search_engine"
+    # Both engines asked for without the other engine's check: refused, saying what to do.
+    with pytest.raises(ValueError, match="crosscheck: true, or robust_in: search_engine"):
+        JobSpec.model_validate(
+            {**spec.model_dump(mode="json"), "crosscheck": False, "robust_in": "both_engines"}
+        )
+    assert (
+        JobSpec.model_validate({**spec.model_dump(mode="json"), "crosscheck": False}).robust_rule
+        == "search_engine"
+    )
 
 
 @pytest.fixture(scope="module")
@@ -252,8 +282,9 @@ def test_a_mujoco_job_is_checked_in_bullet(mujoco_job: Path) -> None:
         assert placements.column(f"mj_{suffix}").null_count == len(table), suffix
     np.testing.assert_array_equal(
         table["engines_agree"].to_numpy(bool),
-        table["robust"].to_numpy(bool) & table["bt_robust"].to_numpy(bool),
+        table["robust_search_engine"].to_numpy(bool) & table["bt_robust"].to_numpy(bool),
     )
+    np.testing.assert_array_equal(table["robust"], table["engines_agree"])
     # MuJoCo's resting mugs rest in Bullet too; the drifts are real measurements.
     assert table["bt_stays"].mean() > 0.9
     stays = (table["bt_pos_drift"] <= 0.005) & (table["bt_rot_drift"] <= np.radians(5.0))

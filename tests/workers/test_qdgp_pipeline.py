@@ -260,33 +260,31 @@ def test_stored_pairs_replay_from_the_files_and_meshes_alone(job: dict[str, Any]
 
 
 def test_pairing_order_puts_robust_placements_first() -> None:
-    class Labels:
-        robust = np.array([False, True, False, True, True])
+    robust = np.array([False, True, False, True, True])
 
     assert pairing_order(None, 3, None).tolist() == [0, 1, 2]
-    assert pairing_order(Labels(), 5, None).tolist() == [1, 3, 4, 0, 2]  # type: ignore[arg-type]
-    assert pairing_order(Labels(), 5, 2).tolist() == [1, 3]  # type: ignore[arg-type]
+    assert pairing_order(robust, 5, None).tolist() == [1, 3, 4, 0, 2]
+    assert pairing_order(robust, 5, 2).tolist() == [1, 3]
 
 
 def test_uniform_pairing_order_is_a_seeded_sample_of_every_placement() -> None:
-    class Labels:
-        robust = np.arange(1000) % 4 != 0  # a quarter not robust
+    robust = np.arange(1000) % 4 != 0  # a quarter not robust
 
     def sample(seed: int) -> np.ndarray:
         rng = np.random.default_rng(seed)
-        return pairing_order(Labels(), 1000, 200, order="uniform", rng=rng)  # type: ignore[arg-type]
+        return pairing_order(robust, 1000, 200, order="uniform", rng=rng)
 
     first = sample(3)
     assert len(first) == 200 and len(set(first.tolist())) == 200
     assert np.array_equal(first, sample(3)) and not np.array_equal(first, sample(4))
     # Robust first would keep 200 robust placements; a uniform sample keeps the mix.
-    share = float(np.mean(Labels.robust[first]))
+    share = float(np.mean(robust[first]))
     assert 0.65 < share < 0.85, share
-    assert Labels.robust[pairing_order(Labels(), 1000, 200)].all()  # type: ignore[arg-type]
+    assert robust[pairing_order(robust, 1000, 200)].all()
     with pytest.raises(ValueError, match="generator"):
-        pairing_order(Labels(), 5, 2, order="uniform")  # type: ignore[arg-type]
+        pairing_order(robust, 5, 2, order="uniform")
     with pytest.raises(ValueError, match="unknown pair_order"):
-        pairing_order(Labels(), 5, 2, order="sideways", rng=np.random.default_rng(0))  # type: ignore[arg-type]
+        pairing_order(robust, 5, 2, order="sideways", rng=np.random.default_rng(0))
 
 
 def test_no_successful_grasp_gives_empty_pairs_and_zero_valid_grasps(tmp_path: Path) -> None:

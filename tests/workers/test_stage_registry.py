@@ -113,9 +113,10 @@ def ray_session() -> Iterator[None]:
 def test_the_built_in_registry_derives_keys_labels_and_order() -> None:
     registry = discover()
     assert registry.names() == (
-        "prepare", "search", "dr", "grasps", "pairs", "crosscheck", "deploy", "labels",
+        "prepare", "search", "dr", "crosscheck", "grasps", "pairs", "deploy", "labels",
         "dataset", "report",
     )  # fmt: skip
+    # robust (robust_in both_engines) needs the cross-check before the stages that read it.
     assert registry.seed_keys() == {
         "search": 0, "dr": 1, "grasps": 2, "pairs": 3, "crosscheck": 4, "labels": 5,
         "deploy": 6,

@@ -321,6 +321,26 @@ class StageContext:
             raise RuntimeError("the search stage has not run")
         return result
 
+    @property
+    def robust(self) -> np.ndarray | None:
+        """(k,) bool: the placements' ``robust`` label as the dataset holds it (None: no DR).
+
+        The DR stage's label; with the job's ``robust_in`` ``both_engines`` (the
+        default when the cross-check runs) also the cross-check's, which runs before
+        every stage that reads this.
+        """
+        stability = self.results.get("dr")
+        if stability is None:
+            return None
+        own = np.asarray(stability.robust, dtype=bool)
+        if self.spec.robust_rule == "search_engine":
+            return own
+        checked = self.results.get("crosscheck")
+        other = None if checked is None else checked.robust
+        if other is None:  # pragma: no cover - run order
+            raise RuntimeError("robust_in both_engines: the cross-check has not run with DR")
+        return own & np.asarray(other, dtype=bool)
+
     def chunk(self, at_least: int) -> int:
         """Rows per chunk of a chunked stage: ``at_least`` × the backend's parallelism."""
         return at_least * max(1, self.backend.parallelism)

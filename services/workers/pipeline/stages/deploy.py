@@ -22,7 +22,6 @@ from placeit.datasets.deployments import DeploymentRows, deployments_table, outc
 from placeit.datasets.qdgp import QdgpTables
 from placeit.datasets.report import ReportSection
 from placeit.engine.deploy.episode import EpisodeResults
-from placeit.engine.stability import StabilityResults
 from placeit.schemas.datasets import DEPLOYMENTS_FILE
 from placeit.schemas.deploy import DeployOptions
 from placeit.workers.deploy import DeployTask, EpisodeInputs
@@ -86,14 +85,14 @@ def job_pair_source(ctx: StageContext) -> PairSource:
     """The job's own placements, grasps and pairs (what its dataset will hold)."""
     search = ctx.search
     qdgp: QdgpTables = ctx.results["pairs"]
-    stability: StabilityResults | None = ctx.results.get("dr")
+    robust = ctx.robust
     pos, quat = search.poses()
     grasps = qdgp.grasps
     return PairSource(
         eval_index=np.asarray(search.placements, dtype=np.int64),
         position=np.asarray(pos, dtype=np.float64),
         quat=np.asarray(quat, dtype=np.float64),
-        robust=None if stability is None else np.asarray(stability.robust, dtype=bool),
+        robust=robust,
         pair_eval_index=np.asarray(qdgp.pair_eval_index, dtype=np.int64),
         pair_grasp_id=np.asarray(qdgp.pair_grasp_id, dtype=np.int64),
         pair_valid=np.asarray(qdgp.pairs.valid, dtype=bool),

@@ -56,5 +56,5 @@ STAGE = Stage(
     checkpoint="dr", dataset=lambda result, ctx: DatasetPart(stability=result),
     summary=_summary,
     adds_columns=("robust", "dr_variance_mean", "dr_variance_max", "dr_returned",
-                  "dr_trials_run", "dr_steps_run"),
+                  "dr_trials_run", "dr_steps_run", "robust_search_engine"),
 )  # fmt: skip

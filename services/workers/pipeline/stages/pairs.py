@@ -16,7 +16,6 @@ import numpy as np
 
 from placeit.datasets.qdgp import QdgpTables
 from placeit.engine.grasping import hand_frame_convention
-from placeit.engine.stability import StabilityResults
 from placeit.schemas.grasping import QdgpOptions
 from placeit.workers.pipeline.loops import run_chunked
 from placeit.workers.pipeline.stage import DatasetPart, Stage, StageContext
@@ -31,7 +30,7 @@ to ``pairs_per_placement`` release simulations and several geometric checks."""
 
 
 def pairing_order(
-    stability: StabilityResults | None,
+    robust: np.ndarray | None,
     n: int,
     limit: int | None,
     *,
@@ -41,8 +40,9 @@ def pairing_order(
     """Which placements are paired, in which order (at most ``limit``).
 
     Args:
-        stability: the placements' DR results (None: DR did not run; the placements'
-            own order).
+        robust: (n,) bool, the placements' ``robust`` label as the dataset holds it
+            (:attr:`~placeit.workers.pipeline.stage.StageContext.robust`; None: DR did
+            not run, the placements' own order).
         n: placements.
         limit: placements paired at most (None: all).
         order: ``robust_first`` — the robust placements, then the others, each in
@@ -62,10 +62,10 @@ def pairing_order(
             raise ValueError("pair_order 'uniform' needs the pairs stage's generator")
         ranked = rng.permutation(n).astype(np.int64)
     elif order == "robust_first":
-        if stability is None:
+        if robust is None:
             ranked = np.arange(n, dtype=np.int64)
         else:
-            robust = np.asarray(stability.robust, dtype=bool)
+            robust = np.asarray(robust, dtype=bool)
             ranked = np.concatenate([np.flatnonzero(robust), np.flatnonzero(~robust)])
             ranked = ranked.astype(np.int64)
     else:
@@ -76,10 +76,10 @@ def pairing_order(
 def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
     search = ctx.search
     grasp: GraspStageResult = ctx.results["grasps"]
-    stability: StabilityResults | None = ctx.results.get("dr")
+    robust = ctx.robust
     placements = np.asarray(search.placements, dtype=np.int64)
     order = pairing_order(
-        stability,
+        robust,
         len(placements),
         options.max_placements,
         order=options.pair_order,
@@ -98,9 +98,7 @@ def _run(ctx: StageContext, options: QdgpOptions) -> QdgpTables:
     pairs: PlacementPairs = run_chunked(
         ctx, len(order), compute, ctx.store(), ctx.chunk(PAIRS_CHUNK)
     )
-    pair_robust = None
-    if stability is not None:
-        pair_robust = np.asarray(stability.robust, dtype=bool)[order[pairs.place_row]]
+    pair_robust = None if robust is None else robust[order[pairs.place_row]]
     results = grasp.outcome.log.drops
     return QdgpTables(
         grasps=grasps,
