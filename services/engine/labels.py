@@ -32,6 +32,7 @@ __all__ = [
     "drop_status",
     "fitness",
     "pose_variance",
+    "pose_variances",
     "returned_to",
     "stays_put",
     "surely_not_robust",
@@ -78,6 +79,29 @@ def pose_variance(positions: np.ndarray, quats: np.ndarray) -> float:
     q = quats * signs[:, None]
     dq = q - q.sum(axis=0) / k
     return float(((dp * dp).sum() + 4.0 * (dq * dq).sum()) / k)
+
+
+def pose_variances(positions: np.ndarray, quats: np.ndarray) -> np.ndarray:
+    """:func:`pose_variance` of m trajectories at once, the same bits as one at a time.
+
+    The early exits check many running simulations between chunks; one call for all of
+    them instead of one per simulation (the sums run in the same order, so a decision
+    at a threshold cannot differ).
+
+    Args:
+        positions: (m, k, 3) positions, m.
+        quats: (m, k, 4) orientations ``x, y, z, w`` (any consistent order works).
+
+    Returns:
+        (m,) σ of each trajectory, m² + rad².
+    """
+    m, k = positions.shape[0], positions.shape[1]
+    dp = positions - positions.sum(axis=1, keepdims=True) / k
+    signs = np.where((quats * quats[:, -1:, :]).sum(axis=2) < 0.0, -1.0, 1.0)
+    q = quats * signs[:, :, None]
+    dq = q - q.sum(axis=1, keepdims=True) / k
+    spread = (dp * dp).reshape(m, -1).sum(axis=1) + 4.0 * (dq * dq).reshape(m, -1).sum(axis=1)
+    return spread / k
 
 
 def fitness(variance: np.ndarray) -> np.ndarray:

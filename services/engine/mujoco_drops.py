@@ -178,9 +178,11 @@ class MujocoDrops:
                 )
                 if every_step:  # wait for a window without a step out of contact
                     slow &= runs.touching[active, t - prm.window : t].all(axis=1)
-                for j in np.flatnonzero(slow):
-                    tail = runs.qpos[active[j], t - prm.window : t]
-                    stop[j] = labels.pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold
+                sel = np.flatnonzero(slow)
+                if len(sel):
+                    tails = runs.qpos[active[sel], t - prm.window : t]
+                    sigma = labels.pose_variances(tails[..., :3], tails[..., 3:])
+                    stop[sel] = sigma < rest_threshold
             return stop
 
         return check

@@ -32,7 +32,7 @@ import numpy as np
 from placeit.engine.body import check_poses
 from placeit.engine.crosscheck import CrossCheckParams, CrossCheckResults
 from placeit.engine.evaluator_base import EvaluatorBase
-from placeit.engine.labels import pose_variance
+from placeit.engine.labels import pose_variances
 from placeit.engine.mujoco_drops import MujocoDrops
 from placeit.engine.mujoco_runner import (
     DEFAULT_BLOCK,
@@ -166,9 +166,10 @@ def _still(params: CrossCheckParams) -> CheckFn:
             (vel[:, 3:] ** 2).sum(axis=1) < params.rest_angular_speed**2
         )
         stop = np.zeros(len(active), dtype=bool)
-        for j in np.flatnonzero(slow):
-            tail = runs.qpos[active[j], t - window : t]
-            stop[j] = pose_variance(tail[:, :3], tail[:, 3:]) < params.rest_variance
+        sel = np.flatnonzero(slow)
+        if len(sel):
+            tails = runs.qpos[active[sel], t - window : t]
+            stop[sel] = pose_variances(tails[..., :3], tails[..., 3:]) < params.rest_variance
         return stop
 
     return check

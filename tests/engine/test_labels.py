@@ -120,3 +120,23 @@ def test_the_shared_rules_and_body_import_no_engine() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_pose_variances_are_pose_variance_bit_for_bit() -> None:
+    # The early exits decide at thresholds: the batched σ must be the same bits as the
+    # one-at-a-time σ, on slices of a recorded (m, steps, 7) trajectory as the runner has.
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        m, steps, window = int(rng.integers(1, 40)), 200, int(rng.integers(2, 120))
+        scale = 10.0 ** rng.uniform(-9, 0)
+        runs = rng.normal(size=(m, 1, 7)) + scale * rng.normal(size=(m, steps, 7))
+        runs[..., 3:] /= np.linalg.norm(runs[..., 3:], axis=2, keepdims=True)
+        runs[: m // 2, :, 3:] *= np.where(rng.random((m // 2, steps, 1)) < 0.5, -1.0, 1.0)
+        t = int(rng.integers(window, steps + 1))
+        tails = runs[:, t - window : t]
+        batched = labels.pose_variances(tails[..., :3], tails[..., 3:])
+        one = np.array([labels.pose_variance(tail[:, :3], tail[:, 3:]) for tail in tails])
+        assert np.array_equal(batched, one)
+    # A still pose has σ ≈ 0 (rounding of the mean only).
+    still = np.tile([0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0], (1, 10, 1))
+    assert labels.pose_variances(still[..., :3], still[..., 3:])[0] < 1e-30
