@@ -68,6 +68,42 @@ _STATE_FORMAT = "placeit.qd.optimizer/1"
 # f_min - 1 + clip(fitness, -_FAILURE_SPAN, 0), NaN counting as -_FAILURE_SPAN.
 _FAILURE_SPAN = 1e9
 
+#: pyribs' CMA-ES numba kernels (ribs/emitters/opt/_cma_es.py), jitted without numba's
+#: on-disk cache: every process compiled them again, ≈ 5 s of CPU (a third of a small
+#: job, 2–3 % of a 100k MuJoCo one). :func:`_cache_cma_es_kernels` turns the cache on.
+_CMA_ES_KERNELS = ("_transform_and_check_sol", "_calc_cov_update")
+
+
+def _cache_cma_es_kernels() -> None:
+    """Turn on numba's on-disk cache of pyribs' CMA-ES kernels (what ``cache=True`` does).
+
+    The first process compiles and stores them; later ones load them in ≈ 0.3 s. The
+    machine code is the same, so results are too. A pyribs without these kernels (a
+    newer version) is left as it is; without a writable cache folder (numba looks
+    beside pyribs' sources, then in the user's cache) a warning says so.
+    """
+    from ribs.emitters.opt._cma_es import CMAEvolutionStrategy
+
+    for name in _CMA_ES_KERNELS:
+        kernel = getattr(CMAEvolutionStrategy, name, None)
+        enable = getattr(kernel, "enable_caching", None)
+        if enable is None:
+            logger.debug("pyribs has no numba kernel %s to cache", name)
+            continue
+        try:
+            enable()
+        except RuntimeError as exc:  # numba found no writable cache folder
+            logger.warning(
+                "numba cannot cache pyribs' %s (%s): it is compiled in every process; "
+                "set NUMBA_CACHE_DIR to a writable folder",
+                name,
+                exc,
+                extra={"action": "numba_cache"},
+            )
+
+
+_cache_cma_es_kernels()
+
 _EMPTY_ARCHIVE_WARNING = r"`archive` was empty before adding solutions"
 # pyribs' BOUNDS_WARNING (ribs/emitters/opt/_evolution_strategy_base.py) starts so.
 _BOUNDS_WARNING_START = "During bounds handling, this ES resampled"

@@ -532,3 +532,15 @@ def test_state_stores_only_occupied_cells() -> None:
     restored = RandomSampler.from_state(blob)
     assert_elites_equal(restored.elites(), opt.elites())
     np.testing.assert_array_equal(step(restored, six_measures), step(opt, six_measures))
+
+
+def test_pyribs_cma_es_kernels_use_numba_s_disk_cache() -> None:
+    # Compiled once per machine, not once per process (≈ 5 s of CPU each).
+    from numba.core.caching import NullCache
+    from ribs.emitters.opt._cma_es import CMAEvolutionStrategy
+
+    from placeit.engine.qd import optimizers
+
+    for name in optimizers._CMA_ES_KERNELS:
+        kernel = getattr(CMAEvolutionStrategy, name)
+        assert not isinstance(kernel._cache, NullCache), name
