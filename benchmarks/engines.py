@@ -330,6 +330,9 @@ def _confirmation(labels: StabilityResults, check: object) -> dict:
         "nonrobust_mj_stays": share(stays, ~robust),
         "nonrobust_mj_robust": share(mj_robust, ~robust),
         "engines_agree": int((robust & mj_robust).sum()),
+        # robust_in both_engines (the default): what is exported as robust, and how
+        # much of it MuJoCo's at-rest check confirms
+        "engines_agree_mj_stays": share(stays, robust & mj_robust),
         "label_agreement": share(robust == mj_robust, np.ones(len(robust), bool)),
     }
 
@@ -519,6 +522,9 @@ def bullet_checks_mujoco(
             "robust_bt_stays": share(fast.stays, robust),
             "robust_bt_robust": share(fast.robust, robust),
             "nonrobust_bt_robust": share(fast.robust, ~robust),
+            # robust_in both_engines (the default): the exported robust placements
+            "engines_agree": int((robust & fast.robust).sum()),
+            "engines_agree_bt_stays": share(fast.stays, robust & fast.robust),
             "early_exit_equal_stays": share(fast.stays == full.stays, np.ones(len(idx), bool)),
             "early_exit_equal_robust": share(fast.robust == full.robust, np.ones(len(idx), bool)),
             "max_drift_difference_mm": round(
@@ -532,11 +538,17 @@ def bullet_checks_mujoco(
         print(json.dumps(row), flush=True)
     robust_total = sum(r["mujoco_robust"] for r in rows)
     confirmed = sum(round((r["robust_bt_stays"] or 0.0) * r["mujoco_robust"]) for r in rows)
+    agreed = sum(r["engines_agree"] for r in rows)
+    agreed_stays = sum(
+        round((r["engines_agree_bt_stays"] or 0.0) * r["engines_agree"]) for r in rows
+    )
     return {
         "budget": budget,
         "rows": rows,
         "mujoco_robust": robust_total,
         "robust_bt_stays_overall": round(confirmed / robust_total, 4) if robust_total else None,
+        "engines_agree": agreed,
+        "engines_agree_bt_stays_overall": round(agreed_stays / agreed, 4) if agreed else None,
     }
 
 

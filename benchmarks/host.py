@@ -11,9 +11,10 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
+import threading
 from pathlib import Path
 
-__all__ = ["machine", "process_tree", "tree_cpu_seconds"]
+__all__ = ["TreeCpuMeter", "machine", "process_tree", "tree_cpu_seconds"]
 
 
 def machine(**extra: object) -> dict[str, object]:
@@ -73,3 +74,66 @@ def tree_cpu_seconds(root: int | None = None) -> float:
             continue
         ticks += sum(int(fields[k]) for k in (11, 12, 13, 14))
     return ticks / hz
+
+
+def _own_cpu_ticks(pid: int) -> int | None:
+    """utime + stime of one process (not its children), clock ticks; None if it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return int(fields[11]) + int(fields[12])
+
+
+class TreeCpuMeter:
+    """CPU seconds of a process tree whose processes come and go (Ray's workers).
+
+    :func:`tree_cpu_seconds` reads a tree at two instants; a process that ended between
+    them, and that no process of the tree waited for, is lost (Ray's workers are reaped
+    outside the tree). This meter polls the tree every ``interval`` seconds from a
+    thread and keeps each process's own CPU time (utime + stime, never its children's,
+    so nothing is counted twice) as last seen: a process loses at most its last
+    ``interval`` of CPU, and one that lived less than ``interval`` may be missed.
+
+    Use as a context manager; :attr:`seconds` is the CPU used by the tree's processes
+    since ``__enter__`` (what they had used before is not counted).
+    """
+
+    def __init__(self, root: int | None = None, interval: float = 0.25) -> None:
+        self.root = os.getpid() if root is None else root
+        self.interval = interval
+        self._start: dict[int, int] = {}
+        self._last: dict[int, int] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._poll, name="tree-cpu-meter", daemon=True)
+        self._baseline_taken = False
+
+    def _sample(self) -> None:
+        for pid in process_tree(self.root):
+            ticks = _own_cpu_ticks(pid)
+            if ticks is None:
+                continue
+            # Alive at the start: its CPU so far is the baseline; born later: all of it.
+            self._start.setdefault(pid, 0 if self._baseline_taken else ticks)
+            self._last[pid] = max(ticks, self._last.get(pid, 0))
+        self._baseline_taken = True
+
+    def _poll(self) -> None:
+        while not self._stop.wait(self.interval):
+            self._sample()
+
+    def __enter__(self) -> TreeCpuMeter:
+        self._sample()  # what the processes alive now had used is the baseline
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._sample()
+
+    @property
+    def seconds(self) -> float:
+        """CPU seconds used by the tree since the meter started."""
+        hz = os.sysconf("SC_CLK_TCK")
+        return sum(self._last[p] - self._start.get(p, 0) for p in self._last) / hz

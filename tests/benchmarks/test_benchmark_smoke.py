@@ -456,6 +456,32 @@ def test_ray_ceiling(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.ray
+@pytest.mark.postgres
+@smoke("batch_cluster.py")
+def test_batch_cluster_runs_placeit_batch_on_two_nodes_and_claims_every_job_once(
+    tmp_path: Path,
+) -> None:
+    out = run_benchmark(
+        "batch_cluster.py",
+        *("--jobs", "2", "--budget", "60", "--shapes", "many-ray-task"),
+        *("--claim-jobs", "12", "--threads", "1", "3"),
+        cwd=tmp_path,
+    )
+    assert out["benchmark"] == "batch_cluster"
+    (row,) = out["batch"]["rows"]
+    # Two real nodes; both jobs ran to their budget and wrote their datasets.
+    assert (row["cluster_nodes"], row["cluster_cpus"], row["jobs"]) == (2, 2, 2)
+    assert row["ok"] and row["evaluations"] == 120 and row["placements"] >= row["robust"] > 0
+    assert row["cpu_s"] > 0 and len(row["claimed_after_s"]) == 2
+    for database in ("sqlite", "postgresql"):
+        rows = out["claims"][database]
+        assert [r["threads"] for r in rows] == [1, 3]
+        assert all(r["each_claimed_once"] and r["claims_per_s"] > 0 for r in rows)
+        assert all(sum(r["per_thread"]) == 12 for r in rows)
+
+
+@pytest.mark.slow
+@pytest.mark.ray
 @smoke("warm_start.py")
 def test_warm_start(tmp_path: Path) -> None:
     out = run_benchmark(
