@@ -100,6 +100,8 @@ def run_job(scenario: str, engine: str, args: argparse.Namespace) -> dict[str, A
         "evals_per_s": summary.evals_per_s,
         "placements": summary.placements,
         "robust": robust,
+        # robust_in both_engines: robust is robust in both engines; the search's own label
+        "robust_search_engine": summary.stages.get("crosscheck", {}).get("robust_search_engine"),
         "robust_per_cpu_minute": round(robust / (cpu_s / 60.0), 1) if robust and cpu_s else None,
         "coverage": summary.coverage,
     }

@@ -359,6 +359,8 @@ def test_throughput_runs_a_whole_job_in_each_engine(tmp_path: Path) -> None:
         assert {"search", "dr", "crosscheck", "labels", "dataset"} <= set(run["stage_cpu_s"])
         assert set(run["stage_wall_s"]) <= set(run["stage_cpu_s"])
         assert sum(run["stage_cpu_s"].values()) <= run["cpu_s"] + 0.05
+        # robust (robust in both engines, the default) never exceeds the search's own
+        assert run["robust"] <= run["robust_search_engine"]
     assert set(out["mujoco_over_bullet"]) >= {"cpu_s", "robust_per_cpu_minute"}
 
 
