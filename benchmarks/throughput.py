@@ -17,6 +17,18 @@ placements, robust placements per CPU-minute, coverage, search evaluations per s
 Then per engine the median over its rounds, and MuJoCo's ratios to Bullet. One JSON line
 per job; the last line is the summary.
 
+The search against raw stepping (``--raw-sample N``, default 5000; 0: off): N of the
+job's simulated evaluations (uniform, seeded) are replayed in this process with nothing
+but the engine's stepping — each from its own initial pose for as many steps as its
+evaluation took (the drop, plus the re-placement check where it ran): Bullet's
+``stepSimulation`` one body at a time, MuJoCo's batch rollout (``MujocoRunner.run``
+without checks, the evaluations grouped by step count). ``raw`` reports evaluations
+and steps per CPU second, and ``search_over_raw`` the search stage's simulated steps
+(every evaluation's ``steps``) per CPU second of its whole process tree over the
+replay's steps per CPU second: the share of the search's CPU spent stepping the engine
+(the checks of the early exits, the labels, pyribs, the pool and the checkpoints are
+the rest). Evaluations that were not simulated (an overlapping start) cost no step.
+
 CPU seconds are the figure to compare on a shared machine: wall seconds drift with the
 load, CPU seconds much less (RESULTS.md quotes both, and the load average).
 """
@@ -34,10 +46,18 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
 from host import tree_cpu_seconds
 
+from placeit.engine.bullet import pybullet
+from placeit.engine.evaluator import open_evaluator
 from placeit.engine.scenarios import builtin_scenario
+from placeit.engine.scene import resolve_scenario
+from placeit.schemas.datasets import EVALUATIONS_FILE
 from placeit.schemas.jobs import JobSpec
+from placeit.schemas.scenario import ScenarioSpec
 from placeit.workers.executors import LocalExecutor
 from placeit.workers.pipeline import JobContext, JobProgress
 
@@ -83,6 +103,18 @@ def run_job(scenario: str, engine: str, args: argparse.Namespace) -> dict[str, A
             JobContext(spec, Path(tmp) / "out", on_progress=cpu)
         )
         wall, cpu_end = time.perf_counter() - t0, tree_cpu_seconds()
+        evaluations = pq.read_table(Path(tmp) / "out" / EVALUATIONS_FILE)
+    stage_cpu = cpu.per_stage(cpu_end)
+    raw = None
+    if args.raw_sample > 0:
+        raw = raw_stepping(spec.scenario, evaluations, args.raw_sample, args.seed)
+        search_steps = int(np.sum(evaluations.column("steps").to_numpy()))
+        search_cpu = stage_cpu.get("search")
+        rate = search_steps / search_cpu if search_cpu else None
+        raw["search_steps_per_cpu_s"] = round(rate, 1) if rate else None
+        raw["search_over_raw"] = (
+            round(rate / raw["steps_per_cpu_s"], 4) if rate and raw["steps_per_cpu_s"] else None
+        )
     cpu_s = cpu_end - c0
     robust = summary.robust
     return {
@@ -95,7 +127,7 @@ def run_job(scenario: str, engine: str, args: argparse.Namespace) -> dict[str, A
         "cpu_s": round(cpu_s, 2),
         "load_average_before": load,
         "stage_wall_s": {k: round(v, 2) for k, v in summary.stage_seconds.items()},
-        "stage_cpu_s": cpu.per_stage(cpu_end),
+        "stage_cpu_s": stage_cpu,
         "evaluations": summary.evaluations,
         "evals_per_s": summary.evals_per_s,
         "placements": summary.placements,
@@ -104,6 +136,61 @@ def run_job(scenario: str, engine: str, args: argparse.Namespace) -> dict[str, A
         "robust_search_engine": summary.stages.get("crosscheck", {}).get("robust_search_engine"),
         "robust_per_cpu_minute": round(robust / (cpu_s / 60.0), 1) if robust and cpu_s else None,
         "coverage": summary.coverage,
+        "raw": raw,
+    }
+
+
+def raw_stepping(
+    scenario: ScenarioSpec, evaluations: pa.Table, sample: int, seed: int
+) -> dict[str, Any]:
+    """Replay a sample of a job's evaluations with nothing but the engine's stepping.
+
+    Args:
+        scenario: the job's scenario (its ``sim.engine`` is the engine replayed).
+        evaluations: the job's ``evaluations.parquet`` (initial poses, steps).
+        sample: evaluations to replay at most (uniform among the simulated ones).
+        seed: the sample's seed.
+
+    Returns:
+        Evaluations and steps replayed, CPU seconds, evaluations and steps per CPU second.
+    """
+    steps_all = evaluations.column("steps").to_numpy().astype(np.int64)
+    simulated = np.flatnonzero(steps_all > 0)
+    rng = np.random.default_rng(seed)
+    rows = np.sort(rng.permutation(simulated)[: min(sample, len(simulated))])
+    pos = np.column_stack([evaluations.column(f"init_pos_{a}").to_numpy() for a in "xyz"])[rows]
+    quat = np.column_stack([evaluations.column(f"init_quat_{a}").to_numpy() for a in "xyzw"])
+    quat, steps = quat[rows], steps_all[rows]
+    engine = scenario.sim.engine
+    with open_evaluator(resolve_scenario(scenario)) as evaluator:
+        if engine == "bullet":
+            sim = evaluator.simulation
+            start = sim.body_world_from_object(pos, quat)
+            start_quat, step, client = start.quat(), pybullet.stepSimulation, sim.client
+            t0 = time.process_time()
+            for i in range(len(rows)):
+                sim.place_body(start.position[i], start_quat[i])
+                for _ in range(int(steps[i])):
+                    step(physicsClientId=client)
+            seconds = time.process_time() - t0
+        else:
+            runner = evaluator.runner
+            qpos = evaluator.simulation.qpos_from_object(pos, quat)
+            t0 = time.process_time()
+            for k in np.unique(steps):
+                ids = np.flatnonzero(steps == k)
+                for b in range(0, len(ids), runner.block):
+                    q = qpos[ids[b : b + runner.block]]
+                    runner.run(q, np.zeros((len(q), 6)), int(k), record=False)
+            seconds = time.process_time() - t0
+    total = int(steps.sum())
+    return {
+        "engine": engine,
+        "evaluations": len(rows),
+        "steps": total,
+        "cpu_s": round(seconds, 2),
+        "evals_per_cpu_s": round(len(rows) / seconds, 1) if seconds > 0 else None,
+        "steps_per_cpu_s": round(total / seconds, 1) if seconds > 0 else None,
     }
 
 
@@ -121,6 +208,9 @@ def main() -> None:
     parser.add_argument("--engines", nargs="+", default=list(ENGINES), choices=ENGINES)
     parser.add_argument("--rounds", type=int, default=1, help="jobs per engine, interleaved")
     parser.add_argument("--processes", type=int, default=2, help="evaluation processes")
+    parser.add_argument(
+        "--raw-sample", type=int, default=5000, help="evaluations replayed raw (0: none)"
+    )
     args = parser.parse_args()
     if args.rounds < 1 or args.budget < 1:
         parser.error("--rounds and --budget must be >= 1")

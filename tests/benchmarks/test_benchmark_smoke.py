@@ -349,7 +349,8 @@ def test_deploy(tmp_path: Path) -> None:
 
 @smoke("throughput.py")
 def test_throughput_runs_a_whole_job_in_each_engine(tmp_path: Path) -> None:
-    out = run_benchmark("throughput.py", *("--budget", "200", "--processes", "1"), cwd=tmp_path)
+    args = ("--budget", "200", "--processes", "1", "--raw-sample", "40")
+    out = run_benchmark("throughput.py", *args, cwd=tmp_path)
     assert out["benchmark"] == "throughput"
     bullet, mujoco = out["runs"]
     assert (bullet["engine"], mujoco["engine"]) == ("bullet", "mujoco")
@@ -361,6 +362,10 @@ def test_throughput_runs_a_whole_job_in_each_engine(tmp_path: Path) -> None:
         assert sum(run["stage_cpu_s"].values()) <= run["cpu_s"] + 0.05
         # robust (robust in both engines, the default) never exceeds the search's own
         assert run["robust"] <= run["robust_search_engine"]
+        # The raw replay: a sample of the job's own simulated evaluations, in its engine.
+        raw = run["raw"]
+        assert raw["engine"] == run["engine"] and 0 < raw["evaluations"] <= 40
+        assert raw["steps"] > 0 and raw["search_over_raw"] > 0
     assert set(out["mujoco_over_bullet"]) >= {"cpu_s", "robust_per_cpu_minute"}
 
 
