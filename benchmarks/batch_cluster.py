@@ -50,6 +50,7 @@ import uuid
 from datetime import datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit, urlunsplit
 
 import pyarrow.parquet as pq
 from host import TreeCpuMeter, machine
@@ -254,9 +255,9 @@ def claim_rate(url: str, n_jobs: int, threads: int) -> dict[str, Any]:
 def _postgres_database(admin_url: str) -> tuple[str, Any] | None:
     """A scratch database on the server (its URL and a drop function), or None if unreachable."""
     import psycopg
-    from sqlalchemy import make_url
 
-    libpq = make_url(admin_url).set(drivername="postgresql").render_as_string(hide_password=False)
+    parts = urlsplit(admin_url)  # postgresql+psycopg://user@host:port/db
+    libpq = urlunsplit(("postgresql", parts.netloc, parts.path, parts.query, ""))
     try:
         admin = psycopg.connect(libpq, autocommit=True, connect_timeout=5)
     except psycopg.OperationalError as exc:
@@ -269,8 +270,7 @@ def _postgres_database(admin_url: str) -> tuple[str, Any] | None:
         admin.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         admin.close()
 
-    url = make_url(admin_url).set(database=name).render_as_string(hide_password=False)
-    return url, drop
+    return urlunsplit((parts.scheme, parts.netloc, f"/{name}", parts.query, "")), drop
 
 
 def claims_part(args: argparse.Namespace) -> dict[str, Any]:
