@@ -32,9 +32,13 @@ def main() -> None:
     if "mj_robust" in placements.column_names and placements["mj_robust"].null_count == 0:
         agree = pc.sum(pc.cast(placements["engines_agree"], "int64")).as_py()
         stays = pc.sum(pc.cast(placements["mj_stays"], "int64")).as_py()
+        names = placements.column_names  # schema < 1.6: robust was the search engine's label
+        own_column = "robust_search_engine" if "robust_search_engine" in names else "robust"
+        own = pc.sum(pc.cast(placements[own_column], "int64")).as_py()
         print(
-            f"second engine (MuJoCo): {stays} of {placements.num_rows} placements stay, "
-            f"{agree} of {robust.num_rows} robust ones robust there too"
+            f"second engine (MuJoCo): {stays} of {placements.num_rows} placements stay; "
+            f"{agree} of the {own} robust in Bullet are robust in MuJoCo too "
+            f"(robust_in: {meta.get('robust_in')}: robust = {robust.num_rows})"
         )
     print("first robust placement (object frame in support frame, m / xyzw):")
     row = robust.slice(0, 1).to_pylist()
