@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pyarrow as pa
 
+from placeit.engine.crosscheck import exported_robust
 from placeit.engine.drops import DropResults
 from placeit.engine.stability import StabilityResults
 from placeit.schemas.datasets import CROSSCHECK_PREFIX, EVALUATIONS_SCHEMA, PLACEMENTS_SCHEMA
@@ -170,13 +171,8 @@ def placements_table(
         agree = pa.array(np.asarray(stability.robust) & np.asarray(other))
     cols["engines_agree"] = agree if agree is not None else pa.nulls(k, pa.bool_())
     cols["robust_search_engine"] = cols["robust"]
-    if robust_in == "both_engines" and stability is not None:
-        if agree is None:
-            raise ValueError(
-                "robust_in both_engines needs the other engine's DR label (the cross-check "
-                "with DR); use robust_in search_engine without it"
-            )
-        cols["robust"] = agree
+    if stability is not None:
+        cols["robust"] = pa.array(exported_robust(stability.robust, other, robust_in))
     if valid_grasps is not None and len(valid_grasps) != k:
         raise ValueError(f"{k} placements but valid_grasps for {len(valid_grasps)}")
     cols["valid_grasps"] = pa.nulls(k, pa.int64()) if valid_grasps is None else valid_grasps

@@ -44,7 +44,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from placeit.datasets.analysis import data_file, read_metadata, scenario_of
-from placeit.engine.crosscheck import COLUMN_PREFIX, Engine
+from placeit.engine.crosscheck import COLUMN_PREFIX, Engine, exported_robust, other_engine
 from placeit.engine.evaluator import open_evaluator
 from placeit.engine.scene import resolve_scenario
 from placeit.engine.stability import draw_perturbations
@@ -297,12 +297,10 @@ def _robust_rule_holds(
     n = table.num_rows
     if "robust_search_engine" not in table.column_names or meta.get("robust_in") != "both_engines":
         return np.ones(n, dtype=bool)
-    other = f"{COLUMN_PREFIX['bullet' if made_in == 'mujoco' else 'mujoco']}_robust"
+    other = f"{COLUMN_PREFIX[other_engine(made_in)]}_robust"
     if not _filled(table, other):
         return np.zeros(n, dtype=bool)  # both engines asked for, the other's label missing
-    derived = np.asarray(columns["robust_search_engine"], dtype=bool) & np.asarray(
-        columns[other], dtype=bool
-    )
+    derived = exported_robust(columns["robust_search_engine"], columns[other], "both_engines")
     return np.asarray(columns["robust"], dtype=bool) == derived
 
 

@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from placeit.schemas.datasets import CROSSCHECK_PREFIX, CROSSCHECK_SUFFIXES
+from placeit.schemas.jobs import RobustIn
 
 if TYPE_CHECKING:  # placeit.engine.stability loads PyBullet; this module loads no engine
     from placeit.engine.stability import StabilityResults
@@ -29,6 +30,7 @@ __all__ = [
     "CrossCheckResults",
     "Engine",
     "crosscheck_columns",
+    "exported_robust",
     "other_engine",
 ]
 
@@ -50,6 +52,29 @@ def other_engine(engine: str) -> Engine:
     if engine == "mujoco":
         return "bullet"
     raise ValueError(f"engine must be 'bullet' or 'mujoco', got {engine!r}")
+
+
+def exported_robust(own: np.ndarray, other: np.ndarray | None, rule: RobustIn) -> np.ndarray:
+    """(n,) bool, the placements' ``robust`` label under a job's ``robust_in``.
+
+    Args:
+        own: (n,) bool, the DR label in the search's engine (``robust_search_engine``).
+        other: (n,) bool, the cross-check's DR label (``mj_robust`` / ``bt_robust``), or
+            None when the cross-check ran no DR test (or did not run).
+        rule: ``both_engines`` (``own`` ∧ ``other``) or ``search_engine`` (``own``).
+
+    Raises:
+        ValueError: ``both_engines`` without the other engine's label.
+    """
+    own = np.asarray(own, dtype=bool)
+    if rule == "search_engine":
+        return own
+    if other is None:
+        raise ValueError(
+            "robust_in both_engines needs the other engine's DR label (the cross-check "
+            "with DR); use robust_in search_engine without it"
+        )
+    return own & np.asarray(other, dtype=bool)
 
 
 def crosscheck_columns(engine: str) -> tuple[str, ...]:

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from placeit.datasets.report import ReportSection
+from placeit.engine.crosscheck import exported_robust
 from placeit.engine.scene import ResolvedScenario
 from placeit.engine.search import SearchOutcome, SearchProgress
 from placeit.schemas.jobs import JobSpec
@@ -332,14 +333,9 @@ class StageContext:
         stability = self.results.get("dr")
         if stability is None:
             return None
-        own = np.asarray(stability.robust, dtype=bool)
-        if self.spec.robust_rule == "search_engine":
-            return own
         checked = self.results.get("crosscheck")
         other = None if checked is None else checked.robust
-        if other is None:  # pragma: no cover - run order
-            raise RuntimeError("robust_in both_engines: the cross-check has not run with DR")
-        return own & np.asarray(other, dtype=bool)
+        return exported_robust(stability.robust, other, self.spec.robust_rule)
 
     def chunk(self, at_least: int) -> int:
         """Rows per chunk of a chunked stage: ``at_least`` × the backend's parallelism."""

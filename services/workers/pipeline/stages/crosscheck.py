@@ -50,8 +50,7 @@ def _summary(result: CrossCheckResults, ctx: StageContext) -> dict[str, Any]:
         facts["robust_search_engine"] = int(own.robust.sum())
         facts["robust_both_engines"] = int((own.robust & result.robust).sum())
         facts["robust_in"] = ctx.spec.robust_rule
-        if ctx.spec.robust_rule == "both_engines":
-            facts["robust"] = facts["robust_both_engines"]
+        facts["robust"] = int(ctx.robust.sum())  # what the dataset's robust holds
     return facts
 
 
