@@ -100,7 +100,7 @@ def pose_variances(positions: np.ndarray, quats: np.ndarray) -> np.ndarray:
     signs = np.where((quats * quats[:, -1:, :]).sum(axis=2) < 0.0, -1.0, 1.0)
     q = quats * signs[:, :, None]
     dq = q - q.sum(axis=1, keepdims=True) / k
-    spread = (dp * dp).reshape(m, -1).sum(axis=1) + 4.0 * (dq * dq).reshape(m, -1).sum(axis=1)
+    spread = (dp * dp).reshape(m, k * 3).sum(axis=1) + 4.0 * (dq * dq).reshape(m, k * 4).sum(axis=1)
     return spread / k
 
 

@@ -178,11 +178,7 @@ class MujocoDrops:
                 )
                 if every_step:  # wait for a window without a step out of contact
                     slow &= runs.touching[active, t - prm.window : t].all(axis=1)
-                sel = np.flatnonzero(slow)
-                if len(sel):
-                    tails = runs.qpos[active[sel], t - prm.window : t]
-                    sigma = labels.pose_variances(tails[..., :3], tails[..., 3:])
-                    stop[sel] = sigma < rest_threshold
+                stop[slow] = runs.window_variance(active[slow], t, prm.window) < rest_threshold
             return stop
 
         return check

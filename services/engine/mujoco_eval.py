@@ -32,7 +32,6 @@ import numpy as np
 from placeit.engine.body import check_poses
 from placeit.engine.crosscheck import CrossCheckParams, CrossCheckResults
 from placeit.engine.evaluator_base import EvaluatorBase
-from placeit.engine.labels import pose_variances
 from placeit.engine.mujoco_drops import MujocoDrops
 from placeit.engine.mujoco_runner import (
     DEFAULT_BLOCK,
@@ -166,10 +165,7 @@ def _still(params: CrossCheckParams) -> CheckFn:
             (vel[:, 3:] ** 2).sum(axis=1) < params.rest_angular_speed**2
         )
         stop = np.zeros(len(active), dtype=bool)
-        sel = np.flatnonzero(slow)
-        if len(sel):
-            tails = runs.qpos[active[sel], t - window : t]
-            stop[sel] = pose_variances(tails[..., :3], tails[..., 3:]) < params.rest_variance
+        stop[slow] = runs.window_variance(active[slow], t, window) < params.rest_variance
         return stop
 
     return check

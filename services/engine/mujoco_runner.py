@@ -22,6 +22,7 @@ import numpy as np
 from mujoco import batch as mj_batch
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.labels import pose_variances
 from placeit.engine.mujoco_scene import MujocoScene
 
 logger = logging.getLogger(__name__)
@@ -59,6 +60,15 @@ class Runs:
     qvel: np.ndarray
     done: np.ndarray
     error: np.ndarray
+
+    def window_variance(self, rows: np.ndarray, t: int, window: int) -> np.ndarray:
+        """(len(rows),) σ of the body's poses over steps [t − window, t) of those runs.
+
+        :func:`~placeit.engine.labels.pose_variances` (the same bits as one run at a
+        time), for the early exits' at-rest tests between chunks.
+        """
+        tails = self.qpos[rows, t - window : t]
+        return pose_variances(tails[..., :3], tails[..., 3:])
 
 
 #: A check between chunks: (local ids of the running simulations, steps so far,

@@ -17,13 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.labels import (
-    dr_labels,
-    pose_variance,
-    pose_variances,
-    returned_to,
-    surely_not_robust,
-)
+from placeit.engine.labels import dr_labels, pose_variance, returned_to, surely_not_robust
 from placeit.engine.mujoco_runner import MujocoRunner, Runs, angle_between, finite_or
 from placeit.engine.mujoco_scene import MujocoScene, canonical_quat, wxyz_to_xyzw, xyzw_to_wxyz
 from placeit.engine.stability import DRBatch, DRTestBase, StabilityResults, paper_magnitudes
@@ -181,11 +175,7 @@ class MujocoStability(DRTestBase):
                     & ((vel[:, :3] ** 2).sum(axis=1) < prm.rest_linear_speed**2)
                     & ((vel[:, 3:] ** 2).sum(axis=1) < prm.rest_angular_speed**2)
                 )
-                sel = np.flatnonzero(slow)
-                if len(sel):
-                    tails = runs.qpos[active[sel], t - window : t]
-                    sigma = pose_variances(tails[..., :3], tails[..., 3:])
-                    stop[sel] = sigma < prm.rest_variance
+                stop[slow] = runs.window_variance(active[slow], t, window) < prm.rest_variance
             return stop
 
         qpos, qvel = self._perturbed(start, axis, sign)
