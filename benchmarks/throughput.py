@@ -62,6 +62,8 @@ from placeit.workers.executors import LocalExecutor
 from placeit.workers.pipeline import JobContext, JobProgress
 
 ENGINES = ("bullet", "mujoco")
+#: What the raw replay reads of ``evaluations.parquet``: each evaluation's steps and start.
+RAW_COLUMNS = ["steps", *(f"init_pos_{a}" for a in "xyz"), *(f"init_quat_{a}" for a in "xyzw")]
 
 
 class StageCpu:
@@ -103,7 +105,7 @@ def run_job(scenario: str, engine: str, args: argparse.Namespace) -> dict[str, A
             JobContext(spec, Path(tmp) / "out", on_progress=cpu)
         )
         wall, cpu_end = time.perf_counter() - t0, tree_cpu_seconds()
-        evaluations = pq.read_table(Path(tmp) / "out" / EVALUATIONS_FILE)
+        evaluations = pq.read_table(Path(tmp) / "out" / EVALUATIONS_FILE, columns=RAW_COLUMNS)
     stage_cpu = cpu.per_stage(cpu_end)
     raw = None
     if args.raw_sample > 0:
@@ -158,9 +160,8 @@ def raw_stepping(
     simulated = np.flatnonzero(steps_all > 0)
     rng = np.random.default_rng(seed)
     rows = np.sort(rng.permutation(simulated)[: min(sample, len(simulated))])
-    pos = np.column_stack([evaluations.column(f"init_pos_{a}").to_numpy() for a in "xyz"])[rows]
-    quat = np.column_stack([evaluations.column(f"init_quat_{a}").to_numpy() for a in "xyzw"])
-    quat, steps = quat[rows], steps_all[rows]
+    initial = np.column_stack([evaluations.column(name).to_numpy() for name in RAW_COLUMNS[1:]])
+    pos, quat, steps = initial[rows, :3], initial[rows, 3:], steps_all[rows]
     engine = scenario.sim.engine
     with open_evaluator(resolve_scenario(scenario)) as evaluator:
         if engine == "bullet":
