@@ -55,7 +55,14 @@ from urllib.parse import urlsplit, urlunsplit
 import pyarrow.parquet as pq
 from host import TreeCpuMeter, machine
 
-from placeit.catalog import DatasetFileRecord, DatasetRecord, JobQueue, make_engine, upgrade
+from placeit.catalog import (
+    DatasetFileRecord,
+    DatasetRecord,
+    JobQueue,
+    default_url,
+    make_engine,
+    upgrade,
+)
 
 PLACEIT = Path(sys.executable).parent / "placeit"
 SHAPES = ("many-ray-task", "many-ray", "one-ray")
@@ -94,7 +101,7 @@ def _datasets(data_dir: Path, jobs: list[dict[str, Any]]) -> tuple[int, int]:
 
 def _claim_delays(data_dir: Path, ids: list[str], t0: datetime) -> list[float]:
     """Seconds from the command's start to each job's first claim (from the catalogue)."""
-    queue = JobQueue(make_engine(f"sqlite:///{data_dir / 'catalog.sqlite'}"))
+    queue = JobQueue(make_engine(default_url(data_dir)))
     out = []
     for job_id in ids:
         started = queue.get(job_id).started_at
@@ -127,10 +134,10 @@ def run_shape(shape: str, address: str, args: argparse.Namespace, root: Path) ->
     spec_file = root / f"{shape}.yaml"
     name = f"cluster-{shape}-{uuid.uuid4().hex[:6]}"
     spec_file.write_text(json.dumps(_experiment(args, name, seeds, budget)))  # JSON is YAML
-    env = {**os.environ, "PLACEIT_DATA_DIR": str(data_dir)}
-    env.pop("PLACEIT_DATABASE_URL", None)
+    env = {k: v for k, v in os.environ.items() if k != "PLACEIT_DATABASE_URL"}  # SQLite
     cmd = [str(PLACEIT), "batch", str(spec_file), "--executor", executor]
     cmd += ["--ray-address", address, "--data-dir", str(data_dir), "--quiet"]
+    load = os.getloadavg()[0]
     started = datetime.now().astimezone()
     t0 = time.perf_counter()
     with TreeCpuMeter() as meter:  # the cluster's processes are this one's descendants
@@ -157,7 +164,7 @@ def run_shape(shape: str, address: str, args: argparse.Namespace, root: Path) ->
         "ok": summary["ok"],
         "wall_s": round(wall, 2),
         "cpu_s": round(cpu, 2),
-        "load_average_before": os.getloadavg()[0],
+        "load_average_before": load,
         "evaluations": evaluations,
         "evals_per_wall_s": round(evaluations / wall, 1),
         "evals_per_cpu_s": round(evaluations / cpu, 1) if cpu > 0 else None,
