@@ -16,10 +16,10 @@ window without a gap, so that it decides as the full-length loop does.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from placeit.engine.body import SceneGeometry, check_poses
 from placeit.engine.bullet import pybullet
@@ -152,6 +152,55 @@ def _flying_away(
     )
 
 
+def _pose_array(poses: list[tuple[tuple[float, ...], tuple[float, ...]]]) -> np.ndarray:
+    """(k, 7) rows ``x, y, z, qx, qy, qz, qw`` from PyBullet's (position, orientation) pairs."""
+    return np.array([p + q for p, q in poses], dtype=np.float64)
+
+
+def _too_spread_to_rest(
+    first: tuple[tuple[float, ...], tuple[float, ...]],
+    last: tuple[tuple[float, ...], tuple[float, ...]],
+    k: int,
+    threshold: float,
+) -> bool:
+    """Whether a window's σ is surely above ``threshold``, from its first and last poses.
+
+    Over k samples a coordinate's population variance is at least (a − b)² / (2k) for
+    any two of its samples a, b, so σ (:func:`~placeit.engine.labels.pose_variance`,
+    the quaternions sign-aligned with the last one) is at least
+    (|Δp|² + 4 · min(|q₀ − q₋₁|², |q₀ + q₋₁|²)) / (2k). When that bound exceeds twice
+    the threshold, σ is computed for nothing (the factor 2 is far beyond rounding):
+    the rest check fails either way, so this changes no decision. It skips three in
+    four of the failing rest checks of the mug's random drops.
+    """
+    (p0, q0), (p1, q1) = first, last
+    dp = (p1[0] - p0[0]) ** 2 + (p1[1] - p0[1]) ** 2 + (p1[2] - p0[2]) ** 2
+    minus = sum((a - b) ** 2 for a, b in zip(q0, q1, strict=True))
+    plus = sum((a + b) ** 2 for a, b in zip(q0, q1, strict=True))
+    return (dp + 4.0 * min(minus, plus)) / (2.0 * k) > 2.0 * threshold
+
+
+def _rotation_angle(quat_a: tuple[float, ...] | np.ndarray, quat_b: np.ndarray) -> float:
+    """Angle of the rotation from orientation b to orientation a, rad (``x, y, z, w``).
+
+    Both are normalised, then a · b⁻¹ is formed and its angle read as
+    2 · atan2(|vector part|, |scalar part|): scipy's ``Rotation.magnitude`` of
+    ``from_quat(a) * from_quat(b).inv()`` without building two rotation objects
+    (this runs once per successful drop).
+    """
+    ax, ay, az, aw = (float(v) for v in quat_a)
+    bx, by, bz, bw = (float(v) for v in quat_b)
+    na = math.sqrt(ax * ax + ay * ay + az * az + aw * aw)
+    nb = math.sqrt(bx * bx + by * by + bz * bz + bw * bw)
+    ax, ay, az, aw = ax / na, ay / na, az / na, aw / na
+    bx, by, bz, bw = -bx / nb, -by / nb, -bz / nb, bw / nb  # b⁻¹: the conjugate
+    x = aw * bx + ax * bw + ay * bz - az * by
+    y = aw * by - ax * bz + ay * bw + az * bx
+    z = aw * bz + ax * by - ay * bx + az * bw
+    w = aw * bw - ax * bx - ay * by - az * bz
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
+
+
 class DropSimulator:
     """Evaluates drops in one :class:`Simulation` (one PyBullet client).
 
@@ -209,19 +258,23 @@ class DropSimulator:
     def _drop(
         self, position: np.ndarray, quat: np.ndarray, early_exit: bool
     ) -> tuple[int, float, int, np.ndarray, np.ndarray]:
-        """One drop from a body-frame world pose: (status, σ, steps, body pos, body quat)."""
+        """One drop from a body-frame world pose: (status, σ, steps, body pos, body quat).
+
+        The poses PyBullet returns are kept as its tuples (one list append per step) and
+        turned into arrays only for the windows the rest check and the σ read; the
+        steps between two checks run in an inner loop with nothing else in it.
+        """
         sim, prm = self.simulation, self.params
         c, body = sim.client, sim.object_id
         sim.place_body(position, quat)
         if sim.penetrates_support():
             return OVERLAP, float("nan"), 0, position, quat
-        total, window = prm.max_steps, prm.window
-        trajectory = np.empty((total, 7))
+        total, window, check_every = prm.max_steps, prm.window, prm.check_every
         rest_threshold = prm.early_rest_factor * prm.sigma_stable
         step, get_pose, get_vel = (
             pybullet.stepSimulation,
             pybullet.getBasePositionAndOrientation,
-            (pybullet.getBaseVelocity),
+            pybullet.getBaseVelocity,
         )
         fall_z = sim.fall_height
         (x_lo, y_lo, _), (x_hi, y_hi, _) = sim.reach_box
@@ -230,34 +283,54 @@ class DropSimulator:
         # object is one with the support (what touching_support() tests).
         every_step = prm.contact_window == "all"
         contacts = pybullet.getContactPoints
+        poses: list[tuple[tuple[float, ...], tuple[float, ...]]] = []
+        record = poses.append
         gap = -1
         done = total
-        for t in range(total):
-            step(physicsClientId=c)
-            pos, orn = get_pose(body, physicsClientId=c)
-            trajectory[t, :3] = pos
-            trajectory[t, 3:] = orn
-            if every_step and not contacts(body, physicsClientId=c):
-                gap = t
-            if t % prm.check_every or not early_exit:
+        sigma = float("nan")
+        # The checks run after steps t = 0, k, 2k, ... (t % check_every == 0), as
+        # long as early exits are on; without them the loop runs to the end.
+        t = 0
+        stop = 1 if early_exit else total
+        while t < total:
+            if every_step:
+                for s in range(t, stop):
+                    step(physicsClientId=c)
+                    record(get_pose(body, physicsClientId=c))
+                    if not contacts(body, physicsClientId=c):
+                        gap = s
+            else:
+                for _ in range(stop - t):
+                    step(physicsClientId=c)
+                    record(get_pose(body, physicsClientId=c))
+            t = stop
+            stop = min(total, t + check_every)
+            if not early_exit or (t - 1) % check_every:
                 continue
+            pos = poses[-1][0]
             if pos[2] < fall_z or _flying_away(pos, x_lo, x_hi, y_lo, y_hi, body, c):
-                return FELL, float("nan"), t + 1, trajectory[t, :3], trajectory[t, 3:]
-            if t + 1 >= window and gap <= t - window:
+                last = np.array(pos + poses[-1][1])
+                return FELL, float("nan"), t, last[:3], last[3:]
+            if t >= window and gap <= t - 1 - window:
                 lin, ang = get_vel(body, physicsClientId=c)
                 if (
                     lin[0] ** 2 + lin[1] ** 2 + lin[2] ** 2 < REST_LINEAR_SPEED**2
                     and ang[0] ** 2 + ang[1] ** 2 + ang[2] ** 2 < REST_ANGULAR_SPEED**2
+                ) and not _too_spread_to_rest(
+                    poses[t - window], poses[t - 1], window, rest_threshold
                 ):
-                    tail = trajectory[t + 1 - window : t + 1]
-                    if pose_variance(tail[:, :3], tail[:, 3:]) < rest_threshold:
-                        done = t + 1
+                    tail = _pose_array(poses[t - window : t])
+                    sigma = pose_variance(tail[:, :3], tail[:, 3:])
+                    if sigma < rest_threshold:
+                        done = t
                         break
-        tail = trajectory[done - window : done]
-        last = trajectory[done - 1]
+        else:
+            tail = _pose_array(poses[done - window : done])
+        last = tail[-1]
         if not np.all(np.isfinite(tail)):
             return ERROR, float("nan"), done, position, quat
-        sigma = pose_variance(tail[:, :3], tail[:, 3:])
+        if done == total:
+            sigma = pose_variance(tail[:, :3], tail[:, 3:])
         # "all": a step of the window without contact; "last": none at the last step.
         lost_contact = gap >= done - window if every_step else not sim.touching_support()
         code = drop_status(last[2], fall_z, lost_contact, sigma, prm)
@@ -278,6 +351,6 @@ class DropSimulator:
             pybullet.stepSimulation(physicsClientId=c)
         pos, orn = pybullet.getBasePositionAndOrientation(body, physicsClientId=c)
         moved = float(np.linalg.norm(np.asarray(pos) - position))
-        turned = float((Rotation.from_quat(orn) * Rotation.from_quat(quat).inv()).magnitude())
+        turned = _rotation_angle(orn, quat)
         # Distance of the COM; the mesh origin moves at most radius × angle more.
         return bool(stays_put(np.array([moved]), np.array([turned]), prm)[0])
