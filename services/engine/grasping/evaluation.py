@@ -328,10 +328,11 @@ class GraspEvaluator(Closing):
         while steps < self._close_steps:
             hand.step()
             steps += 1
-            still = still + 1 if hand.finger_speed() < _STOPPED_SPEED else 0
+            opening, speed = hand.opening_and_speed()
+            still = still + 1 if speed < _STOPPED_SPEED else 0
             if still >= self._settle_steps and steps > 2:
                 break
-            if hand.opening() < _CLOSED:
+            if opening < _CLOSED:
                 break
         width = hand.opening()
         held = self._held_pose()
@@ -347,10 +348,15 @@ class GraspEvaluator(Closing):
         rot = self._shake_rotation * start_rot  # (T,) world rotations of the hand
         target_centre = centre + self._shake_translation
         target_pos = target_centre - rotate(rot, self._grasp_centre)
-        target_quat = canonical_quat(rot.as_quat())
+        # The path as lists, once (Hand.drive would convert each pose at each step).
+        path = zip(
+            target_pos.tolist(),
+            canonical_quat(canonical_quat(rot.as_quat())).tolist(),
+            strict=True,
+        )
         lost = False
-        for t in range(len(target_pos)):
-            hand.drive(target_pos[t], target_quat[t])
+        for t, (target_p, target_q) in enumerate(path):
+            hand.drive_canonical(target_p, target_q)
             hand.step()
             steps += 1
             if (

@@ -400,10 +400,21 @@ class Hand:
 
     def drive(self, position: np.ndarray, quat: np.ndarray) -> None:
         """Set the arm constraint's target: the hand frame's world pose (force-limited)."""
+        self.drive_canonical(
+            np.asarray(position, dtype=np.float64).tolist(),
+            canonical_quat(np.asarray(quat, dtype=np.float64)).tolist(),
+        )
+
+    def drive_canonical(self, position: list[float], quat: list[float]) -> None:
+        """:meth:`drive` to a pose given as lists, the quaternion already canonical.
+
+        For loops that drive the hand along a precomputed path at every step (no
+        conversion per step; :func:`~placeit.engine.body.canonical_quat` the path once).
+        """
         pybullet.changeConstraint(
             self._arm,
-            jointChildPivot=np.asarray(position, dtype=np.float64).tolist(),
-            jointChildFrameOrientation=canonical_quat(np.asarray(quat, dtype=np.float64)).tolist(),
+            jointChildPivot=position,
+            jointChildFrameOrientation=quat,
             maxForce=self.spec.max_force,
             physicsClientId=self.client,
         )
@@ -473,6 +484,11 @@ class Hand:
         """Largest finger joint speed now, m/s."""
         states = pybullet.getJointStates(self.body, [_LEFT, _RIGHT], physicsClientId=self.client)
         return max(abs(states[0][1]), abs(states[1][1]))
+
+    def opening_and_speed(self) -> tuple[float, float]:
+        """:meth:`opening` (m) and :meth:`finger_speed` (m/s) from one joint-state query."""
+        states = pybullet.getJointStates(self.body, [_LEFT, _RIGHT], physicsClientId=self.client)
+        return float(states[0][0] + states[1][0]), max(abs(states[0][1]), abs(states[1][1]))
 
     # -- contacts -------------------------------------------------------------------
 
