@@ -336,9 +336,14 @@ class Hand:
     # -- frames ---------------------------------------------------------------------
 
     def _base_from_hand(self, position: np.ndarray, quat: np.ndarray) -> tuple[list, list]:
-        """Base inertial frame (what PyBullet resets and reports) from the hand frame."""
+        """Base inertial frame (what PyBullet resets and reports) from the hand frame.
+
+        One pose, (3,) and (4,), or n poses, (n, 3) and (n, 4) (then lists of n rows).
+        """
         rot = Rotation.from_quat(quat)
-        base = np.asarray(position, dtype=np.float64) + rotate(rot, self._palm_com)[0]
+        base = np.asarray(position, dtype=np.float64) + rotate(rot, self._palm_com)
+        if np.ndim(position) == 1:
+            base = base[0]
         return base.tolist(), canonical_quat(np.asarray(quat, dtype=np.float64)).tolist()
 
     def pose(self) -> tuple[np.ndarray, np.ndarray]:
@@ -371,7 +376,10 @@ class Hand:
         self.command_opening(2.0 * q)
 
     def base_from_hand(self, position: np.ndarray, quat: np.ndarray) -> tuple[np.ndarray, list]:
-        """The base frame PyBullet places, (3,) position and quaternion, for a hand pose."""
+        """The base frame PyBullet places, (3,) position and quaternion, for a hand pose.
+
+        Also for n poses at once: (n, 3) and (n, 4) give (n, 3) and a list of n quaternions.
+        """
         base, orn = self._base_from_hand(position, quat)
         return np.asarray(base), orn
 

@@ -28,6 +28,7 @@ Validation of one pair (:class:`PairValidator`), cheap checks first:
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 from collections.abc import Callable
@@ -275,6 +276,32 @@ class _Pair(NamedTuple):
     width: float
 
 
+@dataclass(frozen=True)
+class _PairFrames:
+    """What the geometric checks of n pairs need in the world, computed for all at once.
+
+    Every path pose is a translation of the pose at the placement, so the world bases
+    at the placement and the world directions of the carry and approach axes are all
+    the checks need (the same arithmetic row by row as one pair at a time, so the same
+    bits).
+
+    Attributes:
+        hand_base: (n, 3) the hand's base frame (what PyBullet places) at the
+            placement, m; hand_orn: (n,) its orientation as a list.
+        carry: (n, 3) world displacement of a unit step back along the carrying path, m.
+        back: (n, 3) world displacement of a unit step back along the hand's −z, m.
+        body_pos: (n, 3) the object's body frame at the placement, m; body_orn: (n,)
+            its orientation as a list.
+    """
+
+    hand_base: np.ndarray
+    hand_orn: list[list[float]]
+    carry: np.ndarray
+    back: np.ndarray
+    body_pos: np.ndarray
+    body_orn: list[list[float]]
+
+
 class PairValidator(Closing):
     """Validates (placement, grasp) pairs in one scenario's placement scene with the hand.
 
@@ -322,6 +349,7 @@ class PairValidator(Closing):
         finger_width: np.ndarray,
         *,
         run_release: bool = True,
+        stop_after_passes: int | None = None,
     ) -> PairResults:
         """Validate n pairs given in the support frame.
 
@@ -334,10 +362,23 @@ class PairValidator(Closing):
             finger_width: (n,) the grasps' openings, m.
             run_release: False runs the geometric checks only: pairs that pass them
                 get the status ``not_tried`` (release not simulated, not valid).
+            stop_after_passes: with ``run_release=False``, stop once this many pairs
+                passed the geometric checks (one placement's candidates in rank order,
+                :func:`validate_ranked`): the results then hold the first m ≤ n pairs,
+                those checked.
 
         Returns:
             The pairs' results, in input order.
+
+        Raises:
+            ValueError: inconsistent lengths, a negative or non-finite width, or
+                ``stop_after_passes`` with the release (or below 1).
         """
+        if stop_after_passes is not None and (run_release or stop_after_passes < 1):
+            raise ValueError(
+                "stop_after_passes counts geometric passes: give run_release=False and "
+                f"a count ≥ 1 (got run_release={run_release}, {stop_after_passes})"
+            )
         pp, pr = _pose_arrays(place_pos, place_quat)
         hp, hr = _pose_arrays(hand_pos, hand_quat)
         width = np.atleast_1d(np.asarray(finger_width, dtype=np.float64))
@@ -364,6 +405,8 @@ class PairValidator(Closing):
             "status": np.empty(n, dtype=np.int8),
             "steps": np.zeros(n, dtype=np.int32),
         }
+        frames = self._frames(pp, place_quat, hp, hand_quat)
+        passes, checked = 0, n
         for i in range(n):
             one = _Pair(
                 pp[i : i + 1],
@@ -372,13 +415,22 @@ class PairValidator(Closing):
                 hand_quat[i : i + 1],
                 float(width[i]),
             )
-            code, steps, errors = self._validate_one(one, run_release)
+            code, steps, errors = self._validate_one(one, frames, i, run_release)
             out["status"][i], out["steps"][i] = code, steps
             out["collision_free"][i] = code != _HAND_COLLISION
             out["approach_free"][i] = code not in (_HAND_COLLISION, _BLOCKED)
             out["release_ok"][i] = code == _VALID
             out["release_pos_error"][i], out["release_rot_error"][i] = errors
+            passes += code == _NOT_TRIED
+            if passes == stop_after_passes:
+                checked = i + 1
+                break
         self.scene.hand.park()
+        if checked < n:
+            out = {k: v[:checked] for k, v in out.items()}
+            hp, hand_quat, width = hp[:checked], hand_quat[:checked], width[:checked]
+            pre_pos, pre_quat = pre_pos[:checked], pre_quat[:checked]
+            n = checked
         logger.debug(
             "validated %d pairs: %d valid",
             n,
@@ -397,19 +449,42 @@ class PairValidator(Closing):
 
     # -- one pair -------------------------------------------------------------------
 
-    def _validate_one(self, pair: _Pair, run_release: bool) -> tuple[int, int, tuple[float, float]]:
-        """(status, steps, (position error, angle error)) of one pair."""
+    def _frames(
+        self,
+        place_pos: np.ndarray,
+        place_quat: np.ndarray,
+        hand_pos: np.ndarray,
+        hand_quat: np.ndarray,
+    ) -> _PairFrames:
+        """:class:`_PairFrames` of n pairs: (n, 3), (n, 4) in the support frame, quats canonical."""
+        scene, hand = self.scene, self.scene.hand
+        axis = rotate(Rotation.from_quat(hand_quat), [0.0, 0.0, 1.0])  # (n, 3) support frame
+        carry = axis if self.params.carry_axis == "hand" else -scene.up[None, :]
+        at_place = scene.world_from_support(hand_pos, hand_quat)
+        place_w = at_place.position
+        hand_base, hand_orn = hand.base_from_hand(place_w, at_place.quat())
+        body = scene.simulation.body_world_from_object(place_pos, place_quat)
+        return _PairFrames(
+            hand_base=hand_base,
+            hand_orn=hand_orn,
+            carry=place_w - scene.world_from_support(hand_pos + carry, hand_quat).position,
+            back=place_w - scene.world_from_support(hand_pos + axis, hand_quat).position,
+            body_pos=body.position,
+            body_orn=body.quat().tolist(),
+        )
+
+    def _validate_one(
+        self, pair: _Pair, frames: _PairFrames, i: int, run_release: bool
+    ) -> tuple[int, int, tuple[float, float]]:
+        """(status, steps, (position error, angle error)) of pair ``i`` of ``frames``."""
         prm, hand = self.params, self.scene.hand
-        place_pos, place_quat, hand_pos, hand_quat, width = pair
         nan2 = (float("nan"), float("nan"))
         # 1. The hand at the placement, fingers at the grasp's opening.
-        hand_w = self.scene.world_from_support(hand_pos, hand_quat)
-        hand.set_pose(hand_w.position[0], hand_w.quat()[0], width)
+        hand.set_base(frames.hand_base[i], frames.hand_orn[i], pair.width)
         if hand.penetrates(self._support, prm.collision_tolerance):
             return _HAND_COLLISION, 0, nan2
         # 2. The approach path: carrying in (hand closed + object), retracting (hand open).
-        axis = rotate(Rotation.from_quat(hand_quat), [0.0, 0.0, 1.0])[0]
-        if not self._path_free(place_pos, place_quat, hand_pos, hand_quat, axis, width):
+        if not self._path_free(frames, i, pair.width):
             return _BLOCKED, 0, nan2
         if not run_release:
             return _NOT_TRIED, 0, nan2
@@ -474,31 +549,14 @@ class PairValidator(Closing):
             k = max(k + 1, int(np.searchsorted(path, reach, side="right")))
         return True
 
-    def _path_free(
-        self,
-        place_pos: np.ndarray,
-        place_quat: np.ndarray,
-        hand_pos: np.ndarray,
-        hand_quat: np.ndarray,
-        axis: np.ndarray,
-        width: float,
-    ) -> bool:
-        prm, hand, scene = self.params, self.scene.hand, self.scene
-        sim, c = scene.simulation, scene.simulation.client
+    def _path_free(self, frames: _PairFrames, i: int, width: float) -> bool:
+        """Whether the approach path of pair ``i`` is free (see the module docstring, 2)."""
+        hand, sim = self.scene.hand, self.scene.simulation
+        c = sim.client
         open_width = self.release_width(width)
-        carry = axis if prm.carry_axis == "hand" else -scene.up
-        # Every path pose is a translation of the pose at the placement: world bases
-        # once, then moved along the world directions of the carry and approach axes.
-        at_place = scene.world_from_support(hand_pos, hand_quat)
-        hand_base, hand_orn = hand.base_from_hand(at_place.position[0], at_place.quat()[0])
-        carry_w = (
-            at_place.position[0] - scene.world_from_support(hand_pos + carry, hand_quat).position[0]
-        )
-        back_w = (
-            at_place.position[0] - scene.world_from_support(hand_pos + axis, hand_quat).position[0]
-        )
-        body = sim.body_world_from_object(place_pos, place_quat)
-        body_pos, body_orn = body.position[0], body.quat()[0].tolist()
+        hand_base, hand_orn = frames.hand_base[i], frames.hand_orn[i]
+        carry_w, back_w = frames.carry[i], frames.back[i]
+        body_pos, body_orn = frames.body_pos[i], frames.body_orn[i]
 
         def carried_object(t: float) -> float:
             pybullet.resetBasePositionAndOrientation(
@@ -550,9 +608,14 @@ class PairValidator(Closing):
         for _ in range(open_steps):
             hand.step()
             steps += 1
-        for k in range(1, self._retract_steps + 1):
-            s = 0.5 * (1.0 - math.cos(math.pi * k / self._retract_steps))
-            hand.drive(start_pos - s * prm.retract_distance * axis, start_quat)
+        n_retract = self._retract_steps
+        travel = np.array(
+            [0.5 * (1.0 - math.cos(math.pi * k / n_retract)) for k in range(1, n_retract + 1)]
+        )
+        retract_path = (start_pos - (travel * prm.retract_distance)[:, None] * axis).tolist()
+        retract_quat = canonical_quat(np.asarray(start_quat, dtype=np.float64)).tolist()
+        for k, target in enumerate(retract_path, start=1):
+            hand.drive_canonical(target, retract_quat)
             hand.step()
             steps += 1
             # Clear of the object and moving away: the rest of the retract cannot touch it.
@@ -643,7 +706,9 @@ def validate_ranked(
         return p_idx, g_idx, PairResults.empty()
     hand_pos, hand_quat = hand_in_support(pp[p_idx], pq[p_idx], gp[g_idx], gq[g_idx])
 
-    def validate(rows: slice | np.ndarray, *, run_release: bool) -> PairResults:
+    def validate(
+        rows: slice | np.ndarray, *, run_release: bool, stop_after_passes: int | None = None
+    ) -> PairResults:
         """Validate the candidate pairs at ``rows``."""
         place, grasp = p_idx[rows], g_idx[rows]
         return validator.validate(
@@ -653,25 +718,21 @@ def validate_ranked(
             hand_quat[rows],
             width[grasp],
             run_release=run_release,
+            stop_after_passes=stop_after_passes,
         )
 
     keep = np.zeros(len(p_idx), dtype=bool)
     passed_geometry = np.zeros(len(p_idx), dtype=bool)
     geometry: list[PairResults] = []
-    start = 0
-    for p in range(len(pp)):
-        stop = start + int((p_idx == p).sum())
-        passed = 0
-        for k in range(start, stop):
-            res = validate(slice(k, k + 1), run_release=False)
-            geometry.append(res)
-            keep[k] = True
-            if res.status[0] == _NOT_TRIED:
-                passed_geometry[k] = True
-                passed += 1
-                if passed == limit:
-                    break
-        start = stop
+    bounds = np.searchsorted(p_idx, np.arange(len(pp) + 1))  # p_idx is grouped, in order
+    for start, stop in itertools.pairwise(bounds.tolist()):
+        if stop == start:
+            continue
+        # This placement's candidates in rank order, until `limit` pass.
+        res = validate(slice(start, stop), run_release=False, stop_after_passes=limit)
+        geometry.append(res)
+        keep[start : start + len(res.status)] = True
+        passed_geometry[start : start + len(res.status)] = res.status == _NOT_TRIED
     checked = np.flatnonzero(keep)
     if not geometry:
         return p_idx[checked], g_idx[checked], PairResults.empty()
