@@ -10,7 +10,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from placeit.engine.drops import pose_variance
+from placeit.engine.drops import _rotation_angle, _too_spread_to_rest, pose_variance
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.scenarios import builtin_scenario
 from placeit.schemas.enums import Status, status_code
@@ -149,6 +149,36 @@ def test_pose_variance_is_zero_at_rest_and_adds_position_and_rotation() -> None:
     quats = Rotation.from_euler("z", angles[:, None]).as_quat()
     expected = np.var(x) + np.mean(angles**2)
     assert pose_variance(moving, quats) == pytest.approx(expected, rel=1e-3)
+
+
+def test_the_rest_check_skip_bound_never_exceeds_the_pose_variance() -> None:
+    # The drop loop skips σ when (|Δp|² + 4 min|q₀ ∓ q₋₁|²) / 2k exceeds twice the
+    # threshold; that is only sound if the bound is a lower bound of σ. Windows that
+    # settle (the case the bound decides), jitter, and flip quaternion signs.
+    rng = np.random.default_rng(3)
+    for trial in range(300):
+        k = int(rng.integers(2, 80))
+        scale = 10.0 ** rng.uniform(-6, -1)
+        pos = np.cumsum(rng.normal(0, scale, (k, 3)), axis=0) * np.exp(-np.arange(k) / k)[:, None]
+        rot = Rotation.from_rotvec(np.cumsum(rng.normal(0, scale, (k, 3)), axis=0))
+        quats = rot.as_quat() * rng.choice([-1.0, 1.0], size=(k, 1))
+        sigma = pose_variance(pos, quats)
+        first = (tuple(pos[0]), tuple(quats[0]))
+        last = (tuple(pos[-1]), tuple(quats[-1]))
+        # At a threshold just under σ / 2 the bound may say "skip" only if σ is above it.
+        for threshold in (sigma / 2.0 * 0.999, sigma, sigma * 10.0):
+            if _too_spread_to_rest(first, last, k, threshold):
+                assert sigma > threshold, (trial, sigma, threshold)
+
+
+def test_the_replacement_angle_is_scipys() -> None:
+    rng = np.random.default_rng(4)
+    a = Rotation.random(200, random_state=5)
+    small = Rotation.from_rotvec(rng.normal(0, 0.01, (200, 3)))
+    b = small * a
+    for qa, qb in zip(b.as_quat() * 1.7, a.as_quat(), strict=True):  # un-normalised too
+        expected = (Rotation.from_quat(qa) * Rotation.from_quat(qb).inv()).magnitude()
+        assert _rotation_angle(tuple(qa), qb) == pytest.approx(expected, rel=1e-12, abs=1e-15)
 
 
 def test_measures_are_in_range_and_status_codes_are_known(cube_on_plane: Evaluator) -> None:

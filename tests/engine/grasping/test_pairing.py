@@ -221,6 +221,25 @@ def test_ranked_validation_checks_geometry_first(validator: PairValidator, held:
     assert g_few.tolist() == [2] and few.status_names() == ["valid"]
 
 
+def test_geometry_stops_after_the_asked_passes(validator: PairValidator, held: dict) -> None:
+    # validate_ranked checks one placement's candidates in one call, up to `limit` passes.
+    args = _pairs(held, ["up", "down", "side_low", "side_high", "down"], CUBE_REST)
+    every = validator.validate(*args, run_release=False)
+    assert every.status_names() == [
+        "hand_collision", "not_tried", "hand_collision", "not_tried", "not_tried"
+    ]  # fmt: skip
+    two = validator.validate(*args, run_release=False, stop_after_passes=2)
+    assert len(two.status) == 4  # stopped at the second pass, the 4th pair
+    for name in PairResults.__dataclass_fields__:
+        assert np.array_equal(getattr(two, name), getattr(every, name)[:4], equal_nan=True), name
+    many = validator.validate(*args, run_release=False, stop_after_passes=9)
+    assert len(many.status) == 5  # fewer passes than asked: every pair checked
+    with pytest.raises(ValueError, match="stop_after_passes"):
+        validator.validate(*args, stop_after_passes=2)  # the release would run
+    with pytest.raises(ValueError, match="stop_after_passes"):
+        validator.validate(*args, run_release=False, stop_after_passes=0)
+
+
 def test_carrying_in_vertically(
     cube_scenario: ResolvedScenario, panda: HandGeometry, held: dict
 ) -> None:
