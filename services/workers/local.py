@@ -249,6 +249,14 @@ def _scene_chunk(_: object) -> SceneFacts:
     return _worker().scene()
 
 
+#: Chunks per process for rows that cost seconds each and vary a lot: a grasp that
+#: holds is tested 6 times, one that collides not at all; a placement has 0–20 releases.
+#: Finer chunks keep both processes busy to the end of a batch (1 000 grasp evaluations
+#: in batches of 100 on 2 processes: 5–6 % less wall time than 4 chunks per process,
+#: RESULTS §12i); the chunks' messages cost ~1 ms against the seconds they carry.
+_FINE_CHUNKS_PER_PROCESS = 16
+
+
 class PoolBackend:
     """The engine in ``processes`` worker processes (spawned; one scene each).
 
@@ -296,8 +304,8 @@ class PoolBackend:
         )
         self._scene: SceneFacts | None = None
 
-    def _split(self, n: int) -> list[np.ndarray]:
-        return np.array_split(np.arange(n), min(n, self._chunks)) if n else []
+    def _split(self, n: int, chunks: int) -> list[np.ndarray]:
+        return np.array_split(np.arange(n), min(n, chunks)) if n else []
 
     def scene(self) -> SceneFacts:
         """Measure box and object COM (asked of one worker once)."""
@@ -329,9 +337,14 @@ class PoolBackend:
             "guard (Python starts pool processes by running the main script again)."
         )
 
-    def _map(self, method: str, n: int, *rows: Any) -> Any:
-        """``method`` of every process's backend over chunks of the row-aligned ``rows``."""
-        chunks = self._split(n) or [np.arange(0)]  # no row: the engine's own empty result
+    def _map(self, method: str, n: int, *rows: Any, fine: bool = False) -> Any:
+        """``method`` of every process's backend over chunks of the row-aligned ``rows``.
+
+        ``fine``: rows that cost seconds each and vary a lot (grasp tests, pairs,
+        episodes) go out in :data:`_FINE_CHUNKS_PER_PROCESS` chunks per process.
+        """
+        count = self.parallelism * _FINE_CHUNKS_PER_PROCESS if fine else self._chunks
+        chunks = self._split(n, count) or [np.arange(0)]  # no row: the engine's own empty result
         jobs = [(method, tuple(split_rows(a, c) for a in rows)) for c in chunks]
         parts = self._collect(lambda: list(self._pool.map(_call_chunk, jobs)))
         return type(parts[0]).concatenate(parts)
@@ -354,17 +367,19 @@ class PoolBackend:
 
     def evaluate_grasps(self, task: GraspTask, genomes: np.ndarray) -> GraspResults:
         """Grasp evaluations of genomes (n, d), split across the processes."""
-        return self._map("evaluate_grasps", len(genomes), task, genomes)
+        return self._map("evaluate_grasps", len(genomes), task, genomes, fine=True)
 
     def validate_pairs(
         self, task: PairTask, place_row: np.ndarray, place_pos: np.ndarray, place_quat: np.ndarray
     ) -> PlacementPairs:
         """The grasp–place pairs of placements, split across the processes."""
-        return self._map("validate_pairs", len(place_row), task, place_row, place_pos, place_quat)
+        return self._map(
+            "validate_pairs", len(place_row), task, place_row, place_pos, place_quat, fine=True
+        )
 
     def deploy_episodes(self, task: DeployTask, episodes: EpisodeInputs) -> EpisodeResults:
         """Pick-and-place episodes, split across the processes."""
-        return self._map("deploy_episodes", len(episodes), task, episodes)
+        return self._map("deploy_episodes", len(episodes), task, episodes, fine=True)
 
     def stats(self) -> dict[str, Any]:
         """Processes used."""
