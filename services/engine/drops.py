@@ -287,7 +287,6 @@ class DropSimulator:
         record = poses.append
         gap = -1
         done = total
-        sigma = float("nan")
         # The checks run after steps t = 0, k, 2k, ... (t % check_every == 0), as
         # long as early exits are on; without them the loop runs to the end.
         t = 0
@@ -324,13 +323,12 @@ class DropSimulator:
                     if sigma < rest_threshold:
                         done = t
                         break
-        else:
+        else:  # no early exit at rest: σ of the last window
             tail = _pose_array(poses[done - window : done])
+            sigma = pose_variance(tail[:, :3], tail[:, 3:])
         last = tail[-1]
         if not np.all(np.isfinite(tail)):
             return ERROR, float("nan"), done, position, quat
-        if done == total:
-            sigma = pose_variance(tail[:, :3], tail[:, 3:])
         # "all": a step of the window without contact; "last": none at the last step.
         lost_contact = gap >= done - window if every_step else not sim.touching_support()
         code = drop_status(last[2], fall_z, lost_contact, sigma, prm)

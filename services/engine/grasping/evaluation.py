@@ -351,7 +351,7 @@ class GraspEvaluator(Closing):
         # The path as lists, once (Hand.drive would convert each pose at each step).
         path = zip(
             target_pos.tolist(),
-            canonical_quat(canonical_quat(rot.as_quat())).tolist(),
+            canonical_quat(rot.as_quat()).tolist(),
             strict=True,
         )
         lost = False

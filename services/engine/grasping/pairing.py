@@ -459,16 +459,21 @@ class PairValidator(Closing):
         """:class:`_PairFrames` of n pairs: (n, 3), (n, 4) in the support frame, quats canonical."""
         scene, hand = self.scene, self.scene.hand
         axis = rotate(Rotation.from_quat(hand_quat), [0.0, 0.0, 1.0])  # (n, 3) support frame
-        carry = axis if self.params.carry_axis == "hand" else -scene.up[None, :]
         at_place = scene.world_from_support(hand_pos, hand_quat)
         place_w = at_place.position
         hand_base, hand_orn = hand.base_from_hand(place_w, at_place.quat())
         body = scene.simulation.body_world_from_object(place_pos, place_quat)
+        back = place_w - scene.world_from_support(hand_pos + axis, hand_quat).position
+        if self.params.carry_axis == "hand":
+            carry = back  # carried in along the hand's own axis
+        else:
+            up = hand_pos - scene.up[None, :]
+            carry = place_w - scene.world_from_support(up, hand_quat).position
         return _PairFrames(
             hand_base=hand_base,
             hand_orn=hand_orn,
-            carry=place_w - scene.world_from_support(hand_pos + carry, hand_quat).position,
-            back=place_w - scene.world_from_support(hand_pos + axis, hand_quat).position,
+            carry=carry,
+            back=back,
             body_pos=body.position,
             body_orn=body.quat().tolist(),
         )
