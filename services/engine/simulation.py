@@ -110,6 +110,10 @@ class Simulation(SceneGeometry, BulletClient):
         pybullet.setGravity(0.0, 0.0, -self.sim.gravity, physicsClientId=c)
         #: The support's static bodies: one, or one per 16 convex parts.
         self.support_ids = self._create_support(support)
+        #: Their bounding boxes in the world (static: computed once), m.
+        self._support_aabbs = tuple(
+            pybullet.getAABB(body, physicsClientId=c) for body in self.support_ids
+        )
         self.object_id = create_object(c, self.body, obj.source, friction, _FAR_AWAY)
         for body in self.support_ids:
             _set_contact_dynamics(c, body, support_friction)
@@ -224,7 +228,10 @@ class Simulation(SceneGeometry, BulletClient):
         inside a concave support touches none of its triangles).
         """
         c = self.client
-        for support in self.support_ids:
+        lower, upper = pybullet.getAABB(self.object_id, physicsClientId=c)
+        for support, (s_lower, s_upper) in zip(self.support_ids, self._support_aabbs, strict=True):
+            if not _boxes_overlap(lower, upper, s_lower, s_upper):
+                continue  # disjoint bounding boxes: no closest point at distance 0
             points = pybullet.getClosestPoints(
                 self.object_id, support, distance=0.0, physicsClientId=c
             )
@@ -302,6 +309,17 @@ def create_object(
         physicsClientId=client,
     )
     return object_id
+
+
+def _boxes_overlap(
+    lower_a: Sequence[float],
+    upper_a: Sequence[float],
+    lower_b: Sequence[float],
+    upper_b: Sequence[float],
+) -> bool:
+    """Whether two axis-aligned boxes (lower and upper corners (3,), m) intersect."""
+    corners = zip(lower_a, upper_a, lower_b, upper_b, strict=True)
+    return all(la <= ub and lb <= ua for la, ua, lb, ub in corners)
 
 
 def _set_contact_dynamics(client: int, body: int, friction: Friction) -> None:

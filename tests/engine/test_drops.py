@@ -10,9 +10,11 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
+from placeit.engine.bullet import pybullet
 from placeit.engine.drops import _rotation_angle, _too_spread_to_rest, pose_variance
 from placeit.engine.evaluator import Evaluator
 from placeit.engine.scenarios import builtin_scenario
+from placeit.engine.simulation import _boxes_overlap
 from placeit.schemas.enums import Status, status_code
 from placeit.schemas.scenario import MeshRef, ScenarioSpec
 from tests.conftest import CUBE_SIDE, analytic_spec
@@ -86,6 +88,42 @@ def test_initial_pose_inside_the_support_is_overlap(cube_on_plane: Evaluator) ->
     assert res.status[0] == status_code(Status.OVERLAP)
     assert res.steps[0] == 0
     assert math.isnan(res.variance[0])
+
+
+def _penetrates_by_closest_points(ev: Evaluator) -> bool:
+    """The overlap test without the bounding-box pre-check: every support body queried."""
+    sim = ev.simulation
+    return any(
+        p[8] < -sim.sim.overlap_tolerance
+        for support in sim.support_ids
+        for p in pybullet.getClosestPoints(
+            sim.object_id, support, distance=0.0, physicsClientId=sim.client
+        )
+    )
+
+
+@pytest.mark.parametrize("gap_mm", [-5.0, -0.5, -0.05, 0.0, 0.05, 1.0, 50.0])
+def test_the_bounding_box_pre_check_changes_no_overlap_decision(
+    cube_on_plane: Evaluator, gap_mm: float
+) -> None:
+    # The cube's bottom face `gap_mm` above the plane (negative: sunk into it), turned
+    # about z so that its bounding box is wider than the cube.
+    sim = cube_on_plane.simulation
+    quat = Rotation.from_rotvec([0.0, 0.0, 0.4]).as_quat()[None, :]
+    position = np.array([[0.01, 0.02, CUBE_SIDE / 2 + gap_mm * 1e-3]])
+    start = sim.body_world_from_object(position, quat)
+    sim.place_body(start.position[0], start.quat()[0])
+    assert sim.penetrates_support() == _penetrates_by_closest_points(cube_on_plane)
+    # Deeper than the overlap tolerance (0.1 mm) is an overlap; touching is not.
+    assert sim.penetrates_support() == (gap_mm * 1e-3 < -sim.sim.overlap_tolerance)
+
+
+def test_boxes_overlap_counts_touching_boxes() -> None:
+    unit = ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    assert _boxes_overlap(*unit, (1.0, 0.5, 0.5), (2.0, 2.0, 2.0))  # faces touch
+    assert _boxes_overlap(*unit, (0.2, 0.2, 0.2), (0.3, 0.3, 0.3))  # one inside the other
+    assert not _boxes_overlap(*unit, (1.0 + 1e-9, 0.0, 0.0), (2.0, 1.0, 1.0))
+    assert not _boxes_overlap(*unit, (0.0, 0.0, -2.0), (1.0, 1.0, -1e-9))
 
 
 def test_body_entirely_inside_a_concave_support_is_overlap(primitive_dir: Path) -> None:
