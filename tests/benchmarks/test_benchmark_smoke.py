@@ -280,6 +280,42 @@ def test_engines(tmp_path: Path) -> None:
     assert reverse["early_exit_equal_stays"] is None or is_share(reverse["early_exit_equal_stays"])
 
 
+@smoke("step_cost.py")
+def test_step_cost_compares_cheaper_physics_with_the_default_on_the_same_genomes(
+    tmp_path: Path,
+) -> None:
+    args = ("--scenarios", "mug-on-table", "--n", "40", "--solver-iterations", "10")
+    out = run_benchmark("step_cost.py", *args, "--hull-vertices", "16", cwd=tmp_path)
+    assert out["benchmark"] == "step_cost"
+    rows = out["scenarios"]["mug-on-table"]
+    assert set(rows) == {"default", "solver_iterations=10", "hull_vertices=16"}
+    assert rows["default"]["success_agreement"] == 1.0
+    assert rows["default"]["cpu_vs_default"] == 1.0
+    for row in rows.values():
+        assert is_share(row["success_agreement"]) and row["steps"] > 0 and row["cpu_s"] > 0
+        assert 0 <= row["successes"] <= 40
+
+
+@smoke("decompositions.py")
+def test_decompositions_rechecks_each_engines_robust_placements_with_other_hulls(
+    tmp_path: Path,
+) -> None:
+    args = ("--objects", "cracker_box", "--budget", "100", "--processes", "1")
+    out = run_benchmark("decompositions.py", *args, cwd=tmp_path)
+    assert out["benchmark"] == "decompositions"
+    (row,) = out["objects"]
+    assert row["object"] == "cracker_box" and row["alt_hulls"] >= 1
+    for engine in ("bullet", "mujoco"):
+        run = row[engine]
+        assert 0 < run["robust"] <= run["placements"]
+        for check in ("bullet", "mujoco"):
+            assert is_share(run[f"alt_{check}_stays"])
+            # the moved count and the share describe the same robust placements
+            moved = run[f"alt_{check}_moved"]
+            assert moved == round((1.0 - run[f"alt_{check}_stays"]) * run["robust"])
+        assert out["by_engine"][engine]["robust"] == run["robust"]
+
+
 @pytest.mark.slow
 @smoke("qdgp.py")
 def test_qdgp(tmp_path: Path) -> None:
