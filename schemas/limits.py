@@ -2,8 +2,8 @@
 
 The schemas validate against these, the server's own budget cap (``PLACEIT_MAX_BUDGET``)
 may only be lower than :data:`MAX_BUDGET`, and the CLI and the docs quote them. A job's
-evaluations against that cap are its search budget plus its QDGP grasp budget
-(:func:`evaluations_asked`).
+evaluations against that cap are its search budget plus its QDGP grasp budget plus its
+deployment's pick-side search budget (:func:`evaluations_asked`).
 """
 
 from __future__ import annotations
@@ -77,11 +77,15 @@ LIMITS: Mapping[str, int] = MappingProxyType(
 """Each limited job field (dotted path) → its largest value."""
 
 
-def evaluations_asked(budget: int, grasp_budget: int | None) -> int:
-    """What a job counts against a server's budget cap: search plus grasp evaluations.
+def evaluations_asked(budget: int, grasp_budget: int | None, pick_budget: int | None = None) -> int:
+    """What a job counts against a server's budget cap: every evaluation it may run.
+
+    The pick-side search of a deployment is counted in full although its result is
+    cached per object: a job is refused for what it asks, not for what a cache may save.
 
     Args:
         budget: the job's search budget.
         grasp_budget: its QDGP grasp budget (None: no QDGP).
+        pick_budget: its deployment's pick-side search budget (None: no deployment).
     """
-    return budget + (grasp_budget or 0)
+    return budget + (grasp_budget or 0) + (pick_budget or 0)

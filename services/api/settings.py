@@ -46,7 +46,9 @@ class Settings(BaseSettings):
             before it is parsed.
         mesh_max_faces: Face count above which a mesh is refused from its header.
         mesh_parse_concurrency: Mesh parses running at once (others wait).
-        max_budget: Largest evaluation budget of a job submitted through the API.
+        max_budget: Most evaluations a job submitted through the API may ask for: its
+            search budget plus its QDGP grasp budget plus its deployment's pick-side
+            search budget (:func:`placeit.schemas.limits.evaluations_asked`).
         auth_cache_seconds: How long a verified API key is remembered (0: check the
             catalogue on every request). A revoked key stops working within this time.
         sse_poll_interval_s: How often a progress stream reads the job.

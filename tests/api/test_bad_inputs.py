@@ -374,6 +374,16 @@ CASES = [
         422,
         "budget_too_large",
     ),
+    # So does a deployment's pick-side search (cached per object, counted in full).
+    Case(
+        "job-pick-budget-over-server-limit",
+        post_json(
+            "/v1/jobs",
+            job(budget=990_000, qdgp={"grasp_budget": 2000}, deploy={"pick_budget": 9000}),
+        ),
+        422,
+        "budget_too_large",
+    ),
     Case("job-negative-seed", post_json("/v1/jobs", job(seed=-1)), 422, "validation_error"),
     # Strict integers: a string or a bool is refused, never coerced and stored.
     Case("job-string-budget", post_json("/v1/jobs", job(budget="100")), 422, "validation_error"),

@@ -71,13 +71,22 @@ def _resolve(ctx: ApiContext, owner: str, body: JobCreate) -> JobSpec:
     """The resolved job spec (scenario embedded) of a request."""
     settings = ctx.settings
     grasp_budget = None if body.qdgp is None else body.qdgp.grasp_budget
-    asked = evaluations_asked(body.budget, grasp_budget)
+    pick_budget = None if body.deploy is None else body.deploy.pick_budget
+    asked = evaluations_asked(body.budget, grasp_budget, pick_budget)
     if asked > settings.max_budget:
-        grasps = "" if grasp_budget is None else f" (with the {grasp_budget} of qdgp.grasp_budget)"
+        parts = [
+            f"the {value} of {name}"
+            for name, value in (
+                ("qdgp.grasp_budget", grasp_budget),
+                ("deploy.pick_budget", pick_budget),
+            )
+            if value is not None
+        ]
+        with_parts = f" (with {' and '.join(parts)})" if parts else ""
         raise ApiError(
             422,
             "budget_too_large",
-            f"{asked} evaluations{grasps} are above this server's limit of "
+            f"{asked} evaluations{with_parts} are above this server's limit of "
             f"{settings.max_budget}; split the work into several jobs",
             field="budget",
         )
