@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -54,9 +55,10 @@ def test_a_script_without_a_main_guard_fails_naming_the_guard(tmp_path: Path) ->
     # The child says why it refused, the parent names the exit and the fix.
     assert "a process pool cannot be opened while Python is starting a pool process" in err
     assert "EvaluationProcessError: an evaluation process ended while it held work" in err
-    # The exit code is named when the pool still lists its processes; when CPython's
-    # broken-pool path has already emptied that table (seen about once in a few full
-    # runs under load) it reads "unknown". The fix is named either way.
-    assert "(exit code 1;" in err or "(exit code unknown;" in err, err
+    # The exit code is named when the pool still lists its processes: one code, or one
+    # for each process that ended on its own (both refuse at once: "1, 1"). When
+    # CPython's broken-pool path has already emptied that table (seen about once in a
+    # few full runs under load) it reads "unknown". The fix is named either way.
+    assert re.search(r"\(exit code (1(, 1)*|unknown);", err), err
     assert 'if __name__ == "__main__":' in err
     assert list(temp.iterdir()) == []  # the scenario file went with the pool
