@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 import pyarrow.parquet as pq
+from object_files import object_with_hulls
 
 from placeit.engine.crosscheck import CrossCheckParams
 from placeit.engine.evaluator import open_evaluator
@@ -78,28 +79,14 @@ def alternative(
         )
     )
     unscaled = load_builtin(name)
-    mesh_file = folder / f"{name}.obj"
-    unscaled.mesh.export(mesh_file)
     hulls = convex_decomposition(
         unscaled.mesh, f"{unscaled.sha256}-alt", None, threshold=threshold, max_hulls=16, seed=seed
     )
-    files = []
-    for i, hull in enumerate(hulls):
-        path = folder / f"{name}-alt-{i}.obj"
-        hull.export(path)
-        files.append(str(path))
-    friction = base.object_friction
+    obj = object_with_hulls(
+        unscaled.mesh, hulls, base.mass, base.object_friction, folder, f"{name}-alt"
+    )
     spec = ScenarioSpec.model_validate(
-        {
-            "name": f"{name}-alt",
-            "object": {
-                "mesh": str(mesh_file),
-                "hulls": files,
-                "mass": float(base.mass),
-                "friction": [friction.lateral, friction.spinning, friction.rolling],
-            },
-            "support": {"builtin": support},
-        }
+        {"name": f"{name}-alt", "object": obj, "support": {"builtin": support}}
     )
     return resolve_scenario(spec), len(hulls)
 

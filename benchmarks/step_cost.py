@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from object_files import object_with_hulls
 
 from placeit.engine.drops import DropResults
 from placeit.engine.evaluator import Evaluator
@@ -47,20 +48,14 @@ DEFAULT_SCENARIOS = ["mug-on-table", "stack-bowl", "spoon-in-mug", "screwdriver-
 def with_hull_vertices(spec: ScenarioSpec, vertices: int, folder: Path) -> ScenarioSpec:
     """The scenario with its object's hulls simplified to at most ``vertices`` each."""
     resolved = resolve_scenario(spec)
-    files = []
-    for i, hull in enumerate(resolved.object.hulls):
-        path = folder / f"{spec.name}-hull-{vertices}-{i}.obj"
-        simplify_hull(hull, vertices).export(path)
-        files.append(str(path))
-    mesh_file = folder / f"{spec.name}-object.obj"
-    resolved.object.mesh.export(mesh_file)
-    friction = resolved.object_friction
-    obj = {
-        "mesh": str(mesh_file),
-        "hulls": files,
-        "mass": float(resolved.mass),
-        "friction": [friction.lateral, friction.spinning, friction.rolling],
-    }
+    obj = object_with_hulls(
+        resolved.object.mesh,
+        [simplify_hull(hull, vertices) for hull in resolved.object.hulls],
+        resolved.mass,
+        resolved.object_friction,
+        folder,
+        f"{spec.name}-hull-{vertices}",
+    )
     return spec.model_copy(update={"object": type(spec.object).model_validate(obj)})
 
 

@@ -24,8 +24,8 @@ ROOT = Path(__file__).resolve().parents[2]
 BENCHMARKS = ROOT / "benchmarks"
 PLACEIT = Path(sys.executable).parent / "placeit"
 
-#: Scripts of ``benchmarks/`` that are not benchmarks (a viewer; a module the others import).
-HELPERS = frozenset({"show_dataset.py", "host.py"})
+#: Scripts of ``benchmarks/`` that are not benchmarks (a viewer; modules the others import).
+HELPERS = frozenset({"show_dataset.py", "host.py", "object_files.py"})
 
 #: The scripts a smoke test below runs (filled by :func:`smoke`).
 SMOKED: set[str] = set()
