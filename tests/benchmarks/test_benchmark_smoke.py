@@ -296,6 +296,32 @@ def test_step_cost_compares_cheaper_physics_with_the_default_on_the_same_genomes
         assert 0 <= row["successes"] <= 40
 
 
+@smoke("grasp_step_cost.py")
+def test_grasp_step_cost_compares_cheaper_grasp_tests_with_the_default_on_the_same_poses(
+    tmp_path: Path,
+) -> None:
+    args = ("--scenarios", "mug-on-table", "--n", "6", "--grasp-budget", "40")
+    variants = ("--solver-iterations", "5", "--residuals", "1e-4", "--palm-vertices", "32")
+    out = run_benchmark("grasp_step_cost.py", *args, *variants, cwd=tmp_path)
+    assert out["benchmark"] == "grasp_step_cost"
+    row = out["scenarios"]["mug-on-table"]
+    assert 0 < row["poses"] <= 6
+    rows = row["variants"]
+    assert set(rows) == {
+        "default",
+        "solver_iterations=5",
+        "residual=0.0001",
+        "pyramid_friction",
+        "palm_vertices=32",
+    }
+    assert rows["default"]["status_agreement"] == rows["default"]["test_agreement"] == 1.0
+    assert rows["default"]["cpu_vs_default"] == 1.0
+    for variant in rows.values():
+        assert is_share(variant["status_agreement"]) and is_share(variant["test_agreement"])
+        assert variant["steps"] > 0 and variant["cpu_s"] > 0
+        assert 0 <= variant["successes"] <= row["poses"]
+
+
 @smoke("decompositions.py")
 def test_decompositions_rechecks_each_engines_robust_placements_with_other_hulls(
     tmp_path: Path,
