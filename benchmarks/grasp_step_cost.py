@@ -98,10 +98,9 @@ def variants(args: argparse.Namespace) -> Iterator[Variant]:
 
 
 def hand_poses(
-    resolved: ResolvedScenario, options: QdgpOptions, seed: int, n: int
+    resolved: ResolvedScenario, geometry: HandGeometry, options: QdgpOptions, seed: int, n: int
 ) -> tuple[np.ndarray, np.ndarray]:
     """The first ``n`` poses a default grasp search simulated: (n, 3) m, (n, 4)."""
-    geometry = hand_geometry(options.hand_spec())
     space = make_grasp_space(options.grasp_space, resolved.object.mesh, geometry)
     searched = search_grasps(resolved, space, options, np.random.SeedSequence(seed)).results
     keep = np.flatnonzero(searched.status != _COLLISION)[:n]
@@ -141,12 +140,13 @@ def measure(scenario: str, args: argparse.Namespace) -> dict[str, Any]:
     """Every variant of one scenario's grasp test on the same hand poses."""
     resolved = resolve_scenario(builtin_scenario(scenario))
     options = QdgpOptions(grasp_budget=args.grasp_budget)
-    position, quat = hand_poses(resolved, options, args.seed, args.n)
-    _, rng = grasp_seeds(np.random.SeedSequence(args.seed))
-    perturbations = draw_grasp_perturbations(rng, options.grasp_eval)
     geometry = hand_geometry(options.hand_spec())
-    chosen = list(variants(args))
-    evaluators = {v.name: evaluator(resolved, geometry, options, perturbations, v) for v in chosen}
+    position, quat = hand_poses(resolved, geometry, options, args.seed, args.n)
+    _, rng = grasp_seeds(np.random.SeedSequence(args.seed))  # the search's perturbations
+    perturbations = draw_grasp_perturbations(rng, options.grasp_eval)
+    evaluators = {
+        v.name: evaluator(resolved, geometry, options, perturbations, v) for v in variants(args)
+    }
     seconds = dict.fromkeys(evaluators, 0.0)
     parts: dict[str, list[GraspResults]] = {name: [] for name in evaluators}
     try:
